@@ -1,0 +1,384 @@
+"""The FM-enhanced discriminator: one conditional flow model used as distance, classifier and
+generator (Sections 3.2–3.4 and E.1 of the paper)."""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.envs.transforms import ObservationNorm
+
+from torchrl_fmirl._validation import check_finite, check_labels, check_state_action
+from torchrl_fmirl.modules.flow_path import (
+    TIME_SAMPLING_SCHEMES,
+    TimeSampling,
+    interpolate,
+    sample_times,
+    target_velocity,
+)
+from torchrl_fmirl.modules.ode import Solver, integrate
+from torchrl_fmirl.modules.vector_field import ConditionalVectorField
+
+#: A per-sample squared error above this (or NaN) is treated as "infinitely far"; it keeps
+#: logits and rewards finite for any network output.
+MAX_DISTANCE = 1e12
+
+EXPERT, AGENT = 1, 0
+
+
+def fm_regression_error(velocity: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
+    """Per-sample ``‖v_θ(x_t, t | c) − (x1 − x0)‖²`` (the integrand of Eq. 27 and Eq. 31),
+    summed over the last dimension, with NaN/inf mapped to :data:`MAX_DISTANCE`."""
+    err = (velocity - target_velocity(x0, x1)).pow(2).sum(-1)
+    return torch.nan_to_num(err, nan=MAX_DISTANCE, posinf=MAX_DISTANCE).clamp(max=MAX_DISTANCE)
+
+
+def logit_from_distances(dist_agent: torch.Tensor, dist_expert: torch.Tensor, temperature: float = 1.0):
+    """Discriminator logit ``(Dist₀ − Dist₁) / T``; Eq. 10/32: ``D = σ(logit)``, and by Eq. 6/33
+    the AIRL reward ``log D − log(1 − D)`` equals this logit exactly."""
+    return (dist_agent - dist_expert) / temperature
+
+
+class FlowMatchingDiscriminator(nn.Module):
+    """Conditional flow-matching model over the joint ``x = (normalized state, action)``.
+
+    The same network is (1) a distance ``Dist(s, a | c)`` (Eq. 31), (2) a discriminator
+    ``D = σ((Dist₀ − Dist₁) / T)`` (Eq. 10), and (3) a generator ``G_θ(· | c = 1)`` (Eq. 11).
+    Labels: ``c = 1`` expert, ``c = 0`` agent.
+
+    Tensors in, tensors out, so it wraps directly in a ``TensorDictModule``::
+
+        TensorDictModule(disc, in_keys=["observation", "action"], out_keys=["logit"])
+
+    Shapes: ``observation`` is ``(*batch, observation_dim)``, ``action`` is
+    ``(*batch, action_dim)``; distances and logits are ``(*batch,)``.
+
+    Normalization: raw observations (and actions, if ``normalize_actions``) are mapped with
+    stored statistics ``(x − loc) / scale`` before the flow model sees them, identically for
+    expert and agent data. Fit them once on the demonstrations with :meth:`fit_normalization`;
+    :meth:`observation_norm` returns a torchrl ``ObservationNorm`` with the same statistics for
+    the env/policy side, so the student and the generator share one state space.
+
+    Args:
+        observation_dim: state dimension.
+        action_dim: action dimension.
+        hidden_dim, num_layers: vector field size (paper 128 × 4, authors' code 1024 × 4).
+        num_samples: default Monte Carlo samples ``S`` of :meth:`distance` (paper: 100).
+        time_sampling: ``"stratified"`` (paper) | ``"antithetic"`` (authors' code) | ``"uniform"``.
+        jitter: stratum jitter of the stratified scheme, in ``[0, 1]``.
+        noise_scale: std of the noise ``x0`` in the distance estimate (paper 0.5, code 1.0).
+            The FM training loss always uses the path's prior ``N(0, I)``.
+        temperature: ``T`` dividing the logit (paper 0.1, code 1.0).
+        common_random_numbers: share the ``(t, x0)`` draws between ``c = 0`` and ``c = 1``
+            when both distances are needed (default ``True``; cuts the variance of the logit).
+        fm_num_steps: ODE steps of :meth:`sample` and the grid of the antithetic scheme.
+        normalize_observations, normalize_actions: which parts use stored statistics
+            (paper: ``True`` / ``False``).
+        max_chunk_rows: at most this many network rows per forward pass; larger requests are
+            split over the batch (``S = 100`` on a 4096 batch stays within memory).
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        *,
+        hidden_dim: int = 128,
+        num_layers: int = 4,
+        num_samples: int = 100,
+        time_sampling: TimeSampling = "stratified",
+        jitter: float = 1.0,
+        noise_scale: float = 1.0,
+        temperature: float = 1.0,
+        common_random_numbers: bool = True,
+        fm_num_steps: int = 100,
+        normalize_observations: bool = True,
+        normalize_actions: bool = False,
+        max_chunk_rows: int = 1 << 16,
+    ):
+        super().__init__()
+        if observation_dim < 1 or action_dim < 1:
+            raise ValueError(
+                f"observation_dim and action_dim must be positive, got {observation_dim}, {action_dim}."
+            )
+        self.observation_dim = int(observation_dim)
+        self.action_dim = int(action_dim)
+        self.vector_field = ConditionalVectorField(
+            observation_dim + action_dim, hidden_dim, num_layers
+        )
+        self.num_samples = num_samples
+        self.time_sampling = time_sampling
+        self.jitter = jitter
+        self.noise_scale = noise_scale
+        self.temperature = temperature
+        self.common_random_numbers = common_random_numbers
+        self.fm_num_steps = fm_num_steps
+        self.normalize_observations = normalize_observations
+        self.normalize_actions = normalize_actions
+        self.max_chunk_rows = max_chunk_rows
+        self._validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps)
+        self.register_buffer("observation_loc", torch.zeros(observation_dim))
+        self.register_buffer("observation_scale", torch.ones(observation_dim))
+        self.register_buffer("action_loc", torch.zeros(action_dim))
+        self.register_buffer("action_scale", torch.ones(action_dim))
+
+    @staticmethod
+    def _validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps):
+        if int(num_samples) < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
+        if time_sampling not in TIME_SAMPLING_SCHEMES:
+            raise ValueError(
+                f"Unknown time_sampling {time_sampling!r}; expected one of {TIME_SAMPLING_SCHEMES}."
+            )
+        if not noise_scale > 0:
+            raise ValueError(f"noise_scale must be > 0, got {noise_scale}.")
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}.")
+        if int(fm_num_steps) < 1:
+            raise ValueError(f"fm_num_steps must be >= 1, got {fm_num_steps}.")
+
+    @property
+    def input_dim(self) -> int:
+        return self.observation_dim + self.action_dim
+
+    # ------------------------------------------------------------------ normalization
+    @torch.no_grad()
+    def fit_normalization(
+        self, observation: torch.Tensor, action: torch.Tensor | None = None, *, eps: float = 1e-6
+    ) -> "FlowMatchingDiscriminator":
+        """Store mean/std of (expert) data; dimensions with std < ``eps`` keep scale 1."""
+        observation = observation.reshape(-1, observation.shape[-1])
+        if observation.shape[0] == 0:
+            raise ValueError("fit_normalization got an empty observation batch.")
+        check_finite(observation, "observation")
+        if self.normalize_observations:
+            self._set_stats("observation", observation, eps)
+        if action is not None and self.normalize_actions:
+            action = action.reshape(-1, action.shape[-1])
+            check_finite(action, "action")
+            self._set_stats("action", action, eps)
+        return self
+
+    def _set_stats(self, name: str, data: torch.Tensor, eps: float) -> None:
+        loc, scale = getattr(self, f"{name}_loc"), getattr(self, f"{name}_scale")
+        if data.shape[-1] != loc.shape[-1]:
+            raise ValueError(f"{name} has {data.shape[-1]} features, expected {loc.shape[-1]}.")
+        std = data.float().std(0, unbiased=False)
+        loc.copy_(data.float().mean(0))
+        scale.copy_(torch.where(std < eps, torch.ones_like(std), std))
+
+    def normalize(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Raw ``(observation, action)`` → joint flow-space ``x``, shape ``(*batch, D)``."""
+        obs = observation.float()
+        act = action.float()
+        if self.normalize_observations:
+            obs = (obs - self.observation_loc) / self.observation_scale
+        if self.normalize_actions:
+            act = (act - self.action_loc) / self.action_scale
+        return torch.cat((obs, act), dim=-1)
+
+    def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint ``x`` → ``(state part, action part)``, still in flow space."""
+        return x[..., : self.observation_dim], x[..., self.observation_dim :]
+
+    def denormalize(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flow-space ``x`` → raw ``(observation, action)``."""
+        obs, act = self.split(x)
+        if self.normalize_observations:
+            obs = obs * self.observation_scale + self.observation_loc
+        if self.normalize_actions:
+            act = act * self.action_scale + self.action_loc
+        return obs, act
+
+    def observation_norm(self, in_keys=("observation",), out_keys=None) -> ObservationNorm:
+        """A torchrl ``ObservationNorm`` computing ``(obs − loc) / scale`` with this model's
+        current statistics (a copy), for an env or a policy that must see the same state
+        space as the generator."""
+        if self.normalize_observations:
+            loc, scale = self.observation_loc.clone(), self.observation_scale.clone()
+        else:
+            loc, scale = torch.zeros_like(self.observation_loc), torch.ones_like(self.observation_scale)
+        return ObservationNorm(
+            loc=loc, scale=scale, in_keys=list(in_keys),
+            out_keys=None if out_keys is None else list(out_keys), standard_normal=True,
+        )
+
+    # ------------------------------------------------------------------ FM loss (Eq. 27)
+    def fm_loss(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        label: int | torch.Tensor,
+        *,
+        reduction: str = "mean",
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Conditional FM loss, Eq. 27: ``E ‖v_θ(x_t, t | c) − (x1 − x0)‖²`` with
+        ``t ~ U[0, 1]``, ``x0 ~ N(0, I)``, one draw per sample.
+
+        Returns a scalar (``reduction="mean"``) or per-sample ``(*batch,)`` (``"none"``).
+        """
+        check_state_action(observation, action, self.observation_dim, self.action_dim)
+        x1 = self.normalize(observation, action)
+        batch = x1.shape[:-1]
+        x1 = x1.reshape(-1, self.input_dim)
+        labels = self._per_sample_labels(label, batch, x1.device).reshape(-1)
+        t = torch.rand(x1.shape[0], generator=generator, device=x1.device)
+        x0 = torch.randn(x1.shape, generator=generator, device=x1.device)
+        v = self.vector_field(interpolate(x0, x1, t), t, labels)
+        err = fm_regression_error(v, x0, x1).reshape(batch)
+        if reduction == "mean":
+            return err.mean()
+        if reduction == "none":
+            return err
+        raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}.")
+
+    # ------------------------------------------------------------------ distance (Eq. 31)
+    def distance(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        label: int | torch.Tensor | None = None,
+        *,
+        num_samples: int | None = None,
+        time_sampling: TimeSampling | None = None,
+        noise_scale: float | None = None,
+        common_random_numbers: bool | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Monte Carlo ``Dist(s, a | c)`` of Eq. 31 with ``S = num_samples`` draws of ``(t, x0)``.
+
+        Args:
+            label: ``None`` for both labels, returned as ``(*batch, 2)`` with
+                ``[..., 0] = Dist₀`` (agent) and ``[..., 1] = Dist₁`` (expert); an int or a
+                ``(*batch,)`` tensor of 0/1 for one distance per sample, returned as ``(*batch,)``.
+            common_random_numbers: with ``label=None``, use the same ``(t, x0)`` for both
+                labels (defaults to the model's setting).
+
+        All ``S`` samples of the batch go through the network in one pass (chunked over the
+        batch to at most ``max_chunk_rows`` rows).
+        """
+        check_state_action(observation, action, self.observation_dim, self.action_dim)
+        S = int(self.num_samples if num_samples is None else num_samples)
+        scheme = self.time_sampling if time_sampling is None else time_sampling
+        scale = self.noise_scale if noise_scale is None else noise_scale
+        crn = self.common_random_numbers if common_random_numbers is None else common_random_numbers
+        self._validate_settings(S, scheme, scale, self.temperature, self.fm_num_steps)
+        x1 = self.normalize(observation, action)
+        batch = x1.shape[:-1]
+        x1 = x1.reshape(-1, self.input_dim)
+        if label is None:
+            labels = torch.tensor([AGENT, EXPERT], device=x1.device)
+            rows_per_point = 2 * S
+            fn = lambda xc, g: self._distance_both(xc, labels, S, scheme, scale, crn, g)  # noqa: E731
+            out_shape = (*batch, 2)
+        else:
+            per = self._per_sample_labels(label, batch, x1.device).reshape(-1)
+            rows_per_point = S
+            fn = None
+            out_shape = batch
+        chunk = max(1, self.max_chunk_rows // rows_per_point)
+        outs = []
+        for start in range(0, x1.shape[0], chunk):
+            xc = x1[start : start + chunk]
+            if fn is not None:
+                outs.append(fn(xc, generator))
+            else:
+                outs.append(self._distance_one(xc, per[start : start + chunk], S, scheme, scale, generator))
+        if not outs:
+            return x1.new_zeros(out_shape)
+        return torch.cat(outs, 0).reshape(out_shape)
+
+    def _draw(self, n: int, S: int, scheme, scale, generator, device, lead=()):
+        """``t`` of shape ``(*lead, n, S)`` and ``x0`` of shape ``(*lead, n, S, D)``."""
+        k = math.prod(lead)
+        t = sample_times(
+            (k * n, S), scheme, jitter=self.jitter, grid_size=self.fm_num_steps,
+            generator=generator, device=device,
+        ).reshape(*lead, n, S)
+        x0 = scale * torch.randn((*lead, n, S, self.input_dim), generator=generator, device=device)
+        return t, x0
+
+    def _distance_one(self, x1, labels, S, scheme, scale, generator):
+        t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device)
+        x1s = x1.unsqueeze(1)
+        v = self.vector_field(interpolate(x0, x1s, t), t, labels.unsqueeze(1))
+        return fm_regression_error(v, x0, x1s).mean(-1)
+
+    def _distance_both(self, x1, labels, S, scheme, scale, crn, generator):
+        x1s = x1.unsqueeze(1)  # (n, 1, D)
+        if crn:
+            t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device)
+            v = self.vector_field.forward_labels(interpolate(x0, x1s, t), t, labels)  # (2, n, S, D)
+            err = fm_regression_error(v, x0.unsqueeze(0), x1s.unsqueeze(0))  # (2, n, S)
+        else:
+            t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device, lead=(2,))
+            v = self.vector_field(interpolate(x0, x1s, t), t, labels.view(2, 1, 1))
+            err = fm_regression_error(v, x0, x1s)
+        return err.mean(-1).transpose(0, 1)  # (n, 2)
+
+    # ------------------------------------------------------------------ classifier (Eq. 10)
+    def logit(self, observation: torch.Tensor, action: torch.Tensor, *, temperature: float | None = None, **kwargs):
+        """``(Dist₀ − Dist₁) / T``, shape ``(*batch,)``; ``D = σ(logit)`` (Eq. 10/32).
+        Keyword arguments go to :meth:`distance`."""
+        T = self.temperature if temperature is None else temperature
+        if not T > 0:
+            raise ValueError(f"temperature must be > 0, got {T}.")
+        d = self.distance(observation, action, None, **kwargs)
+        return logit_from_distances(d[..., 0], d[..., 1], T)
+
+    def probability(self, observation: torch.Tensor, action: torch.Tensor, **kwargs) -> torch.Tensor:
+        """``D(s, a) = σ(logit)`` of Eq. 10, the probability that ``(s, a)`` is expert data."""
+        return torch.sigmoid(self.logit(observation, action, **kwargs))
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The logit with the model's default estimator settings, ``(*batch,)``."""
+        return self.logit(observation, action)
+
+    # ------------------------------------------------------------------ generator (Eq. 11)
+    @torch.no_grad()
+    def sample(
+        self,
+        num: int,
+        label: int = EXPERT,
+        *,
+        steps: int | None = None,
+        solver: Solver = "euler",
+        generator: torch.Generator | None = None,
+    ) -> TensorDict:
+        """Draw ``num`` joint samples ``G_θ(· | c)`` by integrating the field from ``N(0, I)``.
+
+        Returns a ``TensorDict`` of batch size ``[num]`` with ``"observation"`` and
+        ``"action"`` in flow space (normalized state: what a policy behind
+        :meth:`observation_norm` sees) and ``("denormalized", "observation")`` /
+        ``("denormalized", "action")`` in the raw data space.
+        """
+        if num < 1:
+            raise ValueError(f"num must be >= 1, got {num}.")
+        check_labels(torch.as_tensor(label))
+        steps = self.fm_num_steps if steps is None else steps
+        device = self.observation_loc.device
+        x0 = torch.randn((num, self.input_dim), generator=generator, device=device)
+        c = torch.full((num,), int(label), device=device, dtype=torch.long)
+        x1 = integrate(lambda x, t: self.vector_field(x, t, c), x0, steps=steps, solver=solver)
+        obs, act = self.split(x1)
+        raw_obs, raw_act = self.denormalize(x1)
+        return TensorDict(
+            {"observation": obs, "action": act,
+             "denormalized": {"observation": raw_obs, "action": raw_act}},
+            batch_size=[num], device=device,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _per_sample_labels(label, batch: torch.Size, device) -> torch.Tensor:
+        label = torch.as_tensor(label, device=device)
+        check_labels(label)
+        if label.ndim == 0:
+            return label.long().expand(batch)
+        if label.ndim == len(batch) + 1 and label.shape[-1] == 1:
+            label = label.squeeze(-1)
+        if label.shape != batch:
+            raise ValueError(f"label shape {tuple(label.shape)} does not match the batch shape {tuple(batch)}.")
+        return label.long()

@@ -1,0 +1,69 @@
+"""The FM-IRL student (E.1.4): a diagonal Gaussian MLP actor with one state-independent
+learnable log-std, and an MLP value network."""
+from __future__ import annotations
+
+from typing import Sequence
+
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+
+
+def make_student(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    hidden_sizes: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.Tanh,
+    log_std_init: float = 0.0,
+    action_spec: TensorSpec | None = None,
+    tanh_squash: bool = False,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """Build the student actor and critic.
+
+    The actor maps ``observation_key`` ``(*batch, observation_dim)`` to ``loc`` (an MLP) and
+    ``scale = exp(log_std)``, ONE learnable vector of size ``action_dim`` initialised to
+    ``log_std_init`` (0 in the paper), shared by all states (torchrl's
+    ``AddStateIndependentNormalScale``). It samples ``action_key`` from a diagonal Gaussian
+    (``IndependentNormal``; ``tanh_squash=True`` uses ``TanhNormal`` within ``action_spec``)
+    and writes ``action_log_prob``. Its deterministic action (``ExplorationType.DETERMINISTIC``)
+    is ``loc``. The critic maps the observation to ``state_value`` ``(*batch, 1)``.
+
+    Returns:
+        ``(actor, critic)``.
+    """
+    if observation_dim < 1 or action_dim < 1:
+        raise ValueError(f"observation_dim and action_dim must be positive, got {observation_dim}, {action_dim}.")
+    if log_std_init != log_std_init:  # NaN
+        raise ValueError("log_std_init must be a number.")
+    body = MLP(
+        in_features=observation_dim, out_features=action_dim,
+        num_cells=list(hidden_sizes), activation_class=activation,
+    )
+    head = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=log_std_init)
+    loc_scale = TensorDictModule(
+        nn.Sequential(body, head), in_keys=[observation_key], out_keys=["loc", "scale"]
+    )
+    dist_kwargs = {}
+    if tanh_squash:
+        if action_spec is None:
+            raise ValueError("tanh_squash=True needs an action_spec for the bounds.")
+        dist_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
+    actor = ProbabilisticActor(
+        loc_scale,
+        in_keys=["loc", "scale"],
+        out_keys=[action_key],
+        spec=action_spec,
+        distribution_class=TanhNormal if tanh_squash else IndependentNormal,
+        distribution_kwargs=dist_kwargs,
+        return_log_prob=True,
+    )
+    critic = ValueOperator(
+        MLP(in_features=observation_dim, out_features=1, num_cells=list(hidden_sizes), activation_class=activation),
+        in_keys=[observation_key],
+    )
+    return actor, critic

@@ -1,0 +1,105 @@
+"""The teacher's conditional vector field v_θ(x_t, t | c) over the joint (state, action)."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class SinusoidalTimeEmbedding(nn.Module):
+    """Fourier features of the flow time followed by a small MLP.
+
+    ``t`` of shape ``(*batch,)`` in ``[0, 1]`` becomes ``(*batch, out_dim)``. Frequencies are
+    geometric between 1 and ``max_frequency`` (in units of 2π per unit time), so both the slow
+    and the fast variation of the field over ``t`` are representable.
+    """
+
+    def __init__(self, out_dim: int, num_frequencies: int = 32, max_frequency: float = 100.0):
+        super().__init__()
+        if num_frequencies < 1:
+            raise ValueError(f"num_frequencies must be >= 1, got {num_frequencies}.")
+        freqs = torch.exp(torch.linspace(0.0, math.log(max_frequency), num_frequencies))
+        self.register_buffer("frequencies", 2.0 * math.pi * freqs, persistent=False)
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * num_frequencies, out_dim), nn.SiLU(), nn.Linear(out_dim, out_dim)
+        )
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        angles = t.unsqueeze(-1) * self.frequencies
+        return self.mlp(torch.cat((angles.sin(), angles.cos()), dim=-1))
+
+
+class ResidualBlock(nn.Module):
+    """``h + SiLU(LayerNorm(Linear(h)))``, width preserved."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.linear = nn.Linear(width, width)
+        self.norm = nn.LayerNorm(width)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return h + F.silu(self.norm(self.linear(h)))
+
+
+class ConditionalVectorField(nn.Module):
+    """Residual MLP ``v_θ(x_t, t | c)`` with a time embedding and a label embedding.
+
+    The input ``x_t`` (``(*batch, D)``) is projected to ``hidden_dim``, the time embedding and
+    the embedding of the label ``c ∈ {0, 1}`` are added, then ``num_layers`` residual blocks
+    and a linear head map back to ``D``. The paper uses 128 × 4, the authors' code 1024 × 4.
+
+    Args:
+        input_dim: ``D``, the joint (state, action) dimension.
+        hidden_dim: width of the residual stream.
+        num_layers: number of residual blocks.
+        num_labels: size of the label vocabulary (2: agent, expert).
+        num_time_frequencies: Fourier frequencies of the time embedding.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        hidden_dim: int = 128,
+        num_layers: int = 4,
+        *,
+        num_labels: int = 2,
+        num_time_frequencies: int = 32,
+    ):
+        super().__init__()
+        if input_dim < 1 or hidden_dim < 1 or num_layers < 1:
+            raise ValueError(
+                "input_dim, hidden_dim and num_layers must be positive, got "
+                f"{input_dim}, {hidden_dim}, {num_layers}."
+            )
+        self.input_dim = input_dim
+        self.num_labels = num_labels
+        self.input_proj = nn.Linear(input_dim, hidden_dim)
+        self.time_embedding = SinusoidalTimeEmbedding(hidden_dim, num_time_frequencies)
+        self.label_embedding = nn.Embedding(num_labels, hidden_dim)
+        self.blocks = nn.Sequential(*(ResidualBlock(hidden_dim) for _ in range(num_layers)))
+        self.head = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, input_dim))
+
+    def _unconditioned(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.input_proj(x) + self.time_embedding(t)
+
+    def _finish(self, h: torch.Tensor) -> torch.Tensor:
+        return self.head(self.blocks(h))
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """Velocity at ``x`` (``(*batch, D)``), time ``t`` (``(*batch,)``), label ``c``
+        (integer, broadcastable to ``(*batch,)``). Returns ``(*batch, D)``."""
+        h = self._unconditioned(x, t) + self.label_embedding(c.long())
+        return self._finish(h)
+
+    def forward_labels(self, x: torch.Tensor, t: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Velocities at the same ``(x, t)`` under each of ``K`` labels: ``(K, *batch, D)``.
+
+        The label-free part (input projection and time embedding) is computed once and shared
+        by all labels, which is what makes common random numbers cheap.
+        """
+        base = self._unconditioned(x, t)
+        emb = self.label_embedding(labels.long())  # (K, hidden)
+        h = base.unsqueeze(0) + emb.view(emb.shape[0], *([1] * (base.ndim - 1)), emb.shape[-1])
+        return self._finish(h)

@@ -1,0 +1,182 @@
+"""``FlowMatchingDiscriminatorLoss``: trains the FM-enhanced discriminator (Eq. 5 on Eq. 10)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch.nn import functional as F
+from torchrl.objectives import LossModule
+
+from torchrl_fmirl._validation import get_key
+from torchrl_fmirl.modules.discriminator import EXPERT, FlowMatchingDiscriminator
+
+
+def discriminator_bce(logit_expert: torch.Tensor, logit_agent: torch.Tensor) -> torch.Tensor:
+    """Eq. 5 as a BCE on logits: ``E_expert[−log D] + E_agent[−log(1 − D)]`` with
+    ``D = σ(logit)``. Each expectation is a mean over its own batch, so the batches may differ
+    in size; the log-sigmoid form never takes the log of a probability."""
+    return F.softplus(-logit_expert).mean() + F.softplus(logit_agent).mean()
+
+
+def logit_gradient_penalty(
+    discriminator: FlowMatchingDiscriminator,
+    expert_x: torch.Tensor,
+    agent_x: torch.Tensor,
+    *,
+    num_samples: int = 1,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """``E (‖∇_x logit(x̂)‖ − 1)²`` on random interpolates ``x̂`` of expert and agent points
+    (flow space), as in the GAIL/WGAN-GP penalties of the baselines; uses the first
+    ``min(N_expert, N_agent)`` points of each batch."""
+    n = min(expert_x.shape[0], agent_x.shape[0])
+    eps = torch.rand(n, 1, generator=generator, device=expert_x.device)
+    x_hat = (eps * expert_x[:n].detach() + (1 - eps) * agent_x[:n].detach()).requires_grad_(True)
+    obs, act = discriminator.denormalize(x_hat)
+    logit = discriminator.logit(obs, act, num_samples=num_samples, generator=generator)
+    (grad,) = torch.autograd.grad(logit.sum(), x_hat, create_graph=True)
+    return (grad.norm(2, dim=-1) - 1.0).pow(2).mean()
+
+
+class FlowMatchingDiscriminatorLoss(LossModule):
+    """Discriminator loss of FM-IRL over an expert batch and an agent batch.
+
+    The input is one tensordict holding both batches, of any (possibly different) sizes, under
+    nested keys (defaults shown; change with :meth:`set_keys`)::
+
+        TensorDict({"expert": {"observation": (Ne, ds), "action": (Ne, da)},
+                    "agent":  {"observation": (Na, ds), "action": (Na, da)}}, batch_size=[])
+
+    Outputs (scalars):
+
+    - ``loss_discriminator``: BCE of Eq. 5 on ``D`` of Eq. 10 (expert → 1, agent → 0), with
+      ``Dist`` estimated by ``num_samples`` Monte Carlo draws (default 1, as the authors train).
+    - ``loss_fm_bc`` (if ``fm_bc_coeff > 0``): ``fm_bc_coeff ×`` Eq. 27 on expert data with
+      ``c = 1`` (the authors' code adds it with coefficient 1.0).
+    - ``loss_fm_agent`` (if ``fm_agent_coeff > 0``): the same on agent data with ``c = 0``.
+    - ``loss_gradient_penalty`` (if ``gp_coeff > 0``): see :func:`logit_gradient_penalty`.
+    - detached diagnostics: ``d_expert``/``d_agent`` (mean ``D``), ``accuracy_expert``/
+      ``accuracy_agent``, ``logit_expert``/``logit_agent``, ``dist1_expert``, ``dist0_expert``,
+      ``dist1_agent``, ``dist0_agent`` (mean ``Dist`` per label and batch).
+
+    Only the discriminator's parameters receive gradients. Sum the ``loss_*`` entries to train.
+
+    Args:
+        discriminator: the :class:`FlowMatchingDiscriminator` (the same live object the
+            reward transform and the generator use).
+        num_samples: ``S`` for the Dist estimate inside the BCE.
+        fm_bc_coeff, fm_agent_coeff, gp_coeff: coefficients (schedulable buffers), >= 0.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read from the input tensordict.
+
+        Attributes:
+            expert_observation: defaults to ``("expert", "observation")``.
+            expert_action: defaults to ``("expert", "action")``.
+            agent_observation: defaults to ``("agent", "observation")``.
+            agent_action: defaults to ``("agent", "action")``.
+        """
+
+        expert_observation: NestedKey = ("expert", "observation")
+        expert_action: NestedKey = ("expert", "action")
+        agent_observation: NestedKey = ("agent", "observation")
+        agent_action: NestedKey = ("agent", "action")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    _schedulable_buffers = frozenset({"fm_bc_coeff", "fm_agent_coeff", "gp_coeff"})
+
+    def __init__(
+        self,
+        discriminator: FlowMatchingDiscriminator,
+        *,
+        num_samples: int = 1,
+        fm_bc_coeff: float = 0.0,
+        fm_agent_coeff: float = 0.0,
+        gp_coeff: float = 0.0,
+    ):
+        super().__init__()
+        if int(num_samples) < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
+        for name, value in (("fm_bc_coeff", fm_bc_coeff), ("fm_agent_coeff", fm_agent_coeff), ("gp_coeff", gp_coeff)):
+            if value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value}.")
+        self.discriminator = discriminator
+        self.num_samples = int(num_samples)
+        self.register_coeff_buffer("fm_bc_coeff", float(fm_bc_coeff))
+        self.register_coeff_buffer("fm_agent_coeff", float(fm_agent_coeff))
+        self.register_coeff_buffer("gp_coeff", float(gp_coeff))
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        return [k.expert_observation, k.expert_action, k.agent_observation, k.agent_action]
+
+    @property
+    def out_keys(self):
+        keys = ["loss_discriminator"]
+        if self.fm_bc_coeff > 0:
+            keys.append("loss_fm_bc")
+        if self.fm_agent_coeff > 0:
+            keys.append("loss_fm_agent")
+        if self.gp_coeff > 0:
+            keys.append("loss_gradient_penalty")
+        return keys + [
+            "d_expert", "d_agent", "accuracy_expert", "accuracy_agent", "logit_expert",
+            "logit_agent", "dist1_expert", "dist0_expert", "dist1_agent", "dist0_agent",
+        ]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.tensor_keys
+        e_obs = get_key(tensordict, k.expert_observation, "FlowMatchingDiscriminatorLoss")
+        e_act = get_key(tensordict, k.expert_action, "FlowMatchingDiscriminatorLoss")
+        a_obs = get_key(tensordict, k.agent_observation, "FlowMatchingDiscriminatorLoss")
+        a_act = get_key(tensordict, k.agent_action, "FlowMatchingDiscriminatorLoss")
+        disc = self.discriminator
+        e_obs, e_act = e_obs.reshape(-1, e_obs.shape[-1]), e_act.reshape(-1, e_act.shape[-1])
+        a_obs, a_act = a_obs.reshape(-1, a_obs.shape[-1]), a_act.reshape(-1, a_act.shape[-1])
+        n_e, n_a = e_obs.shape[0], a_obs.shape[0]
+        if n_e == 0 or n_a == 0:
+            raise ValueError(f"Empty batch: {n_e} expert and {n_a} agent samples.")
+        # one pass through the network for both batches and both labels
+        dist = disc.distance(
+            torch.cat((e_obs.float(), a_obs.float())), torch.cat((e_act.float(), a_act.float())),
+            None, num_samples=self.num_samples,
+        )
+        logit = (dist[:, 0] - dist[:, 1]) / disc.temperature
+        logit_e, logit_a = logit[:n_e], logit[n_e:]
+        out = {"loss_discriminator": discriminator_bce(logit_e, logit_a)}
+        if self.fm_bc_coeff > 0:
+            out["loss_fm_bc"] = self.fm_bc_coeff * disc.fm_loss(e_obs, e_act, EXPERT)
+        if self.fm_agent_coeff > 0:
+            out["loss_fm_agent"] = self.fm_agent_coeff * disc.fm_loss(a_obs, a_act, 1 - EXPERT)
+        if self.gp_coeff > 0:
+            out["loss_gradient_penalty"] = self.gp_coeff * logit_gradient_penalty(
+                disc, disc.normalize(e_obs, e_act), disc.normalize(a_obs, a_act),
+                num_samples=self.num_samples,
+            )
+        with torch.no_grad():
+            d_e, d_a = torch.sigmoid(logit_e), torch.sigmoid(logit_a)
+            dist_e, dist_a = dist[:n_e].detach(), dist[n_e:].detach()
+            out.update(
+                d_expert=d_e.mean(), d_agent=d_a.mean(),
+                accuracy_expert=(logit_e > 0).float().mean(),
+                accuracy_agent=(logit_a < 0).float().mean(),
+                logit_expert=logit_e.mean(), logit_agent=logit_a.mean(),
+                dist1_expert=dist_e[:, 1].mean(), dist0_expert=dist_e[:, 0].mean(),
+                dist1_agent=dist_a[:, 1].mean(), dist0_agent=dist_a[:, 0].mean(),
+            )
+        return TensorDict(out, batch_size=[])
+
+    @staticmethod
+    def make_input(expert: TensorDictBase, agent: TensorDictBase) -> TensorDict:
+        """Pack an expert batch and an agent batch (any batch sizes) into one input tensordict
+        under the default ``"expert"`` / ``"agent"`` keys."""
+        return TensorDict({"expert": expert, "agent": agent}, batch_size=[])

@@ -1,0 +1,152 @@
+"""``FMRewardTransform``: relabels transitions with the FM-IRL reward (Eq. 6/33)."""
+from __future__ import annotations
+
+from typing import Callable, Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch.nn import functional as F
+from torchrl.data.tensor_specs import Unbounded
+from torchrl.envs.transforms import Transform
+
+from torchrl_fmirl._validation import get_key
+from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator
+
+RewardType = Literal["airl", "gail", "airl_positive", "raw"]
+
+
+def airl_reward(logit: torch.Tensor) -> torch.Tensor:
+    """Eq. 6/33: ``log D − log(1 − D)`` with ``D = σ(logit)`` is exactly the logit."""
+    return logit
+
+
+def gail_reward(logit: torch.Tensor) -> torch.Tensor:
+    """``−log(1 − D) = softplus(logit)``: the positive GAIL reward, computed from the logit."""
+    return F.softplus(logit)
+
+
+def raw_reward(logit: torch.Tensor) -> torch.Tensor:
+    """``D = σ(logit)`` itself, bounded in (0, 1)."""
+    return torch.sigmoid(logit)
+
+
+REWARD_FUNCTIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "airl": airl_reward,
+    "gail": gail_reward,
+    "raw": raw_reward,
+}
+
+
+class FMRewardTransform(Transform):
+    """Writes the FM-IRL reward ``r(s, a)`` computed by a live :class:`FlowMatchingDiscriminator`.
+
+    It shares the discriminator object with :class:`FlowMatchingDiscriminatorLoss` (as torchrl's
+    ``RNDTransform`` shares its predictor with ``RNDLoss``), so every discriminator update is
+    seen by the next reward computation. It always runs under ``torch.no_grad()``.
+
+    - In a ``TransformedEnv`` (``_step``): reads ``observation`` and ``action`` at time ``t``
+      from the step's input and writes ``reward`` (shape ``(*batch, 1)``) into the step output.
+    - On batches (``forward``: a Collector ``postproc``, a replay-buffer transform, or a direct
+      call): reads ``observation``/``action`` and writes ``("next", reward)``.
+
+    Rewards (``reward_type``), from the logit ``(Dist₀ − Dist₁) / T`` and never from the log of
+    a probability: ``"airl"`` (Eq. 6, the paper) = logit; ``"gail"`` = ``−log(1 − D)``;
+    ``"airl_positive"`` = logit + ``offset`` (the authors' Hopper/Walker setting, offset 20);
+    ``"raw"`` = ``D``. The reward is finite for any network output.
+
+    Args:
+        discriminator: the shared discriminator.
+        reward_type: see above.
+        num_samples: Monte Carlo samples ``S`` (paper 100).
+        temperature: overrides the discriminator's ``T`` if given.
+        offset: constant added by ``"airl_positive"``.
+        observation_key, action_key: input keys (at time ``t``).
+        reward_key: output key, written under ``"next"`` in batches (default ``"reward"``:
+            the env reward is overwritten, so value estimators need no key change).
+        **distance_kwargs: forwarded to :meth:`FlowMatchingDiscriminator.distance`
+            (``time_sampling``, ``noise_scale``, ``common_random_numbers``).
+    """
+
+    def __init__(
+        self,
+        discriminator: FlowMatchingDiscriminator,
+        *,
+        reward_type: RewardType = "airl",
+        num_samples: int = 100,
+        temperature: float | None = None,
+        offset: float = 20.0,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        reward_key: NestedKey = "reward",
+        **distance_kwargs,
+    ):
+        if reward_type not in (*REWARD_FUNCTIONS, "airl_positive"):
+            raise ValueError(
+                f"Unknown reward_type {reward_type!r}; expected one of "
+                f"{(*REWARD_FUNCTIONS, 'airl_positive')}."
+            )
+        if int(num_samples) < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
+        if temperature is not None and not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}.")
+        unknown = set(distance_kwargs) - {"time_sampling", "noise_scale", "common_random_numbers"}
+        if unknown:
+            raise ValueError(f"Unknown FMRewardTransform arguments: {sorted(unknown)}.")
+        super().__init__(in_keys=[observation_key, action_key], out_keys=[reward_key])
+        self.discriminator = discriminator
+        self.reward_type = reward_type
+        self.num_samples = int(num_samples)
+        self.temperature = temperature
+        self.offset = float(offset)
+        self.distance_kwargs = distance_kwargs
+
+    @property
+    def reward_key(self) -> NestedKey:
+        return self.out_keys[0]
+
+    @torch.no_grad()
+    def reward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``r(s, a)`` of shape ``(*batch,)`` for raw observations/actions ``(*batch, d)``."""
+        logit = self.discriminator.logit(
+            observation, action, temperature=self.temperature, num_samples=self.num_samples,
+            **self.distance_kwargs,
+        )
+        if self.reward_type == "airl_positive":
+            return airl_reward(logit) + self.offset
+        return REWARD_FUNCTIONS[self.reward_type](logit)
+
+    def _reward_from(self, tensordict: TensorDictBase) -> torch.Tensor:
+        obs = get_key(tensordict, self.in_keys[0], "FMRewardTransform")
+        act = get_key(tensordict, self.in_keys[1], "FMRewardTransform")
+        return self.reward(obs, act).unsqueeze(-1)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set(self.reward_key, self._reward_from(tensordict))
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward_key = self.reward_key
+        key = ("next", *reward_key) if isinstance(reward_key, tuple) else ("next", reward_key)
+        tensordict.set(key, self._reward_from(tensordict))
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # the reward needs (s_t, a_t): everything happens in _step
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
+
+    def transform_reward_spec(self, reward_spec):
+        parent = self.parent
+        shape = (*parent.batch_size, 1) if parent is not None else (1,)
+        device = reward_spec.device
+        reward_spec[self.reward_key] = Unbounded(shape=shape, device=device, dtype=torch.float32)
+        return reward_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(reward_type={self.reward_type!r}, num_samples={self.num_samples}, "
+            f"keys={self.in_keys} -> {self.reward_key!r})"
+        )
