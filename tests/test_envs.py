@@ -1,0 +1,143 @@
+"""Task factories: each builds, steps, and exposes the keys / dims promised by TASKS."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from torchrl_fmirl.envs import TASKS, make_env, make_gym_env, task_spec
+from torchrl_fmirl.envs import factory as env_factory
+from torchrl_fmirl.experts import FetchPickExpert, PointMazeExpert, make_expert
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_task_builds_and_steps(task):
+    spec = TASKS[task]
+    env = make_env(task, seed=0)
+    td = env.rollout(20, break_when_any_done=False)
+    assert td["observation"].shape[-1] == spec.obs_dim
+    assert td["observation"].dtype == torch.float32
+    assert td["next", "observation"].shape == td["observation"].shape
+    assert td["action"].shape[-1] == spec.action_dim
+    for key in ("reward", "done", "terminated", "truncated", "step_count", "episode_reward"):
+        assert ("next", key) in td.keys(True), key
+    assert env.observation_spec["observation"].shape[-1] == spec.obs_dim
+    has_success = spec.metric == "success"
+    assert (("next", "success") in td.keys(True)) == has_success
+    if has_success:
+        assert td["next", "success"].dtype == torch.bool
+        assert td["next", "success"].shape == (20, 1)
+        assert td["success"].shape == (20, 1)
+        if not td["next", "done"][:-1].any():  # root success at t+1 is next success at t
+            assert torch.equal(td["success"][1:], td["next", "success"][:-1])
+
+
+def test_every_task_has_a_factory():
+    for task in TASKS:
+        assert callable(getattr(env_factory, f"make_{task}"))
+    assert env_factory.make_pointmaze.__name__ == "make_pointmaze"
+
+
+def test_horizon_truncates():
+    env = make_env("pointmaze", seed=0, horizon=7)
+    td = env.rollout(100)
+    assert td.shape == (7,)
+    assert td["next", "truncated"][-1].item() and td["next", "step_count"][-1].item() == 7
+
+
+def test_generic_gym_id():
+    env = make_env("Pendulum-v1", seed=0)
+    td = env.rollout(5)
+    assert td["observation"].shape == (5, 3) and "success" not in td["next"].keys()
+    assert task_spec("Pendulum-v1").metric == "return"
+
+
+def test_batched_envs():
+    env = make_env("pointmaze", num_envs=2, seed=0)
+    td = env.rollout(4)
+    assert td.batch_size == (2, 4)
+    assert td["next", "success"].shape == (2, 4, 1)
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="Unknown task"):
+        make_env("no_such_task")
+    with pytest.raises(ValueError, match="num_envs"):
+        make_env("pointmaze", num_envs=0)
+    with pytest.raises(ValueError, match="wall"):
+        make_env("pointmaze", start_cell=(0, 0))
+    with pytest.raises(ValueError, match="same cell"):
+        make_env("pointmaze", start_cell=(1, 1), goal_cell=(1, 1))
+    with pytest.raises(ValueError, match="noise_scale"):
+        make_env("fetch_pick", noise_scale=0.0)
+    with pytest.raises(ValueError, match="spawn_noise"):
+        make_env("antgoal", spawn_noise=-1.0)
+
+
+def test_pointmaze_cells():
+    env = make_env("pointmaze", seed=0, start_cell=(1, 1), goal_cell=(6, 6))
+    obs = env.reset()["observation"]
+    assert obs[:2].sub(torch.tensor([-2.5, 2.5])).abs().max() <= 0.26  # ±0.25 cell noise
+    assert obs[4:6].sub(torch.tensor([2.5, -2.5])).abs().max() <= 0.26
+    pairs = [((1, 1), (6, 6)), ((6, 6), (1, 1))]
+    gym_env = make_gym_env("pointmaze", cell_pairs=pairs)
+    seen = set()
+    for seed in range(8):
+        obs = gym_env.reset(seed=seed)[0]
+        start, goal = np.sign(obs[:2]), np.sign(obs[4:6])
+        assert (start == -goal).all()  # the two pairs are mirror images
+        seen.add(tuple(start))
+    assert seen == {(-1.0, 1.0), (1.0, -1.0)}
+
+
+def test_fetch_noise_scale():
+    base = make_gym_env("fetch_pick").unwrapped
+    wide = make_gym_env("fetch_pick", noise_scale=2.0).unwrapped
+    assert wide.obj_range == pytest.approx(2 * base.obj_range)
+    assert wide.target_range == pytest.approx(2 * base.target_range)
+
+
+def test_hand_noise_scale_changes_initial_position():
+    a = make_gym_env("hand_rotate").reset(seed=3)[0]
+    b = make_gym_env("hand_rotate", noise_scale=20.0).reset(seed=3)[0]
+    # object position is observation[54:57]; goal z-rotation is untouched by the knob
+    assert not np.allclose(a[54:57], b[54:57])
+
+
+def test_antgoal_goal_and_reward():
+    env = make_gym_env("antgoal")
+    for seed in range(5):
+        obs, info = env.reset(seed=seed)
+        goal = obs[-2:]
+        assert np.linalg.norm(goal) == pytest.approx(5.0) and goal[1] >= 0
+        obs, reward, *_ , info = env.step(env.action_space.sample())
+        assert reward == pytest.approx(-info["distance"])
+        assert np.linalg.norm(obs[:2] - goal) == pytest.approx(info["distance"])
+
+
+def test_registered_gym_ids():
+    env = gym.make(TASKS["antgoal"].gym_id)
+    assert env.observation_space.shape == (TASKS["antgoal"].obs_dim,)
+
+
+def test_pointmaze_expert_succeeds():
+    env = make_env("pointmaze", seed=7)
+    expert = PointMazeExpert.from_env(env)
+    for _ in range(4):
+        td = env.rollout(400, expert)
+        assert td["next", "success"][-1].item()
+
+
+def test_fetch_expert_succeeds():
+    env = make_env("fetch_pick", seed=7)
+    expert = make_expert("fetch_pick", "scripted", env)
+    assert isinstance(expert, FetchPickExpert)
+    for _ in range(3):
+        td = env.rollout(50, expert)
+        assert td["next", "success"][-1].item()
+
+
+def test_expert_rejects_wrong_observation():
+    with pytest.raises(ValueError, match="6-dim"):
+        PointMazeExpert()(make_env("Pendulum-v1").reset())
+    with pytest.raises(ValueError, match="No expert"):
+        make_expert("hopper", "planner", None)

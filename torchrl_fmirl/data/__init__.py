@@ -1,0 +1,28 @@
+"""Expert demonstrations: one on-disk format (tensordict memmap + JSON metadata)."""
+from torchrl_fmirl.data.collect import collect_episodes
+from torchrl_fmirl.data.demonstrations import (
+    OPTIONAL_KEYS,
+    REQUIRED_KEYS,
+    available_demonstrations,
+    episode_final_success,
+    episode_returns,
+    load_demonstrations,
+    load_metadata,
+    save_demonstrations,
+    subset_demonstrations,
+    validate_demonstrations,
+)
+
+__all__ = [
+    "collect_episodes",
+    "OPTIONAL_KEYS",
+    "REQUIRED_KEYS",
+    "available_demonstrations",
+    "episode_final_success",
+    "episode_returns",
+    "load_demonstrations",
+    "load_metadata",
+    "save_demonstrations",
+    "subset_demonstrations",
+    "validate_demonstrations",
+]

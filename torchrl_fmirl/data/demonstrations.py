@@ -1,0 +1,257 @@
+"""One on-disk format for expert demonstrations: a tensordict memmap + ``metadata.json``.
+
+Layout of a demonstration set at ``path/``::
+
+    path/metadata.json     # task, env_id, expert, counts, expert stats, command, version
+    path/tensordict/       # TensorDict.memmap(prefix=path / "tensordict"); no pickle
+
+Keys (``N`` transitions, flat batch ``[N]``):
+
+* ``"observation"``: ``float32[N, obs_dim]``
+* ``"action"``: ``float32[N, action_dim]``
+* ``("next", "observation")``: ``float32[N, obs_dim]``
+* ``("next", "done")``, ``("next", "terminated")``: ``bool[N, 1]``
+* ``"episode"``: ``int64[N]``, episode index, non-decreasing (episodes are contiguous)
+* optional: ``("next", "reward")`` ``float32[N, 1]``, ``("next", "truncated")`` and
+  ``("next", "success")`` ``bool[N, 1]``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+REQUIRED_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "done"),
+    ("next", "terminated"),
+    "episode",
+)
+OPTIONAL_KEYS = (("next", "reward"), ("next", "truncated"), ("next", "success"))
+_BOOL_KEYS = (("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "success"))
+_TD_DIR = "tensordict"
+_META_FILE = "metadata.json"
+SHIPPED_DIR = Path(__file__).parent / "demos"
+
+
+def _fmt(key) -> str:
+    return repr(key) if isinstance(key, tuple) else f"'{key}'"
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("torchrl_fmirl")
+    except Exception:
+        import torchrl_fmirl
+
+        return getattr(torchrl_fmirl, "__version__", "unknown")
+
+
+def validate_demonstrations(td: TensorDictBase, env=None) -> None:
+    """Raises ``ValueError`` unless ``td`` is a well-formed demonstration set.
+
+    Checks: 1-D non-empty batch; all :data:`REQUIRED_KEYS` present; float observations
+    and actions free of NaN / inf (rewards too if present); boolean flags; integer,
+    non-decreasing ``"episode"``; ``observation`` and ``("next", "observation")`` shapes
+    agree. With ``env`` (a torchrl env), the trailing shapes and dtypes of
+    ``"observation"`` and ``"action"`` must match ``env.observation_spec["observation"]``
+    and ``env.action_spec``.
+    """
+    if not isinstance(td, TensorDictBase):
+        raise ValueError(f"Demonstrations must be a TensorDict, got {type(td).__name__}.")
+    if td.batch_dims != 1:
+        raise ValueError(
+            f"Demonstrations must have a flat batch [N], got batch_size {tuple(td.batch_size)}; "
+            "flatten with td.reshape(-1)."
+        )
+    if td.shape[0] == 0:
+        raise ValueError("Demonstrations are empty (0 transitions).")
+    keys = set(td.keys(include_nested=True, leaves_only=True))
+    missing = [k for k in REQUIRED_KEYS if k not in keys]
+    if missing:
+        raise ValueError(
+            f"Demonstrations miss required key(s) {', '.join(map(_fmt, missing))}; "
+            f"present: {sorted(map(_fmt, keys))}."
+        )
+    for key in ("observation", "action", ("next", "observation"), ("next", "reward")):
+        if key not in keys:
+            continue
+        value = td.get(key)
+        if not value.is_floating_point():
+            raise ValueError(f"Demonstration {_fmt(key)} must be floating point, got {value.dtype}.")
+        bad = ~torch.isfinite(value)
+        if bad.any():
+            rows = bad.reshape(bad.shape[0], -1).any(-1).nonzero().flatten()
+            raise ValueError(
+                f"Demonstration {_fmt(key)} has {int(bad.sum())} NaN/inf value(s), "
+                f"first at transition {int(rows[0])}."
+            )
+    for key in _BOOL_KEYS:
+        if key in keys and td.get(key).dtype != torch.bool:
+            raise ValueError(f"Demonstration {_fmt(key)} must be bool, got {td.get(key).dtype}.")
+    if td["observation"].shape != td["next", "observation"].shape:
+        raise ValueError(
+            f"'observation' {tuple(td['observation'].shape)} and ('next', 'observation') "
+            f"{tuple(td['next', 'observation'].shape)} shapes differ."
+        )
+    episode = td["episode"]
+    if episode.dtype.is_floating_point or episode.dtype == torch.bool or episode.dim() != 1:
+        raise ValueError(
+            f"'episode' must be an integer tensor of shape [N], got {episode.dtype} "
+            f"{tuple(episode.shape)}."
+        )
+    if (episode[1:] < episode[:-1]).any():
+        raise ValueError("'episode' must be non-decreasing (each episode stored contiguously).")
+    if env is not None:
+        _check_against_env(td, env)
+
+
+def _check_against_env(td: TensorDictBase, env) -> None:
+    bdims = len(env.batch_size)
+    pairs = (
+        ("observation", env.observation_spec["observation"]),
+        ("action", env.action_spec),
+    )
+    for key, spec in pairs:
+        want_shape, got = tuple(spec.shape[bdims:]), td.get(key)
+        if tuple(got.shape[1:]) != want_shape:
+            raise ValueError(
+                f"Demonstration {_fmt(key)} has shape {tuple(got.shape[1:])} per transition but "
+                f"the env expects {want_shape}."
+            )
+        if got.dtype != spec.dtype:
+            raise ValueError(
+                f"Demonstration {_fmt(key)} has dtype {got.dtype} but the env expects {spec.dtype}."
+            )
+
+
+def episode_returns(td: TensorDictBase) -> torch.Tensor:
+    """Per-episode sum of ``("next", "reward")``: ``float[num_episodes]``, in episode order."""
+    _, inverse = torch.unique_consecutive(td["episode"], return_inverse=True)
+    reward = td["next", "reward"].reshape(td.shape[0], -1).sum(-1)
+    return torch.zeros(int(inverse.max()) + 1, dtype=reward.dtype).index_add_(0, inverse, reward)
+
+
+def episode_final_success(td: TensorDictBase) -> torch.Tensor:
+    """Per-episode ``("next", "success")`` at the episode's last transition: ``bool[num_episodes]``."""
+    episode = td["episode"]
+    last = torch.ones_like(episode, dtype=torch.bool)
+    last[:-1] = episode[1:] != episode[:-1]
+    return td["next", "success"].reshape(td.shape[0], -1).any(-1)[last]
+
+
+def _summary(td: TensorDictBase) -> dict:
+    episode = td["episode"]
+    out = {
+        "num_transitions": int(td.shape[0]),
+        "num_episodes": int(torch.unique_consecutive(episode).numel()),
+        "obs_dim": int(td["observation"].shape[-1]),
+        "action_dim": int(td["action"].shape[-1]),
+    }
+    if ("next", "reward") in td.keys(True):
+        ret = episode_returns(td).double()
+        out["return_mean"], out["return_std"] = float(ret.mean()), float(ret.std(unbiased=False))
+    if ("next", "success") in td.keys(True):
+        per_ep = episode_final_success(td).double()
+        out["success_mean"] = float(per_ep.mean())
+        out["success_std"] = float(per_ep.std(unbiased=False))
+    return out
+
+
+def save_demonstrations(td: TensorDictBase, path, metadata: dict | None = None,
+                        *, overwrite: bool = False) -> Path:
+    """Validates ``td`` and writes it to ``path/`` (memmap + ``metadata.json``).
+
+    Only :data:`REQUIRED_KEYS` and present :data:`OPTIONAL_KEYS` are stored.
+    ``metadata`` (JSON-serialisable; e.g. ``task``, ``env_id``, ``expert``, ``command``) is
+    completed with ``num_transitions``, ``num_episodes``, dims, ``return_mean/std`` and
+    ``success_mean/std`` (success at each episode's last step) when computable, ``format`` and
+    ``torchrl_fmirl_version``; given values win. Returns ``path``.
+    """
+    validate_demonstrations(td)
+    path = Path(path)
+    if path.exists():
+        if not overwrite:
+            raise ValueError(f"{path} exists; pass overwrite=True to replace it.")
+        shutil.rmtree(path)
+    keys = list(REQUIRED_KEYS) + [k for k in OPTIONAL_KEYS if k in td.keys(True)]
+    out = td.select(*keys).contiguous().to("cpu")
+    meta = {"format": "torchrl_fmirl.demonstrations/1", **_summary(out),
+            "torchrl_fmirl_version": _version(), **(metadata or {})}
+    try:
+        text = json.dumps(meta, indent=2, sort_keys=True)
+    except TypeError as err:
+        raise ValueError(f"metadata must be JSON-serialisable: {err}") from None
+    path.mkdir(parents=True)
+    out.memmap(prefix=path / _TD_DIR)
+    (path / _META_FILE).write_text(text + "\n")
+    return path
+
+
+def available_demonstrations() -> list[str]:
+    """Names of the demonstration sets shipped in the package."""
+    if not SHIPPED_DIR.is_dir():
+        return []
+    return sorted(p.name for p in SHIPPED_DIR.iterdir() if (p / _META_FILE).is_file())
+
+
+def _resolve(name_or_path) -> Path:
+    name = str(name_or_path)
+    if name in available_demonstrations():
+        return SHIPPED_DIR / name
+    path = Path(name_or_path)
+    if (path / _META_FILE).is_file() and (path / _TD_DIR).is_dir():
+        return path
+    raise ValueError(
+        f"No demonstration set {name!r}: not a shipped set ({available_demonstrations()}) nor a "
+        f"directory holding {_META_FILE} and {_TD_DIR}/."
+    )
+
+
+def load_metadata(name_or_path) -> dict:
+    """The ``metadata.json`` of a shipped set (by task name) or of a set at a path."""
+    return json.loads((_resolve(name_or_path) / _META_FILE).read_text())
+
+
+def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = None,
+                          num_episodes: int | None = None) -> TensorDictBase:
+    """The first ``num_episodes`` episodes, then the first ``num_transitions`` transitions."""
+    if num_episodes is not None:
+        ids = torch.unique_consecutive(td["episode"])
+        if not 0 < num_episodes <= ids.numel():
+            raise ValueError(f"num_episodes must be in [1, {ids.numel()}], got {num_episodes}.")
+        td = td[td["episode"] <= ids[num_episodes - 1]]
+    if num_transitions is not None:
+        if not 0 < num_transitions <= td.shape[0]:
+            raise ValueError(
+                f"num_transitions must be in [1, {td.shape[0]}], got {num_transitions}."
+            )
+        td = td[:num_transitions]
+    return td
+
+
+def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None = None,
+                        num_episodes: int | None = None) -> TensorDictBase:
+    """Loads a demonstration set into memory and validates it.
+
+    Args:
+        name_or_path: a shipped set's name (see :func:`available_demonstrations`, e.g.
+            ``"pointmaze"``) or a directory written by :func:`save_demonstrations`.
+        env: if given, observation / action shapes and dtypes are checked against its specs.
+        num_transitions: keep only the first ``N`` transitions (after ``num_episodes``).
+        num_episodes: keep only the first ``N`` episodes.
+
+    Returns:
+        A ``TensorDict`` with batch ``[N]`` and the keys listed in this module's docstring.
+    """
+    path = _resolve(name_or_path)
+    td = TensorDict.load_memmap(path / _TD_DIR).to_tensordict()
+    validate_demonstrations(td, env)
+    return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes)

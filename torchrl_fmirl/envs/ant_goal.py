@@ -1,0 +1,94 @@
+"""Ant-goal: an ``Ant-v5`` that must walk to a goal on a radius-5 half circle."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["AntGoal", "make_antgoal_gym"]
+
+
+class AntGoal(gym.Wrapper):
+    """Goal-reaching wrapper around ``Ant-v5``.
+
+    * Goal: at each reset, angle ``θ ~ U[0, π]``, goal ``= goal_radius · (cos θ, sin θ)``
+      (the upper half circle, ``y ≥ 0``), drawn from the env's seeded ``np_random``.
+    * Observation: the Ant observation (which must include the torso x, y: build Ant with
+      ``exclude_current_positions_from_observation=False``) followed by the goal ``(x, y)``.
+    * Reward: **negative distance** ``−‖torso_xy − goal‖`` after the step (dense; the Ant's
+      own reward is kept in ``info["ant_reward"]``).
+    * Success: ``‖torso_xy − goal‖ < success_radius`` (0.5); the episode terminates on
+      success, and also when the Ant is unhealthy (the stock Ant rule).
+    * ``info["distance"]`` holds the current distance.
+
+    Args:
+        env: an ``Ant-v5`` env (possibly wrapped) observing its own x, y.
+        goal_radius: radius of the goal half circle.
+        success_radius: success threshold on the xy distance.
+    """
+
+    def __init__(self, env: gym.Env, goal_radius: float = 5.0, success_radius: float = 0.5):
+        super().__init__(env)
+        if goal_radius <= 0 or success_radius <= 0:
+            raise ValueError("goal_radius and success_radius must be positive.")
+        if env.unwrapped._exclude_current_positions_from_observation:
+            raise ValueError(
+                "AntGoal needs the torso position in the observation: "
+                "make Ant-v5 with exclude_current_positions_from_observation=False."
+            )
+        self.goal_radius = float(goal_radius)
+        self.success_radius = float(success_radius)
+        self.goal = np.zeros(2)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([space.low, np.full(2, -np.inf)]),
+            np.concatenate([space.high, np.full(2, np.inf)]),
+            dtype=np.float64,
+        )
+
+    def _xy(self) -> np.ndarray:
+        return self.env.unwrapped.data.qpos[:2].copy()
+
+    def _obs(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, self.goal])
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        theta = self.np_random.uniform(0.0, np.pi)
+        self.goal = self.goal_radius * np.array([np.cos(theta), np.sin(theta)])
+        dist = float(np.linalg.norm(self._xy() - self.goal))
+        info.update(distance=dist, success=np.array([dist < self.success_radius]))
+        return self._obs(obs), info
+
+    def step(self, action):
+        obs, ant_reward, terminated, truncated, info = self.env.step(action)
+        dist = float(np.linalg.norm(self._xy() - self.goal))
+        success = dist < self.success_radius
+        info.update(distance=dist, success=np.array([success]), ant_reward=ant_reward)
+        return self._obs(obs), -dist, bool(terminated or success), truncated, info
+
+
+def make_antgoal_gym(
+    *,
+    horizon: int = 50,
+    spawn_noise: float = 1.0,
+    goal_radius: float = 5.0,
+    success_radius: float = 0.5,
+    **kwargs,
+) -> gym.Env:
+    """``Ant-v5`` (xy observed, no contact forces: 29 dims) + :class:`AntGoal` (31 dims).
+
+    ``spawn_noise`` multiplies Ant's ``reset_noise_scale`` (0.1): the uniform ±0.1 noise
+    on the initial qpos (and the N(0, 0.1²) noise on the initial qvel).
+    """
+    if spawn_noise < 0:
+        raise ValueError(f"spawn_noise must be >= 0, got {spawn_noise}.")
+    env = gym.make(
+        "Ant-v5",
+        exclude_current_positions_from_observation=False,
+        include_cfrc_ext_in_observation=False,
+        reset_noise_scale=0.1 * spawn_noise,
+        max_episode_steps=horizon,
+        disable_env_checker=True,
+        **kwargs,
+    )
+    return AntGoal(env, goal_radius=goal_radius, success_radius=success_radius)

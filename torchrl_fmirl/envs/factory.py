@@ -1,0 +1,126 @@
+"""``make_env``: the torchrl env of a task (one factory per paper task)."""
+from __future__ import annotations
+
+import torch
+from torchrl.data import Categorical
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    GymEnv,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+    default_info_dict_reader,
+)
+
+from torchrl_fmirl.envs.registry import TASKS, _register, task_spec
+
+__all__ = [
+    "make_antgoal",
+    "make_env",
+    "make_fetch_pick",
+    "make_hand_rotate",
+    "make_hopper",
+    "make_pointmaze",
+    "make_walker2d",
+]
+
+
+def _gym_env(task: str, knobs: dict, device) -> GymEnv:
+    """One (unbatched) :class:`GymEnv` of ``task``, reading ``success`` from the info dict."""
+    spec = task_spec(task)
+    _register(spec)  # generic ids are registered on first use (also in worker processes)
+    env = GymEnv(spec.gym_id, device=device, **knobs)
+    if spec.success_key is not None:
+        reader = default_info_dict_reader(
+            ["success"], spec={"success": Categorical(2, shape=(1,), dtype=torch.bool)}
+        )
+        env.set_info_dict_reader(reader)
+    return env
+
+
+class _EnvMaker:
+    """Picklable ``create_env_fn`` for :class:`SerialEnv` / :class:`ParallelEnv`."""
+
+    def __init__(self, task: str, knobs: dict, device):
+        self.task, self.knobs, self.device = task, knobs, device
+
+    def __call__(self) -> GymEnv:
+        return _gym_env(self.task, self.knobs, self.device)
+
+
+def make_env(
+    task: str,
+    *,
+    num_envs: int = 1,
+    seed: int | None = None,
+    device="cpu",
+    parallel: bool = False,
+    **knobs,
+) -> EnvBase:
+    """The torchrl env of ``task``.
+
+    Output keys (``B = []`` if ``num_envs == 1`` else ``[num_envs]``):
+
+    * ``"observation"``: ``float32[*B, obs_dim]`` (dict observations flattened as
+      ``concat(observation, desired_goal)``);
+    * ``"action"``: ``float32[*B, action_dim]``;
+    * ``("next", "reward")``, ``"done"``, ``"terminated"``, ``"truncated"``: ``[*B, 1]``;
+    * ``"step_count"``: ``int64[*B, 1]`` (truncates at the task's horizon);
+    * ``"episode_reward"``: ``float32[*B, 1]``, the running episode return (``RewardSum``);
+    * ``"success"``: ``bool[*B, 1]`` for tasks with a success test (at the root after
+      reset, in ``"next"`` after each step).
+
+    Args:
+        task: one of :data:`TASKS` (``hopper``, ``walker2d``, ``pointmaze``, ``fetch_pick``,
+            ``hand_rotate``, ``antgoal``) or any gymnasium id (generic: return metric).
+        num_envs: number of copies; above 1 they are batched with :class:`SerialEnv`
+            (or :class:`ParallelEnv` if ``parallel``).
+        seed: seeds the env (copy ``i`` gets ``seed + i``).
+        device: device of the env's tensors.
+        parallel: use worker processes for ``num_envs > 1``.
+        **knobs: task knobs (``TASKS[task].knobs``) and ``horizon``; anything else goes to
+            the underlying gymnasium builder.
+    """
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}.")
+    spec = task_spec(task)
+    horizon = knobs.get("horizon", spec.horizon)
+    if horizon is not None and horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}.")
+    if num_envs == 1:
+        base = _gym_env(task, knobs, device)
+    else:
+        batched = ParallelEnv if parallel else SerialEnv
+        base = batched(num_envs, _EnvMaker(task, knobs, device), device=device)
+    env = TransformedEnv(
+        base, Compose(DoubleToFloat(), StepCounter(max_steps=horizon), RewardSum())
+    )
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def _factory(task: str):
+    def factory(*, num_envs: int = 1, seed: int | None = None, device="cpu", **knobs):
+        return make_env(task, num_envs=num_envs, seed=seed, device=device, **knobs)
+
+    spec = TASKS[task]
+    factory.__name__ = f"make_{task}"
+    factory.__doc__ = (
+        f"``make_env({task!r}, ...)``: {spec.env_id}, horizon {spec.horizon}, metric "
+        f"{spec.metric}, observation {spec.obs_dim}, action {spec.action_dim}. "
+        f"Knobs: {spec.knobs or 'none'} and ``horizon``."
+    )
+    return factory
+
+
+make_hopper = _factory("hopper")
+make_walker2d = _factory("walker2d")
+make_pointmaze = _factory("pointmaze")
+make_fetch_pick = _factory("fetch_pick")
+make_hand_rotate = _factory("hand_rotate")
+make_antgoal = _factory("antgoal")

@@ -1,0 +1,23 @@
+"""Scripted experts that produce this project's demonstrations.
+
+:func:`make_expert` maps ``(task, kind)`` to a policy for ``make_env(task)``;
+:data:`EXPERTS` lists the kinds per task.
+"""
+from torchrl_fmirl.experts.fetch import FetchPickExpert
+from torchrl_fmirl.experts.pointmaze import PointMazeExpert, maze_map_of, shortest_next_cells
+
+__all__ = ["EXPERTS", "FetchPickExpert", "PointMazeExpert", "make_expert", "maze_map_of", "shortest_next_cells"]
+
+EXPERTS: dict[str, dict] = {
+    "pointmaze": {"planner": lambda env, **kw: PointMazeExpert.from_env(env, **kw)},
+    "fetch_pick": {"scripted": lambda env, **kw: FetchPickExpert(**kw)},
+}
+
+
+def make_expert(task: str, kind: str, env, **kwargs):
+    """The ``kind`` expert of ``task`` for ``env`` (a ``TensorDictModule``-like policy)."""
+    if task not in EXPERTS:
+        raise ValueError(f"No expert for task {task!r}; experts exist for {sorted(EXPERTS)}.")
+    if kind not in EXPERTS[task]:
+        raise ValueError(f"No {kind!r} expert for {task!r}; kinds: {sorted(EXPERTS[task])}.")
+    return EXPERTS[task][kind](env, **kwargs)
