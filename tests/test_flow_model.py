@@ -243,3 +243,16 @@ def test_distance_finite_under_extreme_weights(scale):
         d, logit = disc.distance(obs, act), disc.logit(obs, act)
     assert torch.isfinite(d).all() and torch.isfinite(logit).all()
     assert math.isfinite(float(disc.fm_loss(obs, act, 1).detach()))
+
+
+def test_action_bounds_clip_before_scoring():
+    disc = make_disc(action_low=-1.0, action_high=1.0)
+    obs, act = torch.randn(8, OBS), 5 * torch.randn(8, ACT)
+    x = disc.normalize(obs, act)
+    torch.testing.assert_close(disc.split(x)[1], act.clamp(-1, 1))
+    g = torch.Generator().manual_seed(0)
+    d1 = disc.distance(obs, act, generator=g)
+    d2 = disc.distance(obs, act.clamp(-1, 1), generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(d1, d2)
+    with pytest.raises(ValueError, match="action_low"):
+        make_disc(action_low=1.0, action_high=-1.0)

@@ -77,6 +77,9 @@ class FlowMatchingDiscriminator(nn.Module):
             (paper: ``True`` / ``False``).
         max_chunk_rows: at most this many network rows per forward pass; larger requests are
             split over the batch (``S = 100`` on a 4096 batch stays within memory).
+        action_low, action_high: optional action bounds; actions are clipped to them before
+            anything else, so an unbounded Gaussian student is scored on the action the env
+            executes (torchrl's ``ClipTransform`` clips only the env's copy).
     """
 
     def __init__(
@@ -96,6 +99,8 @@ class FlowMatchingDiscriminator(nn.Module):
         normalize_observations: bool = True,
         normalize_actions: bool = False,
         max_chunk_rows: int = 1 << 16,
+        action_low: torch.Tensor | float | None = None,
+        action_high: torch.Tensor | float | None = None,
     ):
         super().__init__()
         if observation_dim < 1 or action_dim < 1:
@@ -122,6 +127,10 @@ class FlowMatchingDiscriminator(nn.Module):
         self.register_buffer("observation_scale", torch.ones(observation_dim))
         self.register_buffer("action_loc", torch.zeros(action_dim))
         self.register_buffer("action_scale", torch.ones(action_dim))
+        self.register_buffer("action_low", torch.full((action_dim,), -float("inf")))
+        self.register_buffer("action_high", torch.full((action_dim,), float("inf")))
+        if action_low is not None or action_high is not None:
+            self.set_action_bounds(action_low, action_high)
 
     @staticmethod
     def _validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps):
@@ -143,6 +152,17 @@ class FlowMatchingDiscriminator(nn.Module):
         return self.observation_dim + self.action_dim
 
     # ------------------------------------------------------------------ normalization
+    @torch.no_grad()
+    def set_action_bounds(self, low=None, high=None) -> "FlowMatchingDiscriminator":
+        """Clip actions to ``[low, high]`` (scalars or ``(action_dim,)``) before scoring."""
+        if low is not None:
+            self.action_low.copy_(torch.as_tensor(low, dtype=torch.float32).expand(self.action_dim))
+        if high is not None:
+            self.action_high.copy_(torch.as_tensor(high, dtype=torch.float32).expand(self.action_dim))
+        if (self.action_low > self.action_high).any():
+            raise ValueError("action_low must not exceed action_high.")
+        return self
+
     @torch.no_grad()
     def fit_normalization(
         self, observation: torch.Tensor, action: torch.Tensor | None = None, *, eps: float = 1e-6
@@ -171,7 +191,7 @@ class FlowMatchingDiscriminator(nn.Module):
     def normalize(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Raw ``(observation, action)`` → joint flow-space ``x``, shape ``(*batch, D)``."""
         obs = observation.float()
-        act = action.float()
+        act = torch.maximum(torch.minimum(action.float(), self.action_high), self.action_low)
         if self.normalize_observations:
             obs = (obs - self.observation_loc) / self.observation_scale
         if self.normalize_actions:

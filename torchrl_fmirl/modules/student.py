@@ -67,3 +67,14 @@ def make_student(
         in_keys=[observation_key],
     )
     return actor, critic
+
+
+def student_mean_network(actor: ProbabilisticActor) -> nn.Module:
+    """The plain ``nn.Module`` mapping the actor's input to the Gaussian mean (the
+    deterministic action), e.g. for export; shares parameters with ``actor``."""
+    for module in actor.modules():
+        if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(
+            module[1], AddStateIndependentNormalScale
+        ):
+            return module[0]
+    raise ValueError("actor was not built by make_student: no (mean network, log-std) pair found.")

@@ -6,12 +6,14 @@ from torchrl_fmirl.objectives.discriminator_loss import (
 )
 from torchrl_fmirl.objectives.ppo_loss import FMRegularizedPPOLoss
 from torchrl_fmirl.objectives.regularization import (
+    GeneratedPairPool,
     deterministic_action,
     fm_regularization,
     policy_deterministic_action,
 )
 
 __all__ = [
+    "GeneratedPairPool",
     "FMRegularizedPPOLoss",
     "FlowMatchingDiscriminatorLoss",
     "deterministic_action",

@@ -1,0 +1,95 @@
+# FM-IRL with a PPO student (Algorithm 1). Every key can be overridden on the command line,
+# e.g. `python recipes/fmirl_ppo.py task=fetch_pick profile=reference_code seed=3
+#       collector.total_frames=100000 logger.backend=wandb fm.coeff=0`.
+defaults:
+  - _self_                   # first, so the task and profile presets below override it
+  - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
+  - profile: fast            # paper | reference_code (the authors' public code) | fast
+
+seed: 0
+device: cpu
+# run directory: hydra.run.dir (default runs/fmirl_ppo/<task>/<date>_<time>_seed<seed>);
+# continue a killed run with `--resume RUN_DIR`.
+
+demos:
+  name: ${task.name}         # shipped set name or a folder written by save_demonstrations
+  num_transitions: null      # first-N transitions (Walker2d 1k–2.5k study)
+  num_episodes: null
+
+env:
+  num_envs: ${task.num_envs}
+  knobs: {}                  # task knobs, e.g. {noise_scale: 1.5}
+
+collector:
+  total_frames: ${task.total_frames}
+  frames_per_batch: ${task.frames_per_batch}
+
+discriminator:
+  hidden_dim: 128
+  num_layers: 4
+  lr: 1e-4
+  batch_size: 256            # expert and agent minibatch size of each update
+  updates_per_batch: 8       # discriminator steps per collected batch
+  num_samples: 1             # S inside the BCE (S = 1 is unbiased and cheap)
+  time_sampling: stratified  # stratified | antithetic | uniform
+  noise_scale: 0.5
+  temperature: 0.1
+  common_random_numbers: true
+  fm_bc_coeff: 0.0           # + coeff × FM loss on expert data (c = 1); authors' code: 1.0
+  fm_agent_coeff: 0.0
+  gp_coeff: 0.0
+  normalize_observations: true
+  normalize_actions: false
+  pretrain_steps: 0          # FM steps on the demonstrations (c = 1) before the first rollout
+  pretrain_batch_size: 512
+
+reward:
+  type: airl                 # airl | gail | airl_positive | raw
+  num_samples: 100           # S of the reward's Dist estimate
+  offset: 20.0               # airl_positive only
+  normalize: false           # divide by the running std of the discounted return
+  clip: null
+
+fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 11
+  coeff: 2.0                 # β; 0 turns FM-IRL into plain adversarial IL with an FM discriminator
+  num_generated: 1024        # fresh generated pairs per PPO minibatch
+  steps: 100                 # Euler steps of the generator ODE
+  solver: euler              # euler | midpoint
+  reduction: sum             # sum (paper's norm) | mean (authors' MSE)
+  pool_size: 16384           # >0: minibatches draw from a pool generated once per iteration;
+                             # 0: a fresh ODE solve per minibatch (the authors' code, slow on CPU)
+
+ppo:
+  lr: 1e-4
+  anneal_lr: false
+  adam_eps: 1e-8
+  epochs: 10
+  num_minibatches: 32
+  gamma: 0.99
+  lmbda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 1e-3
+  critic_coeff: 0.5
+  max_grad_norm: 0.5
+  hidden_sizes: [256, 256]
+  log_std_init: 0.0
+
+eval:
+  interval_frames: ${task.eval_interval}
+  episodes: 10
+  final_episodes: 20
+
+logger:
+  backend: csv               # csv | wandb | (empty: none)
+  project: torchrl_fmirl
+  exp_name: fmirl_ppo_${task.name}_s${seed}
+
+checkpoint:
+  interval_batches: 5
+
+hydra:
+  run:
+    dir: runs/fmirl_ppo/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  output_subdir: hydra
+  job:
+    chdir: false

@@ -1,0 +1,8 @@
+name: antgoal
+metric: success
+num_envs: 8
+frames_per_batch: 4000
+total_frames: 1000000
+eval_interval: 50000
+max_episode_steps: 50
+reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 1024}

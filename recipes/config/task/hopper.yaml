@@ -1,0 +1,8 @@
+name: hopper
+metric: return
+num_envs: 8
+frames_per_batch: 2048
+total_frames: 1000000
+eval_interval: 50000
+max_episode_steps: 1000
+reference_code: {disc_lr: 1e-4, reward_type: airl_positive, num_generated: 1024}

@@ -1,0 +1,10 @@
+# PointMaze_Medium-v3 (maze2d-medium), success rate. The embedded default: fits in
+# 20 minutes on 2 CPU cores.
+name: pointmaze
+metric: success
+num_envs: 8
+frames_per_batch: 4096
+total_frames: 400000
+eval_interval: 50000
+max_episode_steps: 400
+reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 512}

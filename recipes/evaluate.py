@@ -1,0 +1,46 @@
+"""Evaluate a saved FM-IRL student on a task and print success/return.
+
+    python recipes/evaluate.py --policy runs/fmirl_ppo/pointmaze/<run>/student.pt2 --task pointmaze
+    python recipes/evaluate.py --policy <run>/student.pt2 --task fetch_pick --noise-scale 1.5 --episodes 100
+
+The student file is the torch.export program written by the training recipes (raw observation →
+deterministic action); it loads with plain `torch.export.load(path).module()`. The last printed line is JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training import evaluate_policy, load_student
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="student.pt2 written by a training recipe")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--noise-scale", type=float, default=None, help="generalisation knob (fetch_pick, hand_rotate)")
+    p.add_argument("--max-steps", type=int, default=1000)
+    args = p.parse_args()
+
+    knobs = {} if args.noise_scale is None else {"noise_scale": args.noise_scale}
+    env = make_env(args.task, seed=args.seed, **knobs)
+    student = load_student(args.policy)
+    policy = TensorDictModule(student, in_keys=["observation"], out_keys=["action"])
+    result = evaluate_policy(env, policy, args.episodes, max_steps=args.max_steps)
+    result.update(task=args.task, episodes=args.episodes, seed=args.seed, noise_scale=args.noise_scale,
+                  policy=args.policy)
+    for key in ("success_mean", "return_mean"):
+        if key in result:
+            std = result[key.replace("mean", "std")]
+            print(f"{key.replace('_mean', '')}: {result[key]:.4f} ± {std:.4f}")
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

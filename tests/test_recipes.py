@@ -1,0 +1,140 @@
+"""End-to-end smoke tests of recipes/fmirl_ppo.py and recipes/evaluate.py (subprocesses)."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "fmirl_ppo.py"
+TINY = [
+    "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
+    "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
+    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "reward.num_samples=4",
+    "fm.steps=4", "fm.num_generated=64", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=2",
+]
+
+
+def run_recipe(args, run_dir, *, timeout=300, env_extra=None):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", **(env_extra or {})}
+    proc = subprocess.run(
+        [sys.executable, str(RECIPE), *TINY, *args, f"hydra.run.dir={run_dir}"],
+        capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+@pytest.fixture(scope="module")
+def hopper_demos(tmp_path_factory):
+    """A tiny demonstration set for a return task (no shipped Hopper expert needed)."""
+    from torchrl_fmirl.data import save_demonstrations
+    from torchrl_fmirl.data.collect import collect_episodes
+    from torchrl_fmirl.envs import make_env
+
+    env = make_env("hopper", seed=0)
+    demos = collect_episodes(env, None, 3, max_steps=100)
+    path = tmp_path_factory.mktemp("demos") / "hopper_random"
+    save_demonstrations(demos, path, {"task": "hopper", "expert": "random", "command": "test fixture"})
+    return path
+
+
+def check_run_dir(run_dir: Path, metric: str):
+    for name in ("checkpoint.pt", "student.pt2", "metrics.json", "learning_curve.png", "hydra/config.yaml"):
+        assert (run_dir / name).exists(), name
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    final = metrics["summary"]["final"]
+    assert f"eval/{metric}_mean" in final
+    assert metrics["history"][-1]["frames"] >= 512
+    assert metrics["history"][0]["frames"] == 0 and f"eval/{metric}_mean" in metrics["history"][0]  # untrained
+    row = metrics["history"][1]
+    for key in ("train/loss_objective", "train/loss_fm_regularization", "disc/d_expert", "disc/accuracy_agent",
+                "time/fps", "train/fm_reward_mean"):
+        assert key in row, key
+    # the exported student loads with plain torch and acts on raw observations
+    student = torch.export.load(str(run_dir / "student.pt2")).module()
+    obs_dim = torch.load(run_dir / "checkpoint.pt", weights_only=True)["discriminator"]["observation_loc"].shape[0]
+    act = student(torch.zeros(5, obs_dim))
+    assert act.shape[0] == 5 and torch.isfinite(act).all()
+    return metrics
+
+
+def test_pointmaze_success_task_with_csv_logging(tmp_path):
+    run_dir = tmp_path / "maze"
+    proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256"], run_dir)
+    assert "final eval" in proc.stdout
+    metrics = check_run_dir(run_dir, "success")
+    assert any("eval/success_mean" in r for r in metrics["history"][:-1])  # periodic eval
+    scalars = run_dir / "logs" / "fmirl_ppo_pointmaze_s0" / "scalars"
+    assert (scalars / "train" / "loss_objective.csv").exists() and (scalars / "disc" / "d_expert.csv").exists()
+
+
+def test_hopper_return_task_with_wandb_offline(tmp_path, hopper_demos):
+    run_dir = tmp_path / "hopper"
+    run_recipe([
+        "task=hopper", f"demos.name={hopper_demos}", "collector.total_frames=512", "logger.backend=wandb",
+        "task.max_episode_steps=100",
+    ], run_dir)
+    check_run_dir(run_dir, "return")
+    assert list((run_dir / "wandb").glob("offline-run-*")), "wandb offline run directory missing"
+
+
+def test_reference_code_profile_runs(tmp_path):
+    run_recipe(["task=pointmaze", "profile=reference_code", "discriminator.hidden_dim=32",
+                "collector.total_frames=256", "reward.num_samples=1"], tmp_path / "ref")
+    cfg = (tmp_path / "ref" / "hydra" / "config.yaml").read_text()
+    assert "time_sampling: antithetic" in cfg and "fm_bc_coeff: 1.0" in cfg and "normalize: true" in cfg
+
+
+def test_same_seed_same_first_iterations(tmp_path):
+    args = ["task=pointmaze", "collector.total_frames=512", "logger.backend=", "seed=3"]
+    h1 = json.loads((run_recipe(args, tmp_path / "a") and tmp_path / "a" / "metrics.json").read_text())["history"]
+    h2 = json.loads((run_recipe(args, tmp_path / "b") and tmp_path / "b" / "metrics.json").read_text())["history"]
+    assert len(h1) == len(h2) == 3
+    for r1, r2 in zip(h1[1:], h2[1:]):
+        for key in ("disc/loss_discriminator", "train/loss_objective", "train/loss_fm_regularization",
+                    "train/fm_reward_mean"):
+            assert r1[key] == r2[key], key
+
+
+def test_kill_after_first_checkpoint_and_resume(tmp_path):
+    run_dir = tmp_path / "resume"
+    args = [*TINY, "task=pointmaze", "collector.total_frames=2048", "checkpoint.interval_batches=1",
+            "logger.backend=csv", f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = run_dir / "checkpoint.pt"
+    deadline = time.time() + 240
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert ckpt.exists(), "no checkpoint written"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    frames_at_kill = torch.load(ckpt, weights_only=True)["frames"]
+    assert 0 < frames_at_kill < 2048
+    resumed = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run_dir)], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-2000:]
+    assert f"resumed {run_dir} at frame {frames_at_kill}" in resumed.stdout
+    history = json.loads((run_dir / "metrics.json").read_text())["history"]
+    frames = [r["frames"] for r in history]
+    assert frames == list(range(0, 2049, 256))  # no batch lost or repeated
+
+
+def test_evaluate_recipe_on_saved_student(tmp_path):
+    run_dir = tmp_path / "maze"
+    run_recipe(["task=pointmaze", "collector.total_frames=256", "logger.backend="], run_dir)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "evaluate.py"), "--policy", str(run_dir / "student.pt2"),
+         "--task", "pointmaze", "--episodes", "2", "--seed", "1"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["episodes"] == 2 and 0.0 <= result["success_mean"] <= 1.0
