@@ -84,13 +84,69 @@ def sample_expert(demos: TensorDict, n: int) -> TensorDict:
     return demos[torch.randint(demos.shape[0], (n,))]
 
 
-def check_finite(values: dict, iteration: int) -> None:
-    for key, value in values.items():
-        if not torch.isfinite(torch.as_tensor(value)).all():
-            raise FloatingPointError(f"non-finite {key} at iteration {iteration}")
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN/inf; raised before the optimizer step, so the models are still good."""
+
+
+def total_loss(losses: TensorDict, what: str, iteration: int, on_error) -> torch.Tensor:
+    """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which saves the
+    last good state) and stop the run naming the quantity and the iteration."""
+    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    for key, value in terms.items():
+        if not torch.isfinite(value).all():
+            on_error()
+            raise NonFiniteLossError(
+                f"{what}: {key} = {float(value.detach())} at iteration {iteration}; the last good state "
+                "was saved to checkpoint.pt (resume with --resume after fixing the cause)"
+            )
+    return sum(terms.values())
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
+    unknown keys and unknown task/profile names)."""
+    positive = {
+        "collector.total_frames": cfg.collector.total_frames, "collector.frames_per_batch": cfg.collector.frames_per_batch,
+        "env.num_envs": cfg.env.num_envs, "discriminator.lr": cfg.discriminator.lr,
+        "discriminator.batch_size": cfg.discriminator.batch_size, "discriminator.num_samples": cfg.discriminator.num_samples,
+        "discriminator.hidden_dim": cfg.discriminator.hidden_dim, "discriminator.num_layers": cfg.discriminator.num_layers,
+        "discriminator.noise_scale": cfg.discriminator.noise_scale, "discriminator.temperature": cfg.discriminator.temperature,
+        "reward.num_samples": cfg.reward.num_samples, "fm.num_generated": cfg.fm.num_generated, "fm.steps": cfg.fm.steps,
+        "ppo.lr": cfg.ppo.lr, "ppo.epochs": cfg.ppo.epochs, "ppo.num_minibatches": cfg.ppo.num_minibatches,
+        "ppo.clip_epsilon": cfg.ppo.clip_epsilon, "ppo.max_grad_norm": cfg.ppo.max_grad_norm,
+        "eval.interval_frames": cfg.eval.interval_frames, "eval.episodes": cfg.eval.episodes,
+        "eval.final_episodes": cfg.eval.final_episodes, "checkpoint.interval_batches": cfg.checkpoint.interval_batches,
+        "task.max_episode_steps": cfg.task.max_episode_steps,
+    }
+    non_negative = {
+        "discriminator.updates_per_batch": cfg.discriminator.updates_per_batch,
+        "discriminator.fm_bc_coeff": cfg.discriminator.fm_bc_coeff,
+        "discriminator.fm_agent_coeff": cfg.discriminator.fm_agent_coeff, "discriminator.gp_coeff": cfg.discriminator.gp_coeff,
+        "discriminator.pretrain_steps": cfg.discriminator.pretrain_steps, "fm.coeff": cfg.fm.coeff,
+        "fm.pool_size": cfg.fm.pool_size, "ppo.entropy_coeff": cfg.ppo.entropy_coeff, "ppo.critic_coeff": cfg.ppo.critic_coeff,
+    }
+    for key, value in positive.items():
+        if not value > 0:
+            raise ValueError(f"config: {key} must be > 0, got {value}")
+    for key, value in non_negative.items():
+        if not value >= 0:
+            raise ValueError(f"config: {key} must be >= 0, got {value}")
+    for key in ("ppo.gamma", "ppo.lmbda"):
+        value = OmegaConf.select(cfg, key)
+        if not 0 <= value <= 1:
+            raise ValueError(f"config: {key} must lie in [0, 1], got {value}")
+    if cfg.ppo.num_minibatches > cfg.collector.frames_per_batch:
+        raise ValueError("config: ppo.num_minibatches must not exceed collector.frames_per_batch "
+                         f"({cfg.ppo.num_minibatches} > {cfg.collector.frames_per_batch})")
+    if cfg.collector.frames_per_batch % cfg.env.num_envs:
+        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
+                         f"multiple of env.num_envs ({cfg.env.num_envs})")
+    if cfg.task.metric not in ("success", "return"):
+        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
 
 
 def train(cfg: DictConfig) -> dict:
+    validate_config(cfg)
     run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     seed_everything(cfg.seed)
     torch.set_num_threads(max(1, torch.get_num_threads()))
@@ -177,12 +233,14 @@ def train(cfg: DictConfig) -> dict:
             disc_opt.step()
         history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
 
-    def checkpoint() -> None:
+    def checkpoint(at_frames: int | None = None, at_iteration: int | None = None) -> None:
         save_checkpoint({
             "discriminator": disc.state_dict(), "ppo_loss": ppo_loss.state_dict(),
             "disc_opt": disc_opt.state_dict(), "ppo_opt": ppo_opt.state_dict(),
             "reward_norm": reward_norm.state_dict() if reward_norm is not None else {},
-            "frames": frames, "iteration": iteration, "history": history, "rng": rng_state(),
+            "frames": frames if at_frames is None else at_frames,
+            "iteration": iteration if at_iteration is None else at_iteration,
+            "history": history, "rng": rng_state(),
         }, ckpt_path)
 
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
@@ -223,6 +281,8 @@ def train(cfg: DictConfig) -> dict:
         t_iter = time.time()
         iteration += 1
         frames += batch.numel()
+        # on a non-finite loss the bad step is not taken; resuming re-collects this batch
+        save_last_good = functools.partial(checkpoint, frames - batch.numel(), iteration - 1)
         row: dict = {"frames": frames, "iteration": iteration}
 
         # train metrics from the env's own reward/success (before relabelling)
@@ -240,7 +300,7 @@ def train(cfg: DictConfig) -> dict:
             expert = sample_expert(demos, d.batch_size)
             out = disc_loss(disc_loss.make_input(expert.select("observation", "action"),
                                                  agent.select("observation", "action")))
-            loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+            loss = total_loss(out, "discriminator", iteration, save_last_good)
             disc_opt.zero_grad()
             loss.backward()
             disc_opt.step()
@@ -267,7 +327,7 @@ def train(cfg: DictConfig) -> dict:
         for _ in range(cfg.ppo.epochs):
             for mb in buffer:
                 out = ppo_loss(mb)
-                loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+                loss = total_loss(out, "ppo", iteration, save_last_good)
                 ppo_opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(ppo_loss.parameters(), cfg.ppo.max_grad_norm)
@@ -278,7 +338,6 @@ def train(cfg: DictConfig) -> dict:
                     sums[k] = sums.get(k, 0.0) + float(out[k].detach())
         row.update({f"train/{k}": v / max(1, n_updates) for k, v in sums.items()})
         row["train/lr"] = ppo_opt.param_groups[0]["lr"]
-        check_finite({k: v for k, v in row.items() if isinstance(v, float)}, iteration)
         collector.update_policy_weights_()
 
         # timing, eval, logging, checkpoint

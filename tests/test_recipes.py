@@ -138,3 +138,20 @@ def test_evaluate_recipe_on_saved_student(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["episodes"] == 2 and 0.0 <= result["success_mean"] <= 1.0
+
+
+def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
+    import importlib.util
+
+    from tensordict import TensorDict
+
+    spec = importlib.util.spec_from_file_location("fmirl_ppo_recipe", RECIPE)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    saved = []
+    ok = TensorDict({"loss_a": torch.tensor(1.0), "loss_b": torch.tensor(2.0), "entropy": torch.tensor(float("nan"))}, [])
+    assert float(recipe.total_loss(ok, "ppo", 3, lambda: saved.append(1))) == 3.0 and not saved
+    bad = TensorDict({"loss_a": torch.tensor(1.0), "loss_fm_regularization": torch.tensor(float("nan"))}, [])
+    with pytest.raises(recipe.NonFiniteLossError, match=r"ppo: loss_fm_regularization = nan at iteration 7"):
+        recipe.total_loss(bad, "ppo", 7, lambda: saved.append(1))
+    assert saved == [1]

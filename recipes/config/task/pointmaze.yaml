@@ -4,7 +4,7 @@ name: pointmaze
 metric: success
 num_envs: 8
 frames_per_batch: 4096
-total_frames: 400000
-eval_interval: 50000
+total_frames: 204800             # 50 batches of 4096
+eval_interval: 40960
 max_episode_steps: 400
 reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 512}

@@ -1,0 +1,236 @@
+"""Every bad-input case the library is tried with, and the error it must give.
+
+Each case is ``(boundary, description, call, exception, message regex)``. ``test_reliability.py``
+runs them all; ``python tests/bad_input_cases.py`` runs them and prints the markdown table
+recorded in docs/reliability.md (the messages there are the real ones, not paraphrases).
+"""
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_fmirl import (
+    DiscountedReturnNormalization,
+    FlowMatchingDiscriminator,
+    FlowMatchingDiscriminatorLoss,
+    FMRegularizedPPOLoss,
+    FMRewardTransform,
+    make_student,
+)
+from torchrl_fmirl.data import load_demonstrations, subset_demonstrations, validate_demonstrations
+from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.modules import sample_times
+from torchrl_fmirl.testing import make_discriminator_batch, make_rollout, make_transitions
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+OBS, ACT = 5, 2
+
+
+def disc(**kw):
+    return FlowMatchingDiscriminator(OBS, ACT, hidden_dim=16, num_layers=1, **kw)
+
+
+def loss(**kw):
+    return FlowMatchingDiscriminatorLoss(disc(), **kw)
+
+
+def batch(**kw):
+    return make_discriminator_batch(OBS, ACT, 8, 8, seed=0, **kw)
+
+
+def with_nan(td, key):
+    td = td.clone()
+    td[key][0, 0] = float("nan")
+    return td
+
+
+def ppo(fm_coeff=1.0, **kw):
+    actor, critic = make_student(OBS, ACT, hidden_sizes=(8,))
+    return FMRegularizedPPOLoss(actor, critic, fm_coeff=fm_coeff, **kw)
+
+
+def ppo_batch():
+    loss_ = ppo(0.0)
+    td = make_rollout(OBS, ACT, 2, 8, episode_length=4, seed=0)
+    loss_.make_value_estimator(gamma=0.99, lmbda=0.95)
+    with torch.no_grad():
+        loss_.value_estimator(td, params=loss_.critic_network_params, target_params=loss_.target_critic_network_params)
+    return td.reshape(-1)
+
+
+def nan_generator(num):
+    return TensorDict({"observation": torch.full((num, OBS), float("nan")), "action": torch.zeros(num, ACT)}, [num])
+
+
+@functools.lru_cache(maxsize=1)
+def maze_demos():
+    return load_demonstrations("pointmaze")
+
+
+def compose(*overrides):
+    """Compose the recipe's Hydra config (as the command line would) and validate it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    sys.path.insert(0, str(RECIPES))
+    import fmirl_ppo
+
+    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
+        cfg = hydra_compose(config_name="fmirl_ppo", overrides=list(overrides))
+    fmirl_ppo.validate_config(cfg)
+    return cfg
+
+
+def _hydra_errors():
+    from hydra.errors import ConfigCompositionException, MissingConfigException
+
+    return (ConfigCompositionException, MissingConfigException)
+
+
+V = ValueError
+CASES = [
+    # ---------------------------------------------------------------- FlowMatchingDiscriminator
+    ("discriminator", "observation dim disagrees with the discriminator's input size",
+     lambda: disc().distance(torch.randn(4, OBS + 1), torch.randn(4, ACT)), V, "observation must have trailing dimension 5"),
+    ("discriminator", "action dim disagrees",
+     lambda: disc().logit(torch.randn(4, OBS), torch.randn(4, ACT + 3)), V, "action must have trailing dimension 2"),
+    ("discriminator", "observation/action batch sizes differ",
+     lambda: disc().distance(torch.randn(4, OBS), torch.randn(3, ACT)), V, "batch shapes differ"),
+    ("discriminator", "NaN in a batch",
+     lambda: disc().logit(torch.full((4, OBS), float("nan")), torch.randn(4, ACT)), V, "observation contains non-finite values"),
+    ("discriminator", "inf in a batch",
+     lambda: disc().fm_loss(torch.randn(4, OBS), torch.full((4, ACT), float("inf")), 1), V, "action contains non-finite values"),
+    ("discriminator", "label other than 0/1",
+     lambda: disc().distance(torch.randn(4, OBS), torch.randn(4, ACT), torch.tensor([0, 1, 2, 1])), V, "labels must be 0 .agent. or 1 .expert."),
+    ("discriminator", "label batch shape mismatch",
+     lambda: disc().distance(torch.randn(4, OBS), torch.randn(4, ACT), torch.tensor([0, 1])), V, "label shape"),
+    ("discriminator", "num_samples = 0",
+     lambda: disc(num_samples=0), V, "num_samples must be >= 1"),
+    ("discriminator", "temperature <= 0",
+     lambda: disc(temperature=0.0), V, "temperature must be > 0"),
+    ("discriminator", "noise_scale <= 0",
+     lambda: disc(noise_scale=-1.0), V, "noise_scale must be > 0"),
+    ("discriminator", "unknown time sampling scheme",
+     lambda: disc(time_sampling="sobol"), V, "Unknown time_sampling 'sobol'"),
+    ("discriminator", "zero input size",
+     lambda: FlowMatchingDiscriminator(0, ACT), V, "observation_dim and action_dim must be positive"),
+    ("discriminator", "normalization fitted on empty data",
+     lambda: disc().fit_normalization(torch.empty(0, OBS)), V, "empty observation batch"),
+    ("discriminator", "normalization fitted on NaN data",
+     lambda: disc().fit_normalization(torch.full((3, OBS), float("nan"))), V, "observation contains non-finite"),
+    ("discriminator", "sample(0)",
+     lambda: disc().sample(0), V, "num must be >= 1"),
+    ("discriminator", "stratified jitter outside [0, 1]",
+     lambda: sample_times((2, 2), "stratified", jitter=1.5), V, r"jitter must lie in \[0, 1\]"),
+    # ---------------------------------------------------------------- FlowMatchingDiscriminatorLoss
+    ("discriminator loss", "missing key",
+     lambda: loss()(batch().exclude(("agent", "action"))), V, r"key \('agent', 'action'\) not found"),
+    ("discriminator loss", "empty expert batch",
+     lambda: loss()(FlowMatchingDiscriminatorLoss.make_input(make_transitions(OBS, ACT, 0), make_transitions(OBS, ACT, 4))),
+     V, "Empty batch: 0 expert and 4 agent samples"),
+    ("discriminator loss", "NaN in the agent batch",
+     lambda: loss()(with_nan(batch(), ("agent", "observation"))), V, "non-finite"),
+    ("discriminator loss", "data dims disagree with the discriminator",
+     lambda: loss()(make_discriminator_batch(OBS + 2, ACT, 4, 4)), V, "trailing dimension 5"),
+    ("discriminator loss", "negative coefficient",
+     lambda: loss(gp_coeff=-1.0), V, "gp_coeff must be >= 0"),
+    ("discriminator loss", "num_samples = 0",
+     lambda: loss(num_samples=0), V, "num_samples must be >= 1"),
+    # ---------------------------------------------------------------- FMRewardTransform
+    ("reward transform", "unknown reward type",
+     lambda: FMRewardTransform(disc(), reward_type="wasserstein"), V, "Unknown reward_type 'wasserstein'"),
+    ("reward transform", "num_samples = 0",
+     lambda: FMRewardTransform(disc(), num_samples=0), V, "num_samples must be >= 1"),
+    ("reward transform", "misspelled estimator option",
+     lambda: FMRewardTransform(disc(), nosie_scale=0.5), V, r"Unknown FMRewardTransform arguments: \['nosie_scale'\]"),
+    ("reward transform", "missing observation key",
+     lambda: FMRewardTransform(disc(), observation_key="pixels")(make_transitions(OBS, ACT, 3)), V, "key 'pixels' not found"),
+    ("reward transform", "NaN in the batch",
+     lambda: FMRewardTransform(disc())(with_nan(make_transitions(OBS, ACT, (2, 3)), "action")), V, "action contains non-finite"),
+    ("reward normalization", "gamma outside [0, 1]",
+     lambda: DiscountedReturnNormalization(gamma=1.5), V, r"gamma must lie in \[0, 1\]"),
+    # ---------------------------------------------------------------- FMRegularizedPPOLoss
+    ("PPO loss", "negative fm_coeff",
+     lambda: ppo(-1.0), V, "fm_coeff must be >= 0"),
+    ("PPO loss", "num_generated = 0",
+     lambda: ppo(num_generated=0), V, "num_generated must be >= 1"),
+    ("PPO loss", "unknown fm_reduction",
+     lambda: ppo(fm_reduction="max"), V, "fm_reduction must be 'sum' or 'mean'"),
+    ("PPO loss", "beta > 0 but no generated pairs and no generator",
+     lambda: ppo(1.0)(ppo_batch()), V, "No generated pairs"),
+    ("PPO loss", "generator returns NaN",
+     lambda: ppo(1.0, generator=nan_generator)(ppo_batch()), V, "generated observation contains non-finite"),
+    ("student", "zero observation dim",
+     lambda: make_student(0, ACT), V, "observation_dim and action_dim must be positive"),
+    # ---------------------------------------------------------------- demonstrations
+    ("demonstrations", "missing key",
+     lambda: validate_demonstrations(maze_demos().exclude("action")), V, r"miss required key\(s\) 'action'"),
+    ("demonstrations", "NaN values",
+     lambda: validate_demonstrations(with_nan(maze_demos(), "observation")), V, "'observation' has 1 NaN/inf value"),
+    ("demonstrations", "empty",
+     lambda: validate_demonstrations(maze_demos()[:0]), V, "Demonstrations are empty"),
+    ("demonstrations", "observation dims disagree with the env",
+     lambda: validate_demonstrations(maze_demos(), make_env("hopper")), V, r"shape \(6,\) per transition but the env expects \(11,\)"),
+    ("demonstrations", "unknown shipped set or missing folder",
+     lambda: load_demonstrations("no_such_task"), V, "no_such_task"),
+    ("demonstrations", "more episodes asked than stored",
+     lambda: subset_demonstrations(maze_demos(), num_episodes=10_000), V, "num_episodes must be in"),
+    # ---------------------------------------------------------------- envs
+    ("envs", "unknown task",
+     lambda: make_env("no_such_task"), V, "Unknown task 'no_such_task'"),
+    ("envs", "num_envs = 0",
+     lambda: make_env("pointmaze", num_envs=0), V, "num_envs must be >= 1"),
+    # ---------------------------------------------------------------- recipe config
+    ("recipe config", "unknown config key",
+     lambda: compose("ppo.learning_rate=1e-3"), _hydra_errors, "learning_rate"),
+    ("recipe config", "unknown task",
+     lambda: compose("task=no_such_task"), _hydra_errors, "no_such_task"),
+    ("recipe config", "unknown profile",
+     lambda: compose("profile=fastest"), _hydra_errors, "fastest"),
+    ("recipe config", "negative learning rate",
+     lambda: compose("ppo.lr=-1e-4"), V, r"config: ppo.lr must be > 0, got -0.0001"),
+    ("recipe config", "zero frames per batch",
+     lambda: compose("collector.frames_per_batch=0"), V, "config: collector.frames_per_batch must be > 0"),
+    ("recipe config", "negative beta",
+     lambda: compose("fm.coeff=-2"), V, "config: fm.coeff must be >= 0"),
+    ("recipe config", "discount outside [0, 1]",
+     lambda: compose("ppo.gamma=1.2"), V, r"config: ppo.gamma must lie in \[0, 1\]"),
+    ("recipe config", "more minibatches than frames",
+     lambda: compose("collector.frames_per_batch=16", "env.num_envs=8", "ppo.num_minibatches=32"), V,
+     "num_minibatches must not exceed"),
+    ("recipe config", "batch not a multiple of the number of envs",
+     lambda: compose("collector.frames_per_batch=100", "env.num_envs=8", "ppo.num_minibatches=4"), V,
+     "must be a multiple of env.num_envs"),
+]
+
+
+def expected_exception(exc):
+    return exc() if exc is _hydra_errors else exc
+
+
+def run_case(call, exc):
+    """The exception ``call`` raises (``None`` if it raises nothing)."""
+    try:
+        call()
+    except expected_exception(exc) as err:  # noqa: PERF203
+        return err
+    return None
+
+
+def markdown_table() -> str:
+    lines = ["| boundary | bad input | error | message |", "|---|---|---|---|"]
+    for boundary, what, call, exc, _ in CASES:
+        err = run_case(call, exc)
+        msg = " ".join(str(err).split()).replace("|", "\\|")
+        if len(msg) > 220:
+            msg = msg[:217] + "..."
+        lines.append(f"| {boundary} | {what} | `{type(err).__name__}` | {msg} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown_table())
