@@ -96,10 +96,13 @@ def test_same_seed_same_first_iterations(tmp_path):
     h1 = json.loads((run_recipe(args, tmp_path / "a") and tmp_path / "a" / "metrics.json").read_text())["history"]
     h2 = json.loads((run_recipe(args, tmp_path / "b") and tmp_path / "b" / "metrics.json").read_text())["history"]
     assert len(h1) == len(h2) == 3
+    keys = ("disc/loss_discriminator", "train/loss_objective", "train/loss_fm_regularization", "train/fm_reward_mean")
     for r1, r2 in zip(h1[1:], h2[1:]):
-        for key in ("disc/loss_discriminator", "train/loss_objective", "train/loss_fm_regularization",
-                    "train/fm_reward_mean"):
+        for key in keys:
             assert r1[key] == r2[key], key
+    other = ["seed=4" if a == "seed=3" else a for a in args]
+    h3 = json.loads((run_recipe(other, tmp_path / "c") and tmp_path / "c" / "metrics.json").read_text())["history"]
+    assert all(h3[1][key] != h1[1][key] for key in keys)  # a different seed gives different runs
 
 
 def test_kill_after_first_checkpoint_and_resume(tmp_path):

@@ -45,7 +45,10 @@ def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: st
     std = [r.get(f"eval/{metric}_std", 0.0) for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(frames, mean, marker="o", label="student (deterministic)")
-    ax.fill_between(frames, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)], alpha=0.2)
+    lo, hi = [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)]
+    if metric == "success":  # a rate: keep the ± std band inside [0, 1]
+        lo, hi = [max(0.0, v) for v in lo], [min(1.0, v) for v in hi]
+    ax.fill_between(frames, lo, hi, alpha=0.2, label="± std over eval episodes")
     demo = rows[-1].get(f"eval/demo_{metric}")
     if demo is not None:
         ax.axhline(demo, color="k", linestyle="--", label="demonstrations")
