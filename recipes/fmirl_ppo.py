@@ -1,8 +1,10 @@
-"""FM-IRL with a PPO student (Algorithm 1 of the paper), from demonstrations only.
+"""FM-IRL with a PPO student (Algorithm 1 of the paper), from demonstrations only; the
+adversarial baselines GAIL and DRAIL run through the same loop (`method=gail|drail`).
 
     python recipes/fmirl_ppo.py                                  # embedded default: pointmaze
     python recipes/fmirl_ppo.py task=fetch_pick profile=reference_code seed=1
     python recipes/fmirl_ppo.py collector.total_frames=20000 logger.backend=wandb fm.coeff=0
+    python recipes/fmirl_ppo.py method=gail                      # baseline: same envs, PPO, budget
     python recipes/fmirl_ppo.py --resume runs/fmirl_ppo/pointmaze/<run>   # continue a run
 
 Each iteration: collect a batch with the student → update the FM discriminator on expert vs
@@ -37,11 +39,14 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_fmirl import (
+    AdversarialDiscriminatorLoss,
     DiscountedReturnNormalization,
+    DRAILDiscriminator,
     FlowMatchingDiscriminator,
     FlowMatchingDiscriminatorLoss,
     FMRegularizedPPOLoss,
     FMRewardTransform,
+    GAILDiscriminator,
     make_student,
 )
 from torchrl_fmirl.modules.student import student_mean_network
@@ -102,6 +107,21 @@ def total_loss(losses: TensorDict, what: str, iteration: int, on_error) -> torch
     return sum(terms.values())
 
 
+def build_discriminator(cfg: DictConfig, obs_dim: int, act_dim: int):
+    """The discriminator of ``discriminator.kind``: FM-IRL's flow model, DRAIL's diffusion model
+    (same estimator settings) or GAIL's MLP. All share one interface (logit, normalization)."""
+    d = cfg.discriminator
+    common = dict(normalize_observations=d.normalize_observations, normalize_actions=d.normalize_actions)
+    if d.kind == "gail":
+        return GAILDiscriminator(obs_dim, act_dim, hidden_sizes=tuple(d.mlp_hidden_sizes), **common)
+    cls = {"fm": FlowMatchingDiscriminator, "drail": DRAILDiscriminator}[d.kind]
+    return cls(
+        obs_dim, act_dim, hidden_dim=d.hidden_dim, num_layers=d.num_layers, num_samples=cfg.reward.num_samples,
+        time_sampling=d.time_sampling, noise_scale=d.noise_scale, temperature=d.temperature,
+        common_random_numbers=d.common_random_numbers, fm_num_steps=cfg.fm.steps, **common,
+    )
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
     unknown keys and unknown task/profile names)."""
@@ -141,6 +161,11 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
         raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
                          f"multiple of env.num_envs ({cfg.env.num_envs})")
+    if cfg.discriminator.kind not in ("fm", "gail", "drail"):
+        raise ValueError(f"config: discriminator.kind must be fm, gail or drail, got {cfg.discriminator.kind!r}")
+    if cfg.discriminator.kind != "fm" and cfg.fm.coeff > 0:
+        raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
+                         f"{cfg.discriminator.kind!r}; use method={cfg.discriminator.kind} or set fm.coeff=0")
     if cfg.task.metric not in ("success", "return"):
         raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
 
@@ -158,13 +183,7 @@ def train(cfg: DictConfig) -> dict:
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     d = cfg.discriminator
-    disc = FlowMatchingDiscriminator(
-        obs_dim, act_dim, hidden_dim=d.hidden_dim, num_layers=d.num_layers,
-        num_samples=cfg.reward.num_samples, time_sampling=d.time_sampling, noise_scale=d.noise_scale,
-        temperature=d.temperature, common_random_numbers=d.common_random_numbers,
-        fm_num_steps=cfg.fm.steps, normalize_observations=d.normalize_observations,
-        normalize_actions=d.normalize_actions,
-    )
+    disc = build_discriminator(cfg, obs_dim, act_dim)
     disc.fit_normalization(demos["observation"], demos["action"])
     env = build_env(cfg, disc, cfg.env.num_envs, cfg.seed)
     eval_env = build_env(cfg, disc, 1, cfg.seed + 10_000)
@@ -175,18 +194,23 @@ def train(cfg: DictConfig) -> dict:
         obs_dim, act_dim, hidden_sizes=tuple(cfg.ppo.hidden_sizes), log_std_init=cfg.ppo.log_std_init,
         observation_key=NORM_KEY,
     )
-    disc_loss = FlowMatchingDiscriminatorLoss(
-        disc, num_samples=d.num_samples, fm_bc_coeff=d.fm_bc_coeff, fm_agent_coeff=d.fm_agent_coeff,
-        gp_coeff=d.gp_coeff,
-    )
+    generative = d.kind in ("fm", "drail")  # Monte Carlo Dist estimates and an FM/diffusion loss
+    if generative:
+        disc_loss = FlowMatchingDiscriminatorLoss(
+            disc, num_samples=d.num_samples, fm_bc_coeff=d.fm_bc_coeff, fm_agent_coeff=d.fm_agent_coeff,
+            gp_coeff=d.gp_coeff,
+        )
+    else:
+        disc_loss = AdversarialDiscriminatorLoss(disc, gp_coeff=d.gp_coeff)
     reward_transform = FMRewardTransform(
-        disc, reward_type=cfg.reward.type, num_samples=cfg.reward.num_samples, offset=cfg.reward.offset
+        disc, reward_type=cfg.reward.type, num_samples=cfg.reward.num_samples if generative else None,
+        offset=cfg.reward.offset,
     )
     reward_norm = (
         DiscountedReturnNormalization(cfg.ppo.gamma, clip=cfg.reward.clip) if cfg.reward.normalize else None
     )
-    generator = functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver)
-    if cfg.fm.pool_size:  # one batched ODE solve per iteration instead of one per minibatch
+    generator = functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver) if cfg.fm.coeff > 0 else None
+    if generator is not None and cfg.fm.pool_size:  # one batched ODE solve per iteration instead of one per minibatch
         generator = GeneratedPairPool(generator, cfg.fm.pool_size)
     ppo_loss = FMRegularizedPPOLoss(
         actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=cfg.fm.num_generated,
@@ -222,7 +246,7 @@ def train(cfg: DictConfig) -> dict:
         env.set_seed(cfg.seed + iteration)
         print(f"resumed {run_dir} at frame {frames} (iteration {iteration})")
 
-    if frames == 0 and d.pretrain_steps > 0:
+    if frames == 0 and d.pretrain_steps > 0 and generative:
         # fit the teacher to the demonstrations (Eq. 27, c = 1) before the first rollout, so the
         # generator of the regularizer produces expert-like pairs from the start
         for step in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):
@@ -368,7 +392,7 @@ def train(cfg: DictConfig) -> dict:
         space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim],
     )
     export_student(student, run_dir / "student.pt2")
-    plot_learning_curve(history, run_dir / "learning_curve.png", metric, title=f"FM-IRL (PPO) on {cfg.task.name}")
+    plot_learning_curve(history, run_dir / "learning_curve.png", metric, title=f"{cfg.algorithm} (PPO) on {cfg.task.name}")
     untrained = history[0].get(f"eval/{metric}_mean")
     summary = {
         "task": cfg.task.name, "seed": cfg.seed, "frames": frames, "metric": metric,

@@ -158,3 +158,12 @@ def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
     with pytest.raises(recipe.NonFiniteLossError, match=r"ppo: loss_fm_regularization = nan at iteration 7"):
         recipe.total_loss(bad, "ppo", 7, lambda: saved.append(1))
     assert saved == [1]
+
+
+@pytest.mark.parametrize("method", ["gail", "drail"])
+def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
+    run_dir = tmp_path / method
+    run_recipe([f"method={method}", "task=pointmaze", "collector.total_frames=512", "logger.backend=csv"], run_dir)
+    metrics = check_run_dir(run_dir, "success")
+    assert metrics["history"][1]["train/loss_fm_regularization"] == 0.0
+    assert (run_dir / "logs" / f"{method}_ppo_pointmaze_s0").exists()

@@ -5,14 +5,17 @@
 - :class:`FMRewardTransform`: writes the FM-IRL reward into TensorDicts (a torchrl ``Transform``).
 - :class:`FMRegularizedPPOLoss`: ``ClipPPOLoss`` + the FM regularizer of the student.
 """
-from torchrl_fmirl.modules import FlowMatchingDiscriminator
+from torchrl_fmirl.modules import DRAILDiscriminator, FlowMatchingDiscriminator, GAILDiscriminator
 from torchrl_fmirl.modules.student import make_student
-from torchrl_fmirl.objectives import FlowMatchingDiscriminatorLoss, FMRegularizedPPOLoss
+from torchrl_fmirl.objectives import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss, FMRegularizedPPOLoss
 from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AdversarialDiscriminatorLoss",
+    "DRAILDiscriminator",
+    "GAILDiscriminator",
     "DiscountedReturnNormalization",
     "FMRegularizedPPOLoss",
     "FMRewardTransform",

@@ -5,10 +5,12 @@ defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
   - profile: fast            # paper | reference_code (the authors' public code) | fast
+  - method: fmirl            # fmirl | gail | drail (baselines: same envs, PPO and budget)
 
+algorithm: fmirl             # set by the method group
 seed: 0
 device: cpu
-# run directory: hydra.run.dir (default runs/fmirl_ppo/<task>/<date>_<time>_seed<seed>);
+# run directory: hydra.run.dir (default runs/<algorithm>_ppo/<task>/<date>_<time>_seed<seed>);
 # continue a killed run with `--resume RUN_DIR`.
 
 demos:
@@ -25,6 +27,8 @@ collector:
   frames_per_batch: ${task.frames_per_batch}
 
 discriminator:
+  kind: fm                   # fm | gail | drail (set by the method group)
+  mlp_hidden_sizes: [256, 256]   # GAIL's MLP discriminator
   hidden_dim: 128
   num_layers: 4
   lr: 1e-4
@@ -82,14 +86,14 @@ eval:
 logger:
   backend: csv               # csv | wandb | (empty: none)
   project: torchrl_fmirl
-  exp_name: fmirl_ppo_${task.name}_s${seed}
+  exp_name: ${algorithm}_ppo_${task.name}_s${seed}
 
 checkpoint:
   interval_batches: 5
 
 hydra:
   run:
-    dir: runs/fmirl_ppo/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+    dir: runs/${algorithm}_ppo/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
   output_subdir: hydra
   job:
     chdir: false

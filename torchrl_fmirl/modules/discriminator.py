@@ -7,9 +7,9 @@ import math
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.envs.transforms import ObservationNorm
 
-from torchrl_fmirl._validation import check_finite, check_labels, check_state_action
+from torchrl_fmirl._validation import check_labels
+from torchrl_fmirl.modules.base import StateActionDiscriminator
 from torchrl_fmirl.modules.flow_path import (
     TIME_SAMPLING_SCHEMES,
     TimeSampling,
@@ -40,7 +40,7 @@ def logit_from_distances(dist_agent: torch.Tensor, dist_expert: torch.Tensor, te
     return (dist_agent - dist_expert) / temperature
 
 
-class FlowMatchingDiscriminator(nn.Module):
+class FlowMatchingDiscriminator(StateActionDiscriminator):
     """Conditional flow-matching model over the joint ``x = (normalized state, action)``.
 
     The same network is (1) a distance ``Dist(s, a | c)`` (Eq. 31), (2) a discriminator
@@ -102,13 +102,10 @@ class FlowMatchingDiscriminator(nn.Module):
         action_low: torch.Tensor | float | None = None,
         action_high: torch.Tensor | float | None = None,
     ):
-        super().__init__()
-        if observation_dim < 1 or action_dim < 1:
-            raise ValueError(
-                f"observation_dim and action_dim must be positive, got {observation_dim}, {action_dim}."
-            )
-        self.observation_dim = int(observation_dim)
-        self.action_dim = int(action_dim)
+        super().__init__(
+            observation_dim, action_dim, normalize_observations=normalize_observations,
+            normalize_actions=normalize_actions, action_low=action_low, action_high=action_high,
+        )
         self.vector_field = ConditionalVectorField(
             observation_dim + action_dim, hidden_dim, num_layers
         )
@@ -119,18 +116,8 @@ class FlowMatchingDiscriminator(nn.Module):
         self.temperature = temperature
         self.common_random_numbers = common_random_numbers
         self.fm_num_steps = fm_num_steps
-        self.normalize_observations = normalize_observations
-        self.normalize_actions = normalize_actions
         self.max_chunk_rows = max_chunk_rows
         self._validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps)
-        self.register_buffer("observation_loc", torch.zeros(observation_dim))
-        self.register_buffer("observation_scale", torch.ones(observation_dim))
-        self.register_buffer("action_loc", torch.zeros(action_dim))
-        self.register_buffer("action_scale", torch.ones(action_dim))
-        self.register_buffer("action_low", torch.full((action_dim,), -float("inf")))
-        self.register_buffer("action_high", torch.full((action_dim,), float("inf")))
-        if action_low is not None or action_high is not None:
-            self.set_action_bounds(action_low, action_high)
 
     @staticmethod
     def _validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps):
@@ -147,82 +134,14 @@ class FlowMatchingDiscriminator(nn.Module):
         if int(fm_num_steps) < 1:
             raise ValueError(f"fm_num_steps must be >= 1, got {fm_num_steps}.")
 
-    @property
-    def input_dim(self) -> int:
-        return self.observation_dim + self.action_dim
+    # ------------------------------------------------------------------ the probability path
+    def noisy_input(self, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``x_t`` on the straight path (Eq. 25/28); subclasses may use another path."""
+        return interpolate(x0, x1, t)
 
-    # ------------------------------------------------------------------ normalization
-    @torch.no_grad()
-    def set_action_bounds(self, low=None, high=None) -> "FlowMatchingDiscriminator":
-        """Clip actions to ``[low, high]`` (scalars or ``(action_dim,)``) before scoring."""
-        if low is not None:
-            self.action_low.copy_(torch.as_tensor(low, dtype=torch.float32).expand(self.action_dim))
-        if high is not None:
-            self.action_high.copy_(torch.as_tensor(high, dtype=torch.float32).expand(self.action_dim))
-        if (self.action_low > self.action_high).any():
-            raise ValueError("action_low must not exceed action_high.")
-        return self
-
-    @torch.no_grad()
-    def fit_normalization(
-        self, observation: torch.Tensor, action: torch.Tensor | None = None, *, eps: float = 1e-6
-    ) -> "FlowMatchingDiscriminator":
-        """Store mean/std of (expert) data; dimensions with std < ``eps`` keep scale 1."""
-        observation = observation.reshape(-1, observation.shape[-1])
-        if observation.shape[0] == 0:
-            raise ValueError("fit_normalization got an empty observation batch.")
-        check_finite(observation, "observation")
-        if self.normalize_observations:
-            self._set_stats("observation", observation, eps)
-        if action is not None and self.normalize_actions:
-            action = action.reshape(-1, action.shape[-1])
-            check_finite(action, "action")
-            self._set_stats("action", action, eps)
-        return self
-
-    def _set_stats(self, name: str, data: torch.Tensor, eps: float) -> None:
-        loc, scale = getattr(self, f"{name}_loc"), getattr(self, f"{name}_scale")
-        if data.shape[-1] != loc.shape[-1]:
-            raise ValueError(f"{name} has {data.shape[-1]} features, expected {loc.shape[-1]}.")
-        std = data.float().std(0, unbiased=False)
-        loc.copy_(data.float().mean(0))
-        scale.copy_(torch.where(std < eps, torch.ones_like(std), std))
-
-    def normalize(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Raw ``(observation, action)`` → joint flow-space ``x``, shape ``(*batch, D)``."""
-        obs = observation.float()
-        act = torch.maximum(torch.minimum(action.float(), self.action_high), self.action_low)
-        if self.normalize_observations:
-            obs = (obs - self.observation_loc) / self.observation_scale
-        if self.normalize_actions:
-            act = (act - self.action_loc) / self.action_scale
-        return torch.cat((obs, act), dim=-1)
-
-    def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joint ``x`` → ``(state part, action part)``, still in flow space."""
-        return x[..., : self.observation_dim], x[..., self.observation_dim :]
-
-    def denormalize(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flow-space ``x`` → raw ``(observation, action)``."""
-        obs, act = self.split(x)
-        if self.normalize_observations:
-            obs = obs * self.observation_scale + self.observation_loc
-        if self.normalize_actions:
-            act = act * self.action_scale + self.action_loc
-        return obs, act
-
-    def observation_norm(self, in_keys=("observation",), out_keys=None) -> ObservationNorm:
-        """A torchrl ``ObservationNorm`` computing ``(obs − loc) / scale`` with this model's
-        current statistics (a copy), for an env or a policy that must see the same state
-        space as the generator."""
-        if self.normalize_observations:
-            loc, scale = self.observation_loc.clone(), self.observation_scale.clone()
-        else:
-            loc, scale = torch.zeros_like(self.observation_loc), torch.ones_like(self.observation_scale)
-        return ObservationNorm(
-            loc=loc, scale=scale, in_keys=list(in_keys),
-            out_keys=None if out_keys is None else list(out_keys), standard_normal=True,
-        )
+    def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Per-sample ``‖v_θ − (x1 − x0)‖²`` (Eq. 27/31)."""
+        return fm_regression_error(output, x0, x1)
 
     # ------------------------------------------------------------------ FM loss (Eq. 27)
     def fm_loss(
@@ -239,15 +158,15 @@ class FlowMatchingDiscriminator(nn.Module):
 
         Returns a scalar (``reduction="mean"``) or per-sample ``(*batch,)`` (``"none"``).
         """
-        check_state_action(observation, action, self.observation_dim, self.action_dim)
+        self.check_inputs(observation, action)
         x1 = self.normalize(observation, action)
         batch = x1.shape[:-1]
         x1 = x1.reshape(-1, self.input_dim)
         labels = self._per_sample_labels(label, batch, x1.device).reshape(-1)
         t = torch.rand(x1.shape[0], generator=generator, device=x1.device)
         x0 = torch.randn(x1.shape, generator=generator, device=x1.device)
-        v = self.vector_field(interpolate(x0, x1, t), t, labels)
-        err = fm_regression_error(v, x0, x1).reshape(batch)
+        v = self.vector_field(self.noisy_input(x0, x1, t), t, labels)
+        err = self.regression_error(v, x0, x1, t).reshape(batch)
         if reduction == "mean":
             return err.mean()
         if reduction == "none":
@@ -279,7 +198,7 @@ class FlowMatchingDiscriminator(nn.Module):
         All ``S`` samples of the batch go through the network in one pass (chunked over the
         batch to at most ``max_chunk_rows`` rows).
         """
-        check_state_action(observation, action, self.observation_dim, self.action_dim)
+        self.check_inputs(observation, action)
         S = int(self.num_samples if num_samples is None else num_samples)
         scheme = self.time_sampling if time_sampling is None else time_sampling
         scale = self.noise_scale if noise_scale is None else noise_scale
@@ -323,19 +242,19 @@ class FlowMatchingDiscriminator(nn.Module):
     def _distance_one(self, x1, labels, S, scheme, scale, generator):
         t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device)
         x1s = x1.unsqueeze(1)
-        v = self.vector_field(interpolate(x0, x1s, t), t, labels.unsqueeze(1))
-        return fm_regression_error(v, x0, x1s).mean(-1)
+        v = self.vector_field(self.noisy_input(x0, x1s, t), t, labels.unsqueeze(1))
+        return self.regression_error(v, x0, x1s, t).mean(-1)
 
     def _distance_both(self, x1, labels, S, scheme, scale, crn, generator):
         x1s = x1.unsqueeze(1)  # (n, 1, D)
         if crn:
             t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device)
-            v = self.vector_field.forward_labels(interpolate(x0, x1s, t), t, labels)  # (2, n, S, D)
-            err = fm_regression_error(v, x0.unsqueeze(0), x1s.unsqueeze(0))  # (2, n, S)
+            v = self.vector_field.forward_labels(self.noisy_input(x0, x1s, t), t, labels)  # (2, n, S, D)
+            err = self.regression_error(v, x0.unsqueeze(0), x1s.unsqueeze(0), t)  # (2, n, S)
         else:
             t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device, lead=(2,))
-            v = self.vector_field(interpolate(x0, x1s, t), t, labels.view(2, 1, 1))
-            err = fm_regression_error(v, x0, x1s)
+            v = self.vector_field(self.noisy_input(x0, x1s, t), t, labels.view(2, 1, 1))
+            err = self.regression_error(v, x0, x1s, t)
         return err.mean(-1).transpose(0, 1)  # (n, 2)
 
     # ------------------------------------------------------------------ classifier (Eq. 10)
@@ -347,14 +266,6 @@ class FlowMatchingDiscriminator(nn.Module):
             raise ValueError(f"temperature must be > 0, got {T}.")
         d = self.distance(observation, action, None, **kwargs)
         return logit_from_distances(d[..., 0], d[..., 1], T)
-
-    def probability(self, observation: torch.Tensor, action: torch.Tensor, **kwargs) -> torch.Tensor:
-        """``D(s, a) = σ(logit)`` of Eq. 10, the probability that ``(s, a)`` is expert data."""
-        return torch.sigmoid(self.logit(observation, action, **kwargs))
-
-    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The logit with the model's default estimator settings, ``(*batch,)``."""
-        return self.logit(observation, action)
 
     # ------------------------------------------------------------------ generator (Eq. 11)
     @torch.no_grad()

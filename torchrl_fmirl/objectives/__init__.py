@@ -1,5 +1,6 @@
 """TorchRL loss modules of FM-IRL."""
 from torchrl_fmirl.objectives.discriminator_loss import (
+    AdversarialDiscriminatorLoss,
     FlowMatchingDiscriminatorLoss,
     discriminator_bce,
     logit_gradient_penalty,
@@ -13,6 +14,7 @@ from torchrl_fmirl.objectives.regularization import (
 )
 
 __all__ = [
+    "AdversarialDiscriminatorLoss",
     "GeneratedPairPool",
     "FMRegularizedPPOLoss",
     "FlowMatchingDiscriminatorLoss",

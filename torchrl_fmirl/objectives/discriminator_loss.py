@@ -10,7 +10,8 @@ from torch.nn import functional as F
 from torchrl.objectives import LossModule
 
 from torchrl_fmirl._validation import get_key
-from torchrl_fmirl.modules.discriminator import EXPERT, FlowMatchingDiscriminator
+from torchrl_fmirl.modules.base import StateActionDiscriminator
+from torchrl_fmirl.modules.discriminator import EXPERT, FlowMatchingDiscriminator  # noqa: F401
 
 
 def discriminator_bce(logit_expert: torch.Tensor, logit_agent: torch.Tensor) -> torch.Tensor:
@@ -21,26 +22,131 @@ def discriminator_bce(logit_expert: torch.Tensor, logit_agent: torch.Tensor) -> 
 
 
 def logit_gradient_penalty(
-    discriminator: FlowMatchingDiscriminator,
+    discriminator: StateActionDiscriminator,
     expert_x: torch.Tensor,
     agent_x: torch.Tensor,
-    *,
-    num_samples: int = 1,
-    generator: torch.Generator | None = None,
+    **logit_kwargs,
 ) -> torch.Tensor:
     """``E (‖∇_x logit(x̂)‖ − 1)²`` on random interpolates ``x̂`` of expert and agent points
-    (flow space), as in the GAIL/WGAN-GP penalties of the baselines; uses the first
+    (model space), as in the GAIL/WGAN-GP penalties of the baselines; uses the first
     ``min(N_expert, N_agent)`` points of each batch."""
     n = min(expert_x.shape[0], agent_x.shape[0])
-    eps = torch.rand(n, 1, generator=generator, device=expert_x.device)
+    eps = torch.rand(n, 1, device=expert_x.device)
     x_hat = (eps * expert_x[:n].detach() + (1 - eps) * agent_x[:n].detach()).requires_grad_(True)
     obs, act = discriminator.denormalize(x_hat)
-    logit = discriminator.logit(obs, act, num_samples=num_samples, generator=generator)
+    logit = discriminator.logit(obs, act, **logit_kwargs)
     (grad,) = torch.autograd.grad(logit.sum(), x_hat, create_graph=True)
     return (grad.norm(2, dim=-1) - 1.0).pow(2).mean()
 
 
-class FlowMatchingDiscriminatorLoss(LossModule):
+class AdversarialDiscriminatorLoss(LossModule):
+    """BCE (Eq. 5) for any :class:`StateActionDiscriminator` (GAIL's MLP, DRAIL, FM) over an
+    expert batch and an agent batch, of any (possibly different) sizes, read from one
+    tensordict (defaults shown; change with :meth:`set_keys`)::
+
+        TensorDict({"expert": {"observation": (Ne, ds), "action": (Ne, da)},
+                    "agent":  {"observation": (Na, ds), "action": (Na, da)}}, batch_size=[])
+
+    Outputs: ``loss_discriminator`` (BCE on logits: expert → 1, agent → 0, each side a mean),
+    ``loss_gradient_penalty`` if ``gp_coeff > 0``, and detached ``d_expert``/``d_agent`` (mean
+    D), ``accuracy_expert``/``accuracy_agent``, ``logit_expert``/``logit_agent``.
+
+    torchrl's ``GAILLoss`` is not reused: it applies ``BCELoss`` to probabilities (saturating
+    in float32 for confident discriminators) and needs both batches of equal size in one
+    tensordict.
+
+    Args:
+        discriminator: the shared discriminator.
+        gp_coeff: gradient-penalty coefficient (schedulable), >= 0.
+        logit_kwargs: options forwarded to ``discriminator.logit`` (e.g. ``num_samples``).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read from the input tensordict.
+
+        Attributes:
+            expert_observation: defaults to ``("expert", "observation")``.
+            expert_action: defaults to ``("expert", "action")``.
+            agent_observation: defaults to ``("agent", "observation")``.
+            agent_action: defaults to ``("agent", "action")``.
+        """
+
+        expert_observation: NestedKey = ("expert", "observation")
+        expert_action: NestedKey = ("expert", "action")
+        agent_observation: NestedKey = ("agent", "observation")
+        agent_action: NestedKey = ("agent", "action")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    _schedulable_buffers = frozenset({"gp_coeff"})
+
+    def __init__(self, discriminator: StateActionDiscriminator, *, gp_coeff: float = 0.0, logit_kwargs: dict | None = None):
+        super().__init__()
+        if gp_coeff < 0:
+            raise ValueError(f"gp_coeff must be >= 0, got {gp_coeff}.")
+        self.discriminator = discriminator
+        self.logit_kwargs = dict(logit_kwargs or {})
+        self.register_coeff_buffer("gp_coeff", float(gp_coeff))
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        return [k.expert_observation, k.expert_action, k.agent_observation, k.agent_action]
+
+    @property
+    def out_keys(self):
+        keys = ["loss_discriminator"] + (["loss_gradient_penalty"] if self.gp_coeff > 0 else [])
+        return keys + ["d_expert", "d_agent", "accuracy_expert", "accuracy_agent", "logit_expert", "logit_agent"]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _read_batches(self, tensordict: TensorDictBase):
+        """Expert and agent (observation, action), flattened to ``(N, d)``; non-empty."""
+        k, name = self.tensor_keys, type(self).__name__
+        e_obs, e_act = get_key(tensordict, k.expert_observation, name), get_key(tensordict, k.expert_action, name)
+        a_obs, a_act = get_key(tensordict, k.agent_observation, name), get_key(tensordict, k.agent_action, name)
+        e_obs, e_act = e_obs.reshape(-1, e_obs.shape[-1]), e_act.reshape(-1, e_act.shape[-1])
+        a_obs, a_act = a_obs.reshape(-1, a_obs.shape[-1]), a_act.reshape(-1, a_act.shape[-1])
+        if e_obs.shape[0] == 0 or a_obs.shape[0] == 0:
+            raise ValueError(f"Empty batch: {e_obs.shape[0]} expert and {a_obs.shape[0]} agent samples.")
+        return e_obs, e_act, a_obs, a_act
+
+    @staticmethod
+    def _diagnostics(logit_e: torch.Tensor, logit_a: torch.Tensor) -> dict:
+        with torch.no_grad():
+            return dict(
+                d_expert=torch.sigmoid(logit_e).mean(), d_agent=torch.sigmoid(logit_a).mean(),
+                accuracy_expert=(logit_e > 0).float().mean(), accuracy_agent=(logit_a < 0).float().mean(),
+                logit_expert=logit_e.mean(), logit_agent=logit_a.mean(),
+            )
+
+    def _penalty(self, e_obs, e_act, a_obs, a_act) -> torch.Tensor:
+        disc = self.discriminator
+        return self.gp_coeff * logit_gradient_penalty(
+            disc, disc.normalize(e_obs, e_act), disc.normalize(a_obs, a_act), **self.logit_kwargs
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        e_obs, e_act, a_obs, a_act = self._read_batches(tensordict)
+        n_e = e_obs.shape[0]
+        logit = self.discriminator.logit(torch.cat((e_obs, a_obs)), torch.cat((e_act, a_act)), **self.logit_kwargs)
+        logit_e, logit_a = logit[:n_e], logit[n_e:]
+        out = {"loss_discriminator": discriminator_bce(logit_e, logit_a)}
+        if self.gp_coeff > 0:
+            out["loss_gradient_penalty"] = self._penalty(e_obs, e_act, a_obs, a_act)
+        out.update(self._diagnostics(logit_e, logit_a))
+        return TensorDict(out, batch_size=[])
+
+    @staticmethod
+    def make_input(expert: TensorDictBase, agent: TensorDictBase) -> TensorDict:
+        """Pack an expert batch and an agent batch (any batch sizes) into one input tensordict
+        under the default ``"expert"`` / ``"agent"`` keys."""
+        return TensorDict({"expert": expert, "agent": agent}, batch_size=[])
+
+
+class FlowMatchingDiscriminatorLoss(AdversarialDiscriminatorLoss):
     """Discriminator loss of FM-IRL over an expert batch and an agent batch.
 
     The input is one tensordict holding both batches, of any (possibly different) sizes, under
@@ -70,24 +176,6 @@ class FlowMatchingDiscriminatorLoss(LossModule):
         fm_bc_coeff, fm_agent_coeff, gp_coeff: coefficients (schedulable buffers), >= 0.
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Keys read from the input tensordict.
-
-        Attributes:
-            expert_observation: defaults to ``("expert", "observation")``.
-            expert_action: defaults to ``("expert", "action")``.
-            agent_observation: defaults to ``("agent", "observation")``.
-            agent_action: defaults to ``("agent", "action")``.
-        """
-
-        expert_observation: NestedKey = ("expert", "observation")
-        expert_action: NestedKey = ("expert", "action")
-        agent_observation: NestedKey = ("agent", "observation")
-        agent_action: NestedKey = ("agent", "action")
-
-    default_keys = _AcceptedKeys
-    tensor_keys: _AcceptedKeys
     _schedulable_buffers = frozenset({"fm_bc_coeff", "fm_agent_coeff", "gp_coeff"})
 
     def __init__(
@@ -99,22 +187,15 @@ class FlowMatchingDiscriminatorLoss(LossModule):
         fm_agent_coeff: float = 0.0,
         gp_coeff: float = 0.0,
     ):
-        super().__init__()
         if int(num_samples) < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
-        for name, value in (("fm_bc_coeff", fm_bc_coeff), ("fm_agent_coeff", fm_agent_coeff), ("gp_coeff", gp_coeff)):
+        for name, value in (("fm_bc_coeff", fm_bc_coeff), ("fm_agent_coeff", fm_agent_coeff)):
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}.")
-        self.discriminator = discriminator
+        super().__init__(discriminator, gp_coeff=gp_coeff, logit_kwargs={"num_samples": int(num_samples)})
         self.num_samples = int(num_samples)
         self.register_coeff_buffer("fm_bc_coeff", float(fm_bc_coeff))
         self.register_coeff_buffer("fm_agent_coeff", float(fm_agent_coeff))
-        self.register_coeff_buffer("gp_coeff", float(gp_coeff))
-
-    @property
-    def in_keys(self):
-        k = self.tensor_keys
-        return [k.expert_observation, k.expert_action, k.agent_observation, k.agent_action]
 
     @property
     def out_keys(self):
@@ -130,21 +211,10 @@ class FlowMatchingDiscriminatorLoss(LossModule):
             "logit_agent", "dist1_expert", "dist0_expert", "dist1_agent", "dist0_agent",
         ]
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        k = self.tensor_keys
-        e_obs = get_key(tensordict, k.expert_observation, "FlowMatchingDiscriminatorLoss")
-        e_act = get_key(tensordict, k.expert_action, "FlowMatchingDiscriminatorLoss")
-        a_obs = get_key(tensordict, k.agent_observation, "FlowMatchingDiscriminatorLoss")
-        a_act = get_key(tensordict, k.agent_action, "FlowMatchingDiscriminatorLoss")
+        e_obs, e_act, a_obs, a_act = self._read_batches(tensordict)
         disc = self.discriminator
-        e_obs, e_act = e_obs.reshape(-1, e_obs.shape[-1]), e_act.reshape(-1, e_act.shape[-1])
-        a_obs, a_act = a_obs.reshape(-1, a_obs.shape[-1]), a_act.reshape(-1, a_act.shape[-1])
-        n_e, n_a = e_obs.shape[0], a_obs.shape[0]
-        if n_e == 0 or n_a == 0:
-            raise ValueError(f"Empty batch: {n_e} expert and {n_a} agent samples.")
+        n_e = e_obs.shape[0]
         # one pass through the network for both batches and both labels
         dist = disc.distance(
             torch.cat((e_obs.float(), a_obs.float())), torch.cat((e_act.float(), a_act.float())),
@@ -158,25 +228,11 @@ class FlowMatchingDiscriminatorLoss(LossModule):
         if self.fm_agent_coeff > 0:
             out["loss_fm_agent"] = self.fm_agent_coeff * disc.fm_loss(a_obs, a_act, 1 - EXPERT)
         if self.gp_coeff > 0:
-            out["loss_gradient_penalty"] = self.gp_coeff * logit_gradient_penalty(
-                disc, disc.normalize(e_obs, e_act), disc.normalize(a_obs, a_act),
-                num_samples=self.num_samples,
-            )
-        with torch.no_grad():
-            d_e, d_a = torch.sigmoid(logit_e), torch.sigmoid(logit_a)
-            dist_e, dist_a = dist[:n_e].detach(), dist[n_e:].detach()
-            out.update(
-                d_expert=d_e.mean(), d_agent=d_a.mean(),
-                accuracy_expert=(logit_e > 0).float().mean(),
-                accuracy_agent=(logit_a < 0).float().mean(),
-                logit_expert=logit_e.mean(), logit_agent=logit_a.mean(),
-                dist1_expert=dist_e[:, 1].mean(), dist0_expert=dist_e[:, 0].mean(),
-                dist1_agent=dist_a[:, 1].mean(), dist0_agent=dist_a[:, 0].mean(),
-            )
+            out["loss_gradient_penalty"] = self._penalty(e_obs, e_act, a_obs, a_act)
+        out.update(self._diagnostics(logit_e, logit_a))
+        dist_e, dist_a = dist[:n_e].detach(), dist[n_e:].detach()
+        out.update(
+            dist1_expert=dist_e[:, 1].mean(), dist0_expert=dist_e[:, 0].mean(),
+            dist1_agent=dist_a[:, 1].mean(), dist0_agent=dist_a[:, 0].mean(),
+        )
         return TensorDict(out, batch_size=[])
-
-    @staticmethod
-    def make_input(expert: TensorDictBase, agent: TensorDictBase) -> TensorDict:
-        """Pack an expert batch and an agent batch (any batch sizes) into one input tensordict
-        under the default ``"expert"`` / ``"agent"`` keys."""
-        return TensorDict({"expert": expert, "agent": agent}, batch_size=[])

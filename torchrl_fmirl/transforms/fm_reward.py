@@ -11,7 +11,8 @@ from torchrl.data.tensor_specs import Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_fmirl._validation import get_key
-from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator
+from torchrl_fmirl.modules.base import StateActionDiscriminator
+from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator  # noqa: F401
 
 RewardType = Literal["airl", "gail", "airl_positive", "raw"]
 
@@ -39,7 +40,8 @@ REWARD_FUNCTIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
 
 
 class FMRewardTransform(Transform):
-    """Writes the FM-IRL reward ``r(s, a)`` computed by a live :class:`FlowMatchingDiscriminator`.
+    """Writes the FM-IRL reward ``r(s, a)`` computed by a live :class:`FlowMatchingDiscriminator`
+    (or any :class:`~torchrl_fmirl.modules.base.StateActionDiscriminator`: DRAIL, GAIL).
 
     It shares the discriminator object with :class:`FlowMatchingDiscriminatorLoss` (as torchrl's
     ``RNDTransform`` shares its predictor with ``RNDLoss``), so every discriminator update is
@@ -58,7 +60,8 @@ class FMRewardTransform(Transform):
     Args:
         discriminator: the shared discriminator.
         reward_type: see above.
-        num_samples: Monte Carlo samples ``S`` (paper 100).
+        num_samples: Monte Carlo samples ``S`` (paper 100); ``None`` passes nothing (for
+            discriminators without a Monte Carlo estimate, e.g. GAIL's MLP).
         temperature: overrides the discriminator's ``T`` if given.
         offset: constant added by ``"airl_positive"``.
         observation_key, action_key: input keys (at time ``t``).
@@ -70,10 +73,10 @@ class FMRewardTransform(Transform):
 
     def __init__(
         self,
-        discriminator: FlowMatchingDiscriminator,
+        discriminator: StateActionDiscriminator,
         *,
         reward_type: RewardType = "airl",
-        num_samples: int = 100,
+        num_samples: int | None = 100,
         temperature: float | None = None,
         offset: float = 20.0,
         observation_key: NestedKey = "observation",
@@ -86,7 +89,7 @@ class FMRewardTransform(Transform):
                 f"Unknown reward_type {reward_type!r}; expected one of "
                 f"{(*REWARD_FUNCTIONS, 'airl_positive')}."
             )
-        if int(num_samples) < 1:
+        if num_samples is not None and int(num_samples) < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
         if temperature is not None and not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}.")
@@ -96,7 +99,7 @@ class FMRewardTransform(Transform):
         super().__init__(in_keys=[observation_key, action_key], out_keys=[reward_key])
         self.discriminator = discriminator
         self.reward_type = reward_type
-        self.num_samples = int(num_samples)
+        self.num_samples = None if num_samples is None else int(num_samples)
         self.temperature = temperature
         self.offset = float(offset)
         self.distance_kwargs = distance_kwargs
@@ -108,10 +111,12 @@ class FMRewardTransform(Transform):
     @torch.no_grad()
     def reward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``r(s, a)`` of shape ``(*batch,)`` for raw observations/actions ``(*batch, d)``."""
-        logit = self.discriminator.logit(
-            observation, action, temperature=self.temperature, num_samples=self.num_samples,
-            **self.distance_kwargs,
-        )
+        options = dict(self.distance_kwargs)
+        if self.num_samples is not None:
+            options["num_samples"] = self.num_samples
+        if self.temperature is not None:
+            options["temperature"] = self.temperature
+        logit = self.discriminator.logit(observation, action, **options)
         if self.reward_type == "airl_positive":
             return airl_reward(logit) + self.offset
         return REWARD_FUNCTIONS[self.reward_type](logit)
