@@ -1,0 +1,210 @@
+"""Behaviour-cloning baselines of the paper (Appendix G): FP and DP, from demonstrations only.
+
+    python recipes/bc.py policy=fp                     # flow-matching policy on pointmaze
+    python recipes/bc.py policy=dp dp.schedule=linear  # diffusion policy (DDPM ε-prediction)
+    python recipes/bc.py policy=fp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
+
+Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DiffusionBCLoss
+(`loss_bc`) → Adam step; every `eval.interval_steps` (and at the end) evaluate the policy with
+`evaluate_policy` on `make_env(task)`. Observations are normalized inside the policy with the
+expert statistics; actions are clipped to the env bounds. No env interaction is used for
+training (the paper's curves for DP/FP are horizontal lines).
+
+The run directory gets the resolved config (hydra/config.yaml), CSV/wandb logs, checkpoint.pt
+(atomic, pickle-free; rerunning with the same hydra.run.dir resumes), metrics.json and
+policy.pt2 (`torch.export.load(path).module()(raw_obs) -> action`, the deterministic policy:
+initial noise fixed to zeros).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from torchrl_fmirl.baselines import make_bc_loss, make_bc_policy
+from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training import (
+    evaluate_policy,
+    export_student,
+    load_checkpoint,
+    make_logger,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def validate_config(cfg: DictConfig) -> None:
+    if cfg.policy not in ("fp", "dp"):
+        raise ValueError(f"config: policy must be 'fp' or 'dp', got {cfg.policy!r}")
+    positive = {
+        "train.steps": cfg.train.steps, "train.batch_size": cfg.train.batch_size, "train.lr": cfg.train.lr,
+        "fp.steps": cfg.fp.steps, "dp.num_steps": cfg.dp.num_steps, "network.hidden_dim": cfg.network.hidden_dim,
+        "network.num_layers": cfg.network.num_layers, "eval.interval_steps": cfg.eval.interval_steps,
+        "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
+        "checkpoint.interval_steps": cfg.checkpoint.interval_steps, "task.max_episode_steps": cfg.task.max_episode_steps,
+    }
+    for key, value in positive.items():
+        if not value > 0:
+            raise ValueError(f"config: {key} must be > 0, got {value}")
+    if cfg.train.lr_schedule not in ("cosine", "constant"):
+        raise ValueError(f"config: train.lr_schedule must be 'cosine' or 'constant', got {cfg.train.lr_schedule!r}")
+    if cfg.dp.schedule not in ("cosine", "linear"):
+        raise ValueError(f"config: dp.schedule must be 'cosine' or 'linear', got {cfg.dp.schedule!r}")
+    if cfg.task.metric not in ("success", "return"):
+        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
+
+
+def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
+    net = dict(hidden_dim=cfg.network.hidden_dim, num_layers=cfg.network.num_layers,
+               num_time_frequencies=cfg.network.num_time_frequencies)
+    if cfg.policy == "fp":
+        return make_bc_policy("fp", obs_dim, act_dim, low=low, high=high, steps=cfg.fp.steps, **net)
+    return make_bc_policy("dp", obs_dim, act_dim, low=low, high=high, num_steps=cfg.dp.num_steps,
+                          schedule=cfg.dp.schedule, clip_sample=cfg.dp.clip_sample, **net)
+
+
+def train(cfg: DictConfig) -> dict:
+    validate_config(cfg)
+    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    seed_everything(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+
+    demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
+                                num_episodes=cfg.demos.num_episodes).select("observation", "action")
+    demo_meta = load_metadata(cfg.demos.name)
+    obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
+    eval_env = make_env(cfg.task.name, seed=cfg.seed + 10_000)
+    space = eval_env.action_spec.space
+    low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
+
+    policy = build_policy(cfg, obs_dim, act_dim, low, high)
+    policy.module.fit_normalization(demos["observation"])  # expert statistics
+    loss_fn = make_bc_loss(policy)
+    opt = torch.optim.Adam(loss_fn.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    total = int(cfg.train.steps)
+
+    def lr_at(step: int) -> float:
+        if cfg.train.lr_schedule == "constant":
+            return cfg.train.lr
+        return cfg.train.lr * 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
+
+    step, history, train_s, eval_s = 0, [], 0.0, 0.0
+    ckpt_path = run_dir / "checkpoint.pt"
+    if ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        policy.load_state_dict(ckpt["policy"])
+        opt.load_state_dict(ckpt["optimizer"])
+        step, history, train_s, eval_s = ckpt["step"], ckpt["history"], ckpt["train_s"], ckpt["eval_s"]
+        set_rng_state(ckpt["rng"])
+        print(f"resumed {run_dir} at step {step}")
+        if step >= total:
+            raise SystemExit(f"{run_dir} is already complete ({step} steps)")
+
+    def checkpoint() -> None:
+        save_checkpoint({"policy": policy.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                         "history": history, "train_s": train_s, "eval_s": eval_s, "rng": rng_state(),
+                         "policy_kind": cfg.policy}, ckpt_path)
+
+    logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
+                         OmegaConf.to_container(cfg, resolve=True))
+    metric = cfg.task.metric
+    demo_score = demo_meta.get(f"{metric}_mean")
+
+    def run_eval(episodes: int) -> dict:
+        nonlocal eval_s
+        t0 = time.time()
+        res = evaluate_policy(eval_env, policy, episodes, max_steps=cfg.task.max_episode_steps,
+                              deterministic=cfg.eval.deterministic)
+        eval_s += time.time() - t0
+        return {f"eval/{k}": v for k, v in res.items()}
+
+    n = demos.shape[0]
+    bar = tqdm(total=total, initial=step, unit="steps", dynamic_ncols=True, disable=None)
+    log_every = max(1, min(200, cfg.eval.interval_steps))
+    loss_sum, loss_count, last_eval = 0.0, 0, float("nan")
+    t_start = time.time()
+    while step < total:
+        batch = demos[torch.randint(n, (cfg.train.batch_size,))]
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        loss = loss_fn(batch)["loss_bc"]
+        if not torch.isfinite(loss):
+            checkpoint()
+            raise FloatingPointError(f"loss_bc = {float(loss.detach())} at step {step}; last good state saved")
+        opt.zero_grad()
+        loss.backward()
+        if cfg.train.max_grad_norm:
+            torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.train.max_grad_norm)
+        opt.step()
+        step += 1
+        loss_sum, loss_count = loss_sum + float(loss.detach()), loss_count + 1
+        bar.update(1)
+        is_eval = step % cfg.eval.interval_steps == 0 or step == total
+        if step % log_every == 0 or is_eval:
+            train_s += time.time() - t_start
+            row = {"step": step, "train/loss_bc": loss_sum / loss_count, "train/lr": opt.param_groups[0]["lr"]}
+            loss_sum, loss_count = 0.0, 0
+            if is_eval:
+                row.update(run_eval(cfg.eval.episodes if step < total else cfg.eval.final_episodes))
+                last_eval = row[f"eval/{metric}_mean"]
+            row.update({"time/train_s": train_s, "time/eval_s": eval_s})
+            history.append(row)
+            if logger is not None:
+                for k, v in row.items():
+                    if k != "step":
+                        logger.log_scalar(k, float(v), step=step)
+            bar.set_postfix({"loss_bc": f"{row['train/loss_bc']:.4f}", f"eval_{metric}": f"{last_eval:.3g}"})
+            if step % cfg.checkpoint.interval_steps == 0 or step == total:
+                checkpoint()
+            t_start = time.time()
+    bar.close()
+
+    final = {k: v for k, v in history[-1].items() if k.startswith("eval/")}
+    final["episodes"] = cfg.eval.final_episodes
+    if cfg.export:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            export_student(policy.module, run_dir / "policy.pt2")
+    summary = {
+        "policy": cfg.policy, "task": cfg.task.name, "seed": cfg.seed, "steps": step, "metric": metric,
+        "deterministic_eval": bool(cfg.eval.deterministic), "final": final, "demo_score": demo_score,
+        "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
+        "command": " ".join(["python", "recipes/bc.py", *sys.argv[1:]]),
+    }
+    (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
+    mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
+    print(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
+          f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "
+          f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; return = {final.get('eval/return_mean', float('nan')):.2f}; "
+          f"demonstrations: {demo_score}; training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min")
+    print(f"run directory: {run_dir}")
+    return summary
+
+
+@hydra.main(config_path="config", config_name="bc", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("WANDB_SILENT", "true")
+    main()

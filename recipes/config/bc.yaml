@@ -1,0 +1,60 @@
+# Behaviour-cloning baselines of the paper (Appendix G): FP (flow-matching policy, Eq. 38) and
+# DP (diffusion policy, DDPM ε-prediction, Eq. 34–36), trained on the demonstrations only.
+#   python recipes/bc.py policy=fp                        # pointmaze, shipped demos
+#   python recipes/bc.py policy=dp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
+defaults:
+  - _self_                   # first, so the task preset below overrides it
+  - task: pointmaze          # the SAME presets as fmirl_ppo (name, metric, max_episode_steps are read)
+
+policy: fp                   # fp | dp
+seed: 0
+threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest on a busy CPU; null: torch's default)
+
+demos:
+  name: ${task.name}         # shipped set name or a folder written by save_demonstrations
+  num_transitions: null
+  num_episodes: null
+
+network:                     # f(a_t, t, s): residual MLP with a sinusoidal time embedding
+  hidden_dim: 256
+  num_layers: 4
+  num_time_frequencies: 32
+
+fp:
+  steps: 100                 # Euler steps of the action ODE (paper: 100)
+
+dp:
+  num_steps: 100             # T of the DDPM
+  schedule: cosine           # cosine | linear (linear: DDPM's 1e-4..0.02 scaled by 1000/T)
+  clip_sample: true          # clip the predicted clean action to the env bounds at every reverse step
+
+train:
+  steps: 15000               # gradient steps (pointmaze: about 3-4 min on 1 busy CPU core)
+  batch_size: 256
+  lr: 1e-3
+  lr_schedule: cosine        # cosine (to 0 at train.steps) | constant
+  weight_decay: 0.0
+  max_grad_norm: 1.0         # null: no clipping
+
+eval:
+  interval_steps: 5000       # evaluate every N gradient steps, and at the end
+  episodes: 10
+  final_episodes: 20
+  deterministic: true        # true: initial noise fixed to zeros (FP ODE from 0; DP DDIM from 0); false: sample
+
+export: true                 # write policy.pt2 (torch.export of the deterministic policy)
+
+logger:
+  backend: csv               # csv | wandb | (empty: none)
+  project: torchrl_fmirl
+  exp_name: bc_${policy}_${task.name}_s${seed}
+
+checkpoint:
+  interval_steps: 5000
+
+hydra:
+  run:
+    dir: runs/bc/${policy}/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  output_subdir: hydra
+  job:
+    chdir: false

@@ -1,0 +1,222 @@
+"""The behaviour-cloning baselines FP and DP (torchrl_fmirl.baselines): losses, actors, and a
+subprocess smoke test of recipes/bc.py."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_fmirl.baselines import (
+    DiffusionBCLoss,
+    DiffusionBCPolicy,
+    FlowMatchingBCLoss,
+    FlowMatchingBCPolicy,
+    make_bc_loss,
+    make_bc_policy,
+    make_beta_schedule,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+KINDS = ["fp", "dp"]
+SMALL = {"hidden_dim": 64, "num_layers": 2, "num_time_frequencies": 8}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small MLPs: intra-op threads only add contention (on a busy 2-core machine 2 threads
+    made a training step 8-27x slower)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def small_policy(kind, ds=3, da=2, steps=20, **kw):
+    extra = {"steps": steps} if kind == "fp" else {"num_steps": steps}
+    return make_bc_policy(kind, ds, da, low=-1.0, high=1.0, **SMALL, **extra, **kw)
+
+
+def batch(n=32, ds=3, da=2, obs_key="observation", act_key="action"):
+    return TensorDict({obs_key: torch.randn(n, ds), act_key: torch.rand(n, da) * 2 - 1}, batch_size=[n])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_loss_keys_set_keys_and_shapes(kind):
+    torch.manual_seed(0)
+    policy = small_policy(kind)
+    loss = make_bc_loss(policy)
+    assert isinstance(loss, FlowMatchingBCLoss if kind == "fp" else DiffusionBCLoss)
+    assert loss.in_keys == ["observation", "action"] and loss.out_keys == ["loss_bc"]
+    out = loss(batch())
+    assert set(out.keys()) == {"loss_bc"} and out["loss_bc"].shape == () and torch.isfinite(out["loss_bc"])
+
+    loss.set_keys(observation=("expert", "obs"), action="expert_action")
+    assert loss.in_keys == [("expert", "obs"), "expert_action"]
+    td = TensorDict({"expert": {"obs": torch.randn(8, 3)}, "expert_action": torch.rand(8, 2)}, batch_size=[8])
+    assert loss(td)["loss_bc"].shape == ()
+    with pytest.raises(ValueError, match="not found"):
+        loss(batch())  # the default keys are no longer read
+
+    per_sample = make_bc_loss(policy, reduction="none")(batch(n=12).reshape(3, 4))["loss_bc"]
+    assert per_sample.shape == (3, 4) and (per_sample >= 0).all()
+    with pytest.raises(ValueError, match="trailing dimension"):
+        make_bc_loss(policy)(batch(da=3))
+    with pytest.raises(TypeError):
+        (DiffusionBCLoss if kind == "fp" else FlowMatchingBCLoss)(policy)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_gradients_reach_only_the_policy(kind):
+    torch.manual_seed(0)
+    policy = small_policy(kind)
+    loss = make_bc_loss(policy)
+    assert {id(p) for p in loss.parameters()} == {id(p) for p in policy.parameters()}
+    encoder = torch.nn.Linear(3, 3)  # an upstream module producing the observation: must get nothing
+    td = batch()
+    td["observation"] = encoder(td["observation"])
+    td["action"] = td["action"].requires_grad_(True)
+    loss(td)["loss_bc"].backward()
+    assert all(p.grad is None for p in encoder.parameters()) and td["action"].grad is None
+    grads = {n: p.grad for n, p in policy.named_parameters()}
+    assert all(g is not None and torch.isfinite(g).all() for g in grads.values())
+    assert sum(float(g.abs().sum()) for g in grads.values()) > 0
+    model = policy.module
+    assert not any(b.requires_grad for b in model.buffers())  # statistics, bounds, schedule
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_actor_contract_clipping_and_determinism(kind):
+    torch.manual_seed(0)
+    policy = small_policy(kind, steps=5)
+    assert isinstance(policy, TensorDictModule)
+    assert policy.in_keys == ["observation"] and policy.out_keys == ["action"]
+    model = policy.module
+    with torch.no_grad():  # push the output far outside the bounds
+        model.field.head[1].bias.fill_(50.0)
+    obs = torch.randn(64, 3) * 10
+    td = policy(TensorDict(observation=obs, batch_size=[64]))
+    assert td["action"].shape == (64, 2)
+    assert (td["action"] <= 1).all() and (td["action"] >= -1).all()
+    assert policy(TensorDict(observation=obs[0], batch_size=[]))["action"].shape == (2,)  # unbatched env
+    with torch.no_grad():
+        model.field.head[1].bias.zero_()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a, b = model(obs), model(obs)
+    assert torch.equal(a, b)  # zero initial noise (and DDIM for DP): repeatable
+    if kind == "fp":  # deterministic FP = integrating from a_0 = 0
+        assert torch.allclose(model(obs, torch.zeros(64, 2)), a)
+    with set_exploration_type(ExplorationType.RANDOM):
+        assert not torch.equal(model(obs), model(obs))  # sampling
+
+
+def test_normalization_uses_expert_statistics():
+    policy = FlowMatchingBCPolicy(2, 1, steps=2, **SMALL)
+    obs = torch.tensor([[1.0, 5.0], [3.0, 5.0]])
+    policy.module.fit_normalization(obs)
+    assert torch.allclose(policy.module.obs_loc, torch.tensor([2.0, 5.0]))
+    assert torch.allclose(policy.module.obs_scale, torch.tensor([1.0, 1.0]))  # constant dim keeps scale 1
+    assert torch.allclose(policy.module.normalize(obs), torch.tensor([[-1.0, 0.0], [1.0, 0.0]]))
+
+
+def test_beta_schedules_reach_noise():
+    for schedule in ("linear", "cosine"):
+        for steps in (10, 100, 1000):
+            betas = make_beta_schedule(steps, schedule)
+            abar = torch.cumprod(1 - betas, 0)
+            assert betas.shape == (steps,) and (betas > 0).all() and (betas < 1).all()
+            assert abar[-1] < 1e-3 and (abar.diff() < 0).all()
+    with pytest.raises(ValueError):
+        make_beta_schedule(10, "quadratic")
+
+
+# ------------------------------------------------------------------ 2-D toy, bimodal actions
+MODE_X = 0.6
+
+
+def toy_batch(n, generator):
+    """State s ~ U[-1, 1]²; action = (±0.6 with probability ½ each, 0.5·s₀) + N(0, 0.03²)."""
+    s = torch.rand(n, 2, generator=generator) * 2 - 1
+    sign = torch.randint(2, (n,), generator=generator).float() * 2 - 1
+    a = torch.stack((sign * MODE_X, 0.5 * s[:, 0]), -1) + 0.03 * torch.randn(n, 2, generator=generator)
+    return TensorDict(observation=s, action=a, batch_size=[n])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_toy_loss_decreases_and_samples_are_bimodal(kind):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    policy = small_policy(kind, ds=2, da=2, steps=30)
+    loss = make_bc_loss(policy)
+    opt = torch.optim.Adam(loss.parameters(), lr=2e-3)
+    eval_td = toy_batch(2048, torch.Generator().manual_seed(1))
+
+    def eval_loss():
+        torch.manual_seed(123)  # same noise for both evaluations
+        with torch.no_grad():
+            return float(loss(eval_td)["loss_bc"])
+
+    before = eval_loss()
+    for _ in range(600):
+        out = loss(toy_batch(256, g))
+        opt.zero_grad()
+        out["loss_bc"].backward()
+        opt.step()
+    after = eval_loss()
+    assert after < 0.7 * before, (before, after)
+
+    state = torch.tensor([0.4, -0.2])
+    torch.manual_seed(7)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actions = policy(TensorDict(observation=state.expand(2000, 2), batch_size=[2000]))["action"]
+    right = (actions[:, 0] - MODE_X).abs() < 0.2
+    left = (actions[:, 0] + MODE_X).abs() < 0.2
+    near_mode = right | left
+    assert near_mode.float().mean() > 0.85, near_mode.float().mean()  # mass on the two modes, not between
+    frac_right = right.float().sum() / near_mode.float().sum()
+    assert 0.35 < frac_right < 0.65, frac_right  # both modes, about equally
+    # the second coordinate follows the state: 0.5 · s₀ = 0.2
+    assert abs(float(actions[near_mode, 1].mean()) - 0.2) < 0.08
+    # a unimodal regression (the conditional mean) would put everything at x ≈ 0
+    assert float(actions[:, 0].abs().mean()) > 0.45
+
+
+# ------------------------------------------------------------------ recipe smoke test
+TINY = [
+    "train.steps=40", "train.batch_size=64", "network.hidden_dim=32", "network.num_layers=1",
+    "fp.steps=4", "dp.num_steps=8", "eval.interval_steps=20", "eval.episodes=1", "eval.final_episodes=2",
+    "task.max_episode_steps=30", "checkpoint.interval_steps=20",
+]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_recipe_smoke_pointmaze(kind, tmp_path):
+    run_dir = tmp_path / kind
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "bc.py"), "task=pointmaze", f"policy={kind}", *TINY,
+         f"hydra.run.dir={run_dir}"],
+        capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "final eval" in proc.stdout
+    for name in ("checkpoint.pt", "metrics.json", "policy.pt2", "hydra/config.yaml"):
+        assert (run_dir / name).exists(), name
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    summary = metrics["summary"]
+    assert summary["policy"] == kind and summary["steps"] == 40
+    assert "eval/success_mean" in summary["final"] and summary["final"]["episodes"] == 2
+    evals = [r for r in metrics["history"] if "eval/success_mean" in r]
+    assert [r["step"] for r in evals] == [20, 40]  # every N steps and at the end
+    assert all("train/loss_bc" in r for r in metrics["history"])
+    assert (run_dir / "logs" / f"bc_{kind}_pointmaze_s0" / "scalars" / "train" / "loss_bc.csv").exists()
+    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert ckpt["step"] == 40 and "policy" in ckpt and "optimizer" in ckpt
+    exported = torch.export.load(str(run_dir / "policy.pt2")).module()
+    act = exported(torch.zeros(5, 6))
+    assert act.shape == (5, 2) and (act.abs() <= 1).all()

@@ -1,0 +1,425 @@
+"""The paper's behaviour-cloning baselines (Appendix G): Flow-Matching Policy (FP) and
+Diffusion Policy (DP), as torchrl pieces.
+
+Both model ``π(a | s)`` with a generative model over the ACTION, conditioned on the
+(normalized) state, trained by supervised regression on the demonstrations only:
+
+- **FP** (Eq. 37–38): straight path ``a_t = (1 − t)·a_0 + t·a_1``, ``a_0 ~ N(0, I)``,
+  ``a_1`` the expert action; the network ``v_θ(a_t, t, s)`` regresses ``a_1 − a_0``.
+  Acting integrates ``da/dt = v_θ`` from ``t = 0`` to ``1`` with ``steps`` Euler steps
+  (paper: 100), via torchrl's :class:`~torchrl.modules.FlowMatchingModel`.
+- **DP** (Eq. 34–36): DDPM with ``T`` steps, linear or cosine ``β`` schedule,
+  ``a_t = √ᾱ_t a_0 + √(1 − ᾱ_t) ε``; the network ``ε_θ(a_t, t, s)`` regresses ``ε``.
+  Acting runs the ancestral (DDPM) reverse chain from ``a_T ~ N(0, I)``.
+
+Pieces:
+
+- :class:`StateConditionedField`: the residual MLP ``f(a_t, t, s)`` shared by both (sinusoidal
+  time embedding and residual blocks of the teacher's vector field).
+- :class:`FlowMatchingActionModel` / :class:`DiffusionActionModel`: plain ``nn.Module`` s,
+  ``raw observation (*B, ds) -> action (*B, da)``; they hold the expert observation
+  statistics (``fit_normalization``) and clip the action to the env bounds.
+- :class:`FlowMatchingBCPolicy` / :class:`DiffusionBCPolicy`: ``TensorDictModule`` actors,
+  ``in_keys=["observation"]``, ``out_keys=["action"]``.
+- :class:`FlowMatchingBCLoss` / :class:`DiffusionBCLoss`: torchrl ``LossModule`` s writing
+  ``loss_bc`` (keys configurable with ``set_keys(observation=..., action=...)``).
+
+Deterministic vs stochastic acting (the choice is the caller's, through torchrl's exploration
+type, e.g. ``evaluate_policy(deterministic=...)``):
+
+- ``ExplorationType.RANDOM`` (or none set): a sample of ``π(a | s)``: FP integrates from
+  ``a_0 ~ N(0, I)``, DP runs ancestral sampling (fresh noise at every reverse step, posterior
+  variance ``β̃_t``).
+- ``DETERMINISTIC`` / ``MODE`` / ``MEAN`` / ``MEDIAN``: the initial noise is fixed to ZEROS
+  (the mode of the prior). FP integrates the same ODE from ``a_0 = 0``; DP cannot be
+  deterministic with ancestral sampling, so it runs the deterministic DDIM (η = 0) chain
+  from ``a_T = 0`` over the same ``T`` steps with the same ε-network (the discretized
+  probability-flow ODE). The result is one fixed action per state (repeatable), not a
+  sample: for a multimodal ``π(· | s)`` it is whichever mode the origin flows to.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import InteractionType, TensorDictModule, interaction_type
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import FlowMatchingModel
+from torchrl.objectives import LossModule
+
+from torchrl_fmirl._validation import check_finite, check_last_dim, get_key
+from torchrl_fmirl.modules.flow_path import interpolate, target_velocity
+from torchrl_fmirl.modules.vector_field import ResidualBlock, SinusoidalTimeEmbedding
+
+Schedule = Literal["linear", "cosine"]
+_DETERMINISTIC = (InteractionType.DETERMINISTIC, InteractionType.MODE, InteractionType.MEAN, InteractionType.MEDIAN)
+
+
+def acting_deterministically() -> bool:
+    """Whether the current torchrl/tensordict exploration type asks for a deterministic action."""
+    return interaction_type() in _DETERMINISTIC
+
+
+# --------------------------------------------------------------------------------- network
+class StateConditionedField(nn.Module):
+    """Residual MLP ``f(a_t, t, s)`` over actions: the FP velocity or the DP noise predictor.
+
+    ``a_t`` ``(*B, da)`` and the normalized state ``s`` ``(*B, ds)`` are concatenated and
+    projected to ``hidden_dim``, the sinusoidal embedding of ``t`` ``(*B,)`` (in ``[0, 1]``)
+    is added, then ``num_layers`` residual blocks and a LayerNorm + linear head give ``(*B, da)``.
+    """
+
+    def __init__(self, observation_dim: int, action_dim: int, hidden_dim: int = 256, num_layers: int = 4, *,
+                 num_time_frequencies: int = 32):
+        super().__init__()
+        if min(observation_dim, action_dim, hidden_dim, num_layers) < 1:
+            raise ValueError("observation_dim, action_dim, hidden_dim and num_layers must be positive, got "
+                             f"{observation_dim}, {action_dim}, {hidden_dim}, {num_layers}.")
+        self.observation_dim, self.action_dim = observation_dim, action_dim
+        self.input_proj = nn.Linear(action_dim + observation_dim, hidden_dim)
+        self.time_embedding = SinusoidalTimeEmbedding(hidden_dim, num_time_frequencies)
+        self.blocks = nn.Sequential(*(ResidualBlock(hidden_dim) for _ in range(num_layers)))
+        self.head = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, action_dim))
+
+    def forward(self, action: torch.Tensor, observation: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        h = self.input_proj(torch.cat((action, observation), dim=-1)) + self.time_embedding(t)
+        return self.head(self.blocks(h))
+
+
+class _ConcatVelocity(nn.Module):
+    """Adapter to torchrl's ``FlowMatchingModel`` interface: ``cat(s, a, t) -> v``."""
+
+    def __init__(self, field: StateConditionedField):
+        super().__init__()
+        self.field = field
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f = self.field
+        obs, act, t = x.split([f.observation_dim, f.action_dim, 1], dim=-1)
+        return f(act, obs, t.squeeze(-1))
+
+
+# --------------------------------------------------------------------------------- models
+class _ActionModel(nn.Module):
+    """Shared state: expert observation statistics and the action bounds."""
+
+    def __init__(self, field: StateConditionedField, low, high):
+        super().__init__()
+        ds, da = field.observation_dim, field.action_dim
+        self.observation_dim, self.action_dim = ds, da
+        low = torch.as_tensor(low, dtype=torch.float32).reshape(-1).expand(da).clone()
+        high = torch.as_tensor(high, dtype=torch.float32).reshape(-1).expand(da).clone()
+        if not (low < high).all():
+            raise ValueError(f"action bounds need low < high, got {low.tolist()} and {high.tolist()}.")
+        self.register_buffer("obs_loc", torch.zeros(ds))
+        self.register_buffer("obs_scale", torch.ones(ds))
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+
+    @torch.no_grad()
+    def fit_normalization(self, observation: torch.Tensor, *, eps: float = 1e-6) -> "_ActionModel":
+        """Store mean/std of the (expert) observations; dimensions with std < ``eps`` keep scale 1."""
+        observation = observation.reshape(-1, observation.shape[-1]).float()
+        check_last_dim(observation, self.observation_dim, "observation")
+        if observation.shape[0] == 0:
+            raise ValueError("fit_normalization got an empty observation batch.")
+        check_finite(observation, "observation")
+        std = observation.std(0, unbiased=False)
+        self.obs_loc.copy_(observation.mean(0))
+        self.obs_scale.copy_(torch.where(std < eps, torch.ones_like(std), std))
+        return self
+
+    def normalize(self, observation: torch.Tensor) -> torch.Tensor:
+        return (observation.float() - self.obs_loc) / self.obs_scale
+
+    def clip(self, action: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(action, self.action_high), self.action_low)
+
+    def initial_noise(self, observation: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        if noise is not None:
+            return noise.float()
+        shape = (*observation.shape[:-1], self.action_dim)
+        if acting_deterministically():
+            return observation.new_zeros(shape, dtype=torch.float32)
+        return torch.randn(shape, device=observation.device)
+
+
+class FlowMatchingActionModel(_ActionModel):
+    """FP: raw observation ``(*B, ds)`` → action ``(*B, da)`` by Euler integration of
+    ``da/dt = v_θ(a, t, s)`` from ``a_0`` (zeros when acting deterministically, else
+    ``N(0, I)``; or the ``noise`` argument) over ``steps`` steps, clipped to the bounds."""
+
+    def __init__(self, field: StateConditionedField, *, steps: int = 100, low=-1.0, high=1.0):
+        super().__init__(field, low, high)
+        self.sampler = FlowMatchingModel(_ConcatVelocity(field), field.action_dim, steps,
+                                         low=self.action_low.clone(), high=self.action_high.clone())
+
+    @property
+    def field(self) -> StateConditionedField:  # registered once, inside the sampler
+        return self.sampler.velocity_network.field
+
+    @property
+    def steps(self) -> int:
+        return self.sampler.num_steps
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        if int(value) < 1:
+            raise ValueError(f"steps must be >= 1, got {value}.")
+        self.sampler.num_steps = int(value)
+
+    def velocity(self, action: torch.Tensor, observation_norm: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.field(action, observation_norm, t)
+
+    def forward(self, observation: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        return self.sampler(self.normalize(observation), self.initial_noise(observation, noise))
+
+
+def make_beta_schedule(num_steps: int, schedule: Schedule = "cosine", *, beta_start: float | None = None,
+                       beta_end: float | None = None, cosine_offset: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
+    """``β_1..β_T`` (float64).
+
+    - ``"linear"``: ``linspace(β_start, β_end, T)``; the defaults are DDPM's 1e-4 → 0.02 for
+      T = 1000, scaled by 1000/T (Nichol & Dhariwal 2021) so that ``ᾱ_T ≈ 0`` for any ``T``
+      (unscaled, T = 100 leaves ``ᾱ_T ≈ 0.37``: the chain would not start from noise).
+    - ``"cosine"``: ``ᾱ(t) = cos²(((t/T) + s)/(1 + s) · π/2)``, ``β_t = 1 − ᾱ_t/ᾱ_{t−1}``
+      capped at ``max_beta`` (Nichol & Dhariwal 2021; Diffusion Policy's ``squaredcos_cap_v2``).
+    """
+    if num_steps < 1:
+        raise ValueError(f"num_steps must be >= 1, got {num_steps}.")
+    if schedule == "linear":
+        scale = 1000.0 / num_steps
+        b0 = scale * 1e-4 if beta_start is None else beta_start
+        b1 = min(scale * 0.02, max_beta) if beta_end is None else beta_end
+        if not 0 < b0 <= b1 < 1:
+            raise ValueError(f"linear schedule needs 0 < beta_start <= beta_end < 1, got {b0}, {b1}.")
+        return torch.linspace(b0, b1, num_steps, dtype=torch.float64)
+    if schedule == "cosine":
+        t = torch.arange(num_steps + 1, dtype=torch.float64) / num_steps
+        f = torch.cos((t + cosine_offset) / (1 + cosine_offset) * math.pi / 2) ** 2
+        return (1 - f[1:] / f[:-1]).clamp(max=max_beta)
+    raise ValueError(f"Unknown beta schedule {schedule!r}; expected 'linear' or 'cosine'.")
+
+
+class DiffusionActionModel(_ActionModel):
+    """DP: raw observation ``(*B, ds)`` → action ``(*B, da)`` by the DDPM reverse chain.
+
+    Timesteps are indexed ``k = 0..T−1`` (the paper's ``t = k + 1``); the network sees
+    ``(k + 1)/T ∈ (0, 1]``. Each reverse step predicts ``ε``, forms ``â_0`` (clipped to the
+    action bounds when ``clip_sample``, as Diffusion Policy's scheduler does), and steps to
+    the posterior ``q(a_{k−1} | a_k, â_0)``: ancestral (variance ``β̃_k``) when sampling,
+    DDIM η = 0 when acting deterministically (see the module docstring). Outputs are clipped.
+    """
+
+    def __init__(self, field: StateConditionedField, *, num_steps: int = 100, schedule: Schedule = "cosine",
+                 beta_start: float | None = None, beta_end: float | None = None, clip_sample: bool = True,
+                 low=-1.0, high=1.0):
+        super().__init__(field, low, high)
+        self.field = field
+        self.num_steps = int(num_steps)
+        self.schedule = schedule
+        self.clip_sample = bool(clip_sample)
+        betas = make_beta_schedule(self.num_steps, schedule, beta_start=beta_start, beta_end=beta_end)
+        alphas = 1 - betas
+        abar = torch.cumprod(alphas, 0)
+        abar_prev = torch.cat((abar.new_ones(1), abar[:-1]))
+        buffers = {
+            "betas": betas, "alphas": alphas, "alphas_cumprod": abar, "alphas_cumprod_prev": abar_prev,
+            # posterior q(a_{k-1} | a_k, a_0) = N(c0 a_0 + ck a_k, β̃_k)
+            "posterior_coef_x0": betas * abar_prev.sqrt() / (1 - abar),
+            "posterior_coef_xt": (1 - abar_prev) * alphas.sqrt() / (1 - abar),
+            "posterior_variance": betas * (1 - abar_prev) / (1 - abar),
+        }
+        for name, value in buffers.items():  # schedule: fixed, not saved (rebuilt from the config)
+            self.register_buffer(name, value.float(), persistent=False)
+
+    def network_time(self, k: torch.Tensor) -> torch.Tensor:
+        return (k.float() + 1.0) / self.num_steps
+
+    def add_noise(self, action: torch.Tensor, k: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Forward process (Eq. 36): ``a_k = √ᾱ_k a_0 + √(1 − ᾱ_k) ε``."""
+        abar = self.alphas_cumprod[k].unsqueeze(-1)
+        return abar.sqrt() * action + (1 - abar).sqrt() * noise
+
+    def predict_noise(self, noisy_action: torch.Tensor, observation_norm: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        return self.field(noisy_action, observation_norm, self.network_time(k))
+
+    def forward(self, observation: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        obs = self.normalize(observation)
+        deterministic = noise is None and acting_deterministically()
+        x = self.initial_noise(observation, noise)
+        batch = x.shape[:-1]
+        for k in range(self.num_steps - 1, -1, -1):
+            kk = torch.full(batch, k, dtype=torch.long, device=x.device)
+            eps = self.predict_noise(x, obs, kk)
+            abar = self.alphas_cumprod[k]
+            x0 = (x - (1 - abar).sqrt() * eps) / abar.sqrt()
+            if self.clip_sample:
+                x0 = self.clip(x0)
+            if deterministic:  # DDIM, η = 0: keep the (re-derived) noise direction, no fresh noise
+                eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt()
+                abar_prev = self.alphas_cumprod_prev[k]
+                x = abar_prev.sqrt() * x0 + (1 - abar_prev).sqrt() * eps
+            else:  # DDPM ancestral step
+                x = self.posterior_coef_x0[k] * x0 + self.posterior_coef_xt[k] * x
+                if k > 0:
+                    x = x + self.posterior_variance[k].sqrt() * torch.randn_like(x)
+        return self.clip(x)
+
+
+# --------------------------------------------------------------------------------- actors
+class FlowMatchingBCPolicy(TensorDictModule):
+    """FP actor: ``"observation"`` (raw) → ``"action"``; the model is ``.module``
+    (a :class:`FlowMatchingActionModel`). Fit the expert statistics with
+    ``policy.module.fit_normalization(demos["observation"])``."""
+
+    def __init__(self, observation_dim: int, action_dim: int, *, steps: int = 100, low=-1.0, high=1.0,
+                 hidden_dim: int = 256, num_layers: int = 4, num_time_frequencies: int = 32,
+                 in_keys: list[NestedKey] | None = None, out_keys: list[NestedKey] | None = None):
+        field = StateConditionedField(observation_dim, action_dim, hidden_dim, num_layers,
+                                      num_time_frequencies=num_time_frequencies)
+        super().__init__(FlowMatchingActionModel(field, steps=steps, low=low, high=high),
+                         in_keys=in_keys or ["observation"], out_keys=out_keys or ["action"])
+
+
+class DiffusionBCPolicy(TensorDictModule):
+    """DP actor: ``"observation"`` (raw) → ``"action"``; the model is ``.module``
+    (a :class:`DiffusionActionModel`)."""
+
+    def __init__(self, observation_dim: int, action_dim: int, *, num_steps: int = 100,
+                 schedule: Schedule = "cosine", clip_sample: bool = True, low=-1.0, high=1.0,
+                 hidden_dim: int = 256, num_layers: int = 4, num_time_frequencies: int = 32,
+                 in_keys: list[NestedKey] | None = None, out_keys: list[NestedKey] | None = None):
+        field = StateConditionedField(observation_dim, action_dim, hidden_dim, num_layers,
+                                      num_time_frequencies=num_time_frequencies)
+        model = DiffusionActionModel(field, num_steps=num_steps, schedule=schedule, clip_sample=clip_sample,
+                                     low=low, high=high)
+        super().__init__(model, in_keys=in_keys or ["observation"], out_keys=out_keys or ["action"])
+
+
+# --------------------------------------------------------------------------------- losses
+def _reduce(per_sample: torch.Tensor, reduction: str) -> torch.Tensor:
+    if reduction == "mean":
+        return per_sample.mean()
+    if reduction == "sum":
+        return per_sample.sum()
+    return per_sample
+
+
+class _BCLossBase(LossModule):
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read from the input tensordict.
+
+        Attributes:
+            observation: the RAW expert observation (the policy normalizes it); defaults to
+                ``"observation"``.
+            action: the expert action; defaults to ``"action"``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    _model_type: type = _ActionModel
+
+    def __init__(self, actor_network: TensorDictModule | nn.Module, *, reduction: str = "mean"):
+        super().__init__()
+        model = getattr(actor_network, "module", actor_network)
+        if not isinstance(model, self._model_type):
+            raise TypeError(f"{type(self).__name__} needs a {self._model_type.__name__} (or an actor wrapping one), "
+                            f"got {type(model).__name__}.")
+        if reduction not in ("mean", "sum", "none"):
+            raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}.")
+        self.actor_network = actor_network  # the live actor: the loss's parameters ARE the policy's
+        self.model = model
+        self.reduction = reduction
+
+    @property
+    def in_keys(self):
+        return [self.tensor_keys.observation, self.tensor_keys.action]
+
+    @property
+    def out_keys(self):
+        return ["loss_bc"]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _inputs(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        name = type(self).__name__
+        obs = get_key(tensordict, self.tensor_keys.observation, name).detach()
+        act = get_key(tensordict, self.tensor_keys.action, name).detach().float()
+        check_last_dim(obs, self.model.observation_dim, "observation")
+        check_last_dim(act, self.model.action_dim, "action")
+        if obs.shape[:-1] != act.shape[:-1]:
+            raise ValueError(f"observation and action batch shapes differ: {tuple(obs.shape[:-1])} vs "
+                             f"{tuple(act.shape[:-1])}.")
+        if act.shape[:-1].numel() == 0:
+            raise ValueError(f"{name}: empty batch.")
+        return self.model.normalize(obs), act
+
+
+class FlowMatchingBCLoss(_BCLossBase):
+    """FP loss (Eq. 38): ``E_{t~U[0,1], a_0~N(0,I), (s,a_1)~D_E} ‖v_θ(a_t, t, s) − (a_1 − a_0)‖²``
+    with ``a_t = (1 − t) a_0 + t a_1``. The squared norm is summed over action dimensions and
+    reduced over the batch (``reduction``: mean | sum | none → shape of the batch).
+
+    Output: ``loss_bc``. Only the policy's parameters receive gradients (the inputs are
+    detached). Example::
+
+        policy = FlowMatchingBCPolicy(ds, da, low=-1, high=1)
+        policy.module.fit_normalization(demos["observation"])
+        loss = FlowMatchingBCLoss(policy)
+        loss(demos[:256])["loss_bc"].backward()
+    """
+
+    _model_type = FlowMatchingActionModel
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs, a1 = self._inputs(tensordict)
+        a0 = torch.randn_like(a1)
+        t = torch.rand(a1.shape[:-1], device=a1.device)
+        v = self.model.velocity(interpolate(a0, a1, t), obs, t)
+        per_sample = (v - target_velocity(a0, a1)).pow(2).sum(-1)
+        return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
+
+
+class DiffusionBCLoss(_BCLossBase):
+    """DP loss (Eq. 36): ``E_{k~U{0..T−1}, ε~N(0,I), (s,a_0)~D_E} ‖ε_θ(√ᾱ_k a_0 + √(1−ᾱ_k) ε, k, s) − ε‖²``
+    (squared norm over action dimensions, ``reduction`` over the batch). Output: ``loss_bc``."""
+
+    _model_type = DiffusionActionModel
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs, a0 = self._inputs(tensordict)
+        model = self.model
+        k = torch.randint(model.num_steps, a0.shape[:-1], device=a0.device)
+        eps = torch.randn_like(a0)
+        pred = model.predict_noise(model.add_noise(a0, k, eps), obs, k)
+        per_sample = (pred - eps).pow(2).sum(-1)
+        return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
+
+
+def make_bc_policy(kind: str, observation_dim: int, action_dim: int, *, low=-1.0, high=1.0, **kwargs) -> TensorDictModule:
+    """``"fp"`` → :class:`FlowMatchingBCPolicy`, ``"dp"`` → :class:`DiffusionBCPolicy` (kwargs passed on)."""
+    if kind == "fp":
+        return FlowMatchingBCPolicy(observation_dim, action_dim, low=low, high=high, **kwargs)
+    if kind == "dp":
+        return DiffusionBCPolicy(observation_dim, action_dim, low=low, high=high, **kwargs)
+    raise ValueError(f"Unknown BC policy {kind!r}; expected 'fp' or 'dp'.")
+
+
+def make_bc_loss(policy: TensorDictModule, **kwargs) -> LossModule:
+    """The loss matching ``policy``'s model."""
+    model = getattr(policy, "module", policy)
+    if isinstance(model, FlowMatchingActionModel):
+        return FlowMatchingBCLoss(policy, **kwargs)
+    if isinstance(model, DiffusionActionModel):
+        return DiffusionBCLoss(policy, **kwargs)
+    raise TypeError(f"no BC loss for {type(model).__name__}.")
