@@ -174,7 +174,8 @@ def train(cfg: DictConfig) -> dict:
     validate_config(cfg)
     run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     seed_everything(cfg.seed)
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
 
     # ---------------------------------------------------------------- data and models
     demos = load_demonstrations(

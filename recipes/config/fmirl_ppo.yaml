@@ -10,6 +10,8 @@ defaults:
 algorithm: fmirl             # set by the method group
 seed: 0
 device: cpu
+threads: 1                   # torch intra-op threads; 1 is as fast for these small networks and
+                             # avoids 10x slow-downs when another process shares the cores; null: torch's default
 # run directory: hydra.run.dir (default runs/<algorithm>_ppo/<task>/<date>_<time>_seed<seed>);
 # continue a killed run with `--resume RUN_DIR`.
 
