@@ -1,16 +1,21 @@
-"""Scripted experts that produce this project's demonstrations.
+"""Experts that produce this project's demonstrations (scripted, or RL-trained and shipped).
 
 :func:`make_expert` maps ``(task, kind)`` to a policy for ``make_env(task)``;
 :data:`EXPERTS` lists the kinds per task.
 """
 from torchrl_fmirl.experts.fetch import FetchPickExpert
 from torchrl_fmirl.experts.pointmaze import PointMazeExpert, maze_map_of, shortest_next_cells
+from torchrl_fmirl.experts.rl import SACExpert, load_sac_expert
 
-__all__ = ["EXPERTS", "FetchPickExpert", "PointMazeExpert", "make_expert", "maze_map_of", "shortest_next_cells"]
+__all__ = ["EXPERTS", "FetchPickExpert", "PointMazeExpert", "SACExpert", "load_sac_expert", "make_expert",
+           "maze_map_of", "shortest_next_cells"]
 
 EXPERTS: dict[str, dict] = {
     "pointmaze": {"planner": lambda env, **kw: PointMazeExpert.from_env(env, **kw)},
     "fetch_pick": {"scripted": lambda env, **kw: FetchPickExpert(**kw)},
+    # SAC on the true reward (recipes/train_expert.py), deterministic actions;
+    # weights in torchrl_fmirl/experts/checkpoints/hopper_sac.pt
+    "hopper": {"sac": lambda env, **kw: load_sac_expert("hopper", **kw)},
 }
 
 

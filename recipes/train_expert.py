@@ -1,0 +1,231 @@
+"""Train an RL expert on a task's TRUE reward with SAC (torchrl parts), export its actor.
+
+Example (the shipped Hopper expert; see docs/experts.md for the exact command used)::
+
+    python recipes/train_expert.py --task hopper --algo sac --total-frames 500000 --seed 0 \
+        --output runs/hopper_sac --export-dir torchrl_fmirl/experts/checkpoints
+
+Pieces: ``Collector`` (single env, ``frames_per_batch`` steps per iteration, uniform
+random actions for the first ``--init-random-frames``), ``TensorDictReplayBuffer`` on a
+``LazyTensorStorage``, ``SACLoss`` (two Q-nets, learned temperature, target entropy
+``-action_dim``), ``SoftUpdate`` (tau 0.005), one Adam step per collected frame
+(``--utd``), a ``TanhNormal`` actor from :func:`torchrl_fmirl.experts.rl.make_sac_actor`.
+
+Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state, atomic,
+every ``--ckpt-every`` frames; ``--resume`` continues from it with an empty replay buffer),
+``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``),
+``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
+``--export-dir`` copied there too). Training stops at ``--total-frames`` or after
+``--max-minutes`` of wall time, whichever comes first.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_fmirl.envs import TASKS, make_env
+from torchrl_fmirl.experts.rl import make_sac_actor, make_sac_qvalue
+from torchrl_fmirl.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+
+_KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
+         ("next", "terminated"))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="hopper", choices=sorted(TASKS))
+    p.add_argument("--algo", default="sac", choices=["sac"])
+    p.add_argument("--total-frames", type=int, default=500_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--output", required=True, help="run directory")
+    p.add_argument("--export-dir", default=None, help="also copy <task>_sac.pt/.json here")
+    p.add_argument("--frames-per-batch", type=int, default=1000)
+    p.add_argument("--init-random-frames", type=int, default=5000)
+    p.add_argument("--utd", type=float, default=1.0, help="gradient updates per collected frame")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--tau", type=float, default=0.005)
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--eval-every", type=int, default=25_000)
+    p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--ckpt-every", type=int, default=50_000)
+    p.add_argument("--max-minutes", type=float, default=None, help="wall-time limit")
+    p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.pt")
+    return p.parse_args(argv)
+
+
+def evaluate(env, actor, episodes: int) -> list[float]:
+    """Deterministic-policy returns of ``episodes`` full episodes."""
+    out = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            td = env.rollout(100_000, actor, break_when_any_done=True)
+            out.append(float(td["next", "reward"].sum()))
+    return out
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    cmd_args = sys.argv[1:] if argv is None else list(argv)
+    command = "python recipes/train_expert.py " + shlex.join(cmd_args)
+    torch.set_num_threads(args.threads)
+    out_dir = Path(args.output)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_file = (out_dir / "train.log").open("a")
+
+    def log(msg: str) -> None:
+        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+        print(line, flush=True)
+        log_file.write(line + "\n")
+        log_file.flush()
+
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    env = make_env(args.task, seed=args.seed)
+    eval_env = make_env(args.task, seed=args.seed + 10_000)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.action_spec.shape[-1]
+    low = env.action_spec.space.low.tolist()
+    high = env.action_spec.space.high.tolist()
+    arch = {"obs_dim": int(obs_dim), "action_dim": int(act_dim), "hidden": list(args.hidden),
+            "action_low": low, "action_high": high, "activation": "relu",
+            "distribution": "TanhNormal", "scale_mapping": "biased_softplus_1.0"}
+    actor = make_sac_actor(obs_dim, act_dim, tuple(args.hidden), low, high)
+    qvalue = make_sac_qvalue(obs_dim, act_dim, tuple(args.hidden))
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
+                   delay_actor=False, delay_qvalue=True, action_spec=env.action_spec,
+                   deactivate_vmap=True)  # a plain loop over the 2 Q-nets is faster on CPU
+    loss.make_value_estimator(gamma=args.gamma)
+    target_updater = SoftUpdate(loss, tau=args.tau)
+    optim = torch.optim.Adam(loss.parameters(), lr=args.lr)
+
+    frames_done, updates_done, history, best = 0, 0, [], {"return": -float("inf"), "frames": 0}
+    ckpt_path = out_dir / "checkpoint.pt"
+    if args.resume and ckpt_path.is_file():
+        state = load_checkpoint(ckpt_path)
+        loss.load_state_dict(state["loss"])
+        optim.load_state_dict(state["optim"])
+        frames_done, updates_done = int(state["frames"]), int(state["updates"])
+        history, best = list(state["history"]), dict(state["best"])
+        set_rng_state(state["rng"])
+        log(f"resumed from {ckpt_path} at {frames_done} frames (replay buffer starts empty)")
+    remaining = args.total_frames - frames_done
+    if remaining <= 0:
+        log("nothing to do: total frames reached")
+    collector = Collector(
+        env, actor, frames_per_batch=args.frames_per_batch, total_frames=max(remaining, 1),
+        init_random_frames=args.init_random_frames if frames_done == 0 else 0,
+        auto_register_policy_transforms=False,
+    )
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.total_frames), batch_size=args.batch_size)
+    warmup = max(args.batch_size, args.init_random_frames)
+    log(f"train_expert: {command}")
+    log(f"task={args.task} obs={obs_dim} act={act_dim} threads={torch.get_num_threads()} "
+        f"params actor={sum(p.numel() for p in actor.parameters())}")
+
+    def export(tag: str) -> None:
+        info = {"task": args.task, "algo": "sac", "architecture": arch, "frames": best["frames"],
+                "eval_return_mean": best["return"], "eval_return_std": best.get("std"),
+                "eval_episodes": args.eval_episodes, "seed": args.seed, "command": command,
+                "total_frames_trained": frames_done, "history": history}
+        pt = out_dir / f"{args.task}_sac.pt"
+        save_checkpoint(best["actor"], pt)
+        (out_dir / f"{args.task}_sac.json").write_text(json.dumps(info, indent=2) + "\n")
+        log(f"exported best actor ({tag}): frames={best['frames']} return={best['return']:.1f} -> {pt}")
+
+    def save_full() -> None:
+        save_checkpoint({"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done,
+                         "updates": updates_done, "history": history, "best": best, "rng": rng_state(),
+                         "args": vars(args)}, ckpt_path)
+        log(f"checkpoint {ckpt_path} at {frames_done} frames")
+
+    start = last_t = time.time()
+    last_frames, next_eval = frames_done, (frames_done // args.eval_every + 1) * args.eval_every
+    next_ckpt = (frames_done // args.ckpt_every + 1) * args.ckpt_every
+    recent_returns: list[float] = []
+    stats = {}
+    stopped = "frames"
+    if remaining > 0:
+        for data in collector:
+            data = data.reshape(-1)
+            frames_done += data.numel()
+            done = data["next", "done"].squeeze(-1)
+            if done.any():
+                recent_returns += data["next", "episode_reward"][done].squeeze(-1).tolist()
+                recent_returns = recent_returns[-10:]
+            rb.extend(data.select(*_KEEP))
+            if len(rb) >= warmup:
+                for _ in range(int(round(args.utd * data.numel()))):
+                    batch = rb.sample()
+                    ltd = loss(batch)
+                    total = ltd["loss_actor"] + ltd["loss_qvalue"] + ltd["loss_alpha"]
+                    optim.zero_grad(set_to_none=True)
+                    total.backward()
+                    optim.step()
+                    target_updater.step()
+                    updates_done += 1
+                stats = {k: float(ltd[k].detach()) for k in ("loss_actor", "loss_qvalue", "alpha", "entropy")}
+            now = time.time()
+            if frames_done % (10 * args.frames_per_batch) == 0 or frames_done >= args.total_frames:
+                fps = (frames_done - last_frames) / max(now - last_t, 1e-9)
+                last_t, last_frames = now, frames_done
+                train_ret = float(np.mean(recent_returns)) if recent_returns else float("nan")
+                log(f"frames={frames_done} updates={updates_done} fps={fps:.1f} "
+                    f"train_return(last10)={train_ret:.1f} "
+                    + " ".join(f"{k}={v:.3g}" for k, v in stats.items())
+                    + f" elapsed={(now - start) / 60:.1f}min")
+            timeout = args.max_minutes is not None and (now - start) / 60 >= args.max_minutes
+            final = frames_done >= args.total_frames or timeout
+            if frames_done >= next_eval or final:
+                next_eval += args.eval_every
+                rets = evaluate(eval_env, actor, args.eval_episodes)
+                mean, std = float(np.mean(rets)), float(np.std(rets))
+                history.append({"frames": frames_done, "return_mean": mean, "return_std": std,
+                                "minutes": round((time.time() - start) / 60, 2)})
+                (out_dir / "eval.json").write_text(json.dumps(history, indent=2) + "\n")
+                log(f"EVAL frames={frames_done} return={mean:.1f} +- {std:.1f} ({args.eval_episodes} ep)")
+                if mean > best["return"]:
+                    best = {"return": mean, "std": std, "frames": frames_done,
+                            "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()}}
+                    export("new best")
+            if frames_done >= next_ckpt or final:
+                next_ckpt += args.ckpt_every
+                save_full()
+            if timeout:
+                stopped = "time"
+                log(f"stopping: wall-time limit {args.max_minutes} min reached at {frames_done} frames")
+                break
+        collector.shutdown()
+    if "actor" in best:
+        export("final")
+        if args.export_dir:
+            dst = Path(args.export_dir)
+            dst.mkdir(parents=True, exist_ok=True)
+            for suffix in (".pt", ".json"):
+                shutil.copy2(out_dir / f"{args.task}_sac{suffix}", dst / f"{args.task}_sac{suffix}")
+            log(f"copied {args.task}_sac.pt/.json to {dst}")
+    elapsed = time.time() - start
+    log(f"done: frames={frames_done} updates={updates_done} stopped_by={stopped} "
+        f"minutes={elapsed / 60:.1f} best={best['return']:.1f}@{best['frames']}")
+    log_file.close()
+    return {"frames": frames_done, "best_return": best["return"], "best_frames": best["frames"],
+            "history": history, "stopped_by": stopped}
+
+
+if __name__ == "__main__":
+    main()

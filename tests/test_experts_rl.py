@@ -1,0 +1,84 @@
+"""RL-trained experts: the shipped Hopper SAC actor and demos, and a smoke run of the trainer."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_fmirl.data import available_demonstrations, load_demonstrations, load_metadata
+from torchrl_fmirl.envs import TASKS, make_env
+from torchrl_fmirl.experts import EXPERTS, make_expert
+from torchrl_fmirl.experts.rl import CHECKPOINT_DIR, SACExpert, load_sac_expert
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def hopper_env():
+    return make_env("hopper", seed=0)
+
+
+def test_shipped_hopper_checkpoint(hopper_env):
+    pt = CHECKPOINT_DIR / "hopper_sac.pt"
+    assert pt.stat().st_size < 2 * 2**20
+    state = torch.load(pt, map_location="cpu", weights_only=True)  # tensors only
+    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    info = json.loads(pt.with_suffix(".json").read_text())
+    assert info["architecture"]["obs_dim"] == 11 and info["architecture"]["action_dim"] == 3
+    assert "sac" in EXPERTS["hopper"]
+    expert = make_expert("hopper", "sac", hopper_env)
+    assert isinstance(expert, SACExpert)
+    spec = hopper_env.action_spec
+    td = expert(hopper_env.reset())
+    assert td["action"].shape == spec.shape and td["action"].dtype == spec.dtype
+    obs = torch.randn(64, 11) * 3
+    from tensordict import TensorDict
+
+    act = expert(TensorDict({"observation": obs}, [64]))["action"]
+    assert act.shape == (64, 3) and torch.isfinite(act).all()
+    assert (act >= spec.space.low).all() and (act <= spec.space.high).all()
+    again = expert(TensorDict({"observation": obs}, [64]))["action"]
+    assert torch.equal(act, again)  # deterministic
+    roll = hopper_env.rollout(50, expert)
+    assert torch.isfinite(roll["next", "reward"]).all()
+
+
+def test_shipped_hopper_demos(hopper_env):
+    assert "hopper" in available_demonstrations()
+    td = load_demonstrations("hopper", env=hopper_env)
+    meta = load_metadata("hopper")
+    assert td.shape == (meta["num_transitions"],)
+    assert meta["task"] == "hopper" and meta["env_id"] == TASKS["hopper"].env_id
+    assert meta["expert"] == "sac"
+    assert meta["command"].startswith("python recipes/collect_demos.py")
+    assert meta["num_episodes"] == td["episode"].unique().numel()
+    assert (td["action"].abs() <= 1).all()
+
+
+def test_load_sac_expert_missing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="train_expert.py"):
+        load_sac_expert("hopper", path=tmp_path / "nope.pt")
+
+
+def test_train_expert_smoke(tmp_path):
+    """~500 frames of the real trainer (tiny nets) in a subprocess; the export loads back."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train_expert.py"), "--task", "hopper",
+           "--algo", "sac", "--total-frames", "500", "--seed", "0", "--output", str(out),
+           "--frames-per-batch", "100", "--init-random-frames", "200", "--batch-size", "32",
+           "--hidden", "32", "32", "--eval-every", "250", "--eval-episodes", "1",
+           "--ckpt-every", "250", "--export-dir", str(tmp_path / "export")]
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    history = json.loads((out / "eval.json").read_text())
+    assert [h["frames"] for h in history] == [300, 500]  # evals at the first batch >= 250, then final
+    assert "done: frames=500 updates=400" in (out / "train.log").read_text()
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["frames"] == 500
+    expert = load_sac_expert("hopper", path=tmp_path / "export" / "hopper_sac.pt")
+    roll = make_env("hopper", seed=1).rollout(20, expert)
+    assert roll["action"].abs().max() <= 1

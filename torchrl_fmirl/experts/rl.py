@@ -1,0 +1,92 @@
+"""RL-trained experts (SAC on the true reward), shipped as small actor state dicts.
+
+A shipped expert is two files in ``torchrl_fmirl/experts/checkpoints/``:
+
+* ``<task>_sac.pt``: the actor's ``state_dict`` (tensors only; ``torch.load(weights_only=True)``);
+* ``<task>_sac.json``: its architecture (``obs_dim``, ``action_dim``, ``hidden``,
+  ``action_low``/``action_high``), the evaluation return and the command that trained it.
+
+:func:`make_sac_actor` builds the network both for training (``recipes/train_expert.py``)
+and for loading, so the two cannot drift apart. :class:`SACExpert` acts with the
+policy's deterministic action (``tanh`` of the Gaussian mean, scaled to the bounds).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from torch import nn
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["CHECKPOINT_DIR", "SACExpert", "load_sac_expert", "make_sac_actor", "make_sac_qvalue"]
+
+CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
+
+
+def make_sac_actor(obs_dim: int, action_dim: int, hidden=(256, 256), action_low=-1.0,
+                   action_high=1.0) -> ProbabilisticActor:
+    """``observation -> (loc, scale) -> TanhNormal`` actor, writing ``"action"`` (+ log-prob).
+
+    ``action_low`` / ``action_high``: scalars or ``action_dim`` sequences.
+    """
+    net = MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=list(hidden),
+              activation_class=nn.ReLU)
+    module = TensorDictModule(
+        nn.Sequential(net, NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4)),
+        in_keys=["observation"], out_keys=["loc", "scale"],
+    )
+    low = torch.as_tensor(action_low, dtype=torch.float32).expand(action_dim).clone()
+    high = torch.as_tensor(action_high, dtype=torch.float32).expand(action_dim).clone()
+    return ProbabilisticActor(
+        module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high}, return_log_prob=True,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
+
+
+def make_sac_qvalue(obs_dim: int, action_dim: int, hidden=(256, 256)):
+    """``(observation, action) -> state_action_value`` critic (one copy; SACLoss makes two)."""
+    from torchrl.modules import ValueOperator
+
+    net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(hidden),
+              activation_class=nn.ReLU)
+    return ValueOperator(net, in_keys=["observation", "action"])
+
+
+class SACExpert(TensorDictModuleBase):
+    """Deterministic policy of a trained SAC actor (``"observation"`` -> ``"action"``)."""
+
+    def __init__(self, actor: ProbabilisticActor, info: dict | None = None):
+        super().__init__()
+        self.actor = actor
+        self.info = dict(info or {})
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = self.actor(tensordict.select("observation").copy())
+        tensordict.set("action", out["action"])
+        return tensordict
+
+
+def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SACExpert:
+    """The shipped SAC expert of ``task`` (or the ``.pt`` at ``path``, with its ``.json`` beside it)."""
+    pt = Path(path) if path is not None else CHECKPOINT_DIR / f"{task}_sac.pt"
+    meta_path = pt.with_suffix(".json")
+    if not pt.is_file() or not meta_path.is_file():
+        raise FileNotFoundError(
+            f"No SAC expert at {pt} (+ {meta_path.name}); train one with "
+            f"`python recipes/train_expert.py --task {task} --algo sac --output DIR`."
+        )
+    info = json.loads(meta_path.read_text())
+    arch = info["architecture"]
+    actor = make_sac_actor(arch["obs_dim"], arch["action_dim"], tuple(arch["hidden"]),
+                           arch["action_low"], arch["action_high"])
+    actor.load_state_dict(torch.load(pt, map_location="cpu", weights_only=True))
+    actor.eval()
+    return SACExpert(actor, info)
