@@ -139,5 +139,7 @@ def test_fetch_expert_succeeds():
 def test_expert_rejects_wrong_observation():
     with pytest.raises(ValueError, match="6-dim"):
         PointMazeExpert()(make_env("Pendulum-v1").reset())
-    with pytest.raises(ValueError, match="No expert"):
+    with pytest.raises(ValueError, match="No 'planner' expert for 'hopper'"):
         make_expert("hopper", "planner", None)
+    with pytest.raises(ValueError, match="No expert"):
+        make_expert("walker2d", "planner", None)

@@ -43,6 +43,20 @@ def export_student(policy: DeployedPolicy, path: str | os.PathLike) -> Path:
     return path
 
 
+class _AnyBatchShape(nn.Module):
+    """Lets an exported ``(batch, ds) -> (batch, da)`` program take ``(ds,)`` or ``(*batch, ds)``."""
+
+    def __init__(self, program: nn.Module):
+        super().__init__()
+        self.program = program
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        lead = observation.shape[:-1]
+        action = self.program(observation.reshape(-1, observation.shape[-1]))
+        return action.reshape(*lead, action.shape[-1])
+
+
 def load_student(path: str | os.PathLike) -> nn.Module:
-    """The deployable student saved by :func:`export_student`: ``(batch, ds) -> (batch, da)``."""
-    return torch.export.load(str(path)).module()
+    """The deployable student saved by :func:`export_student`, accepting observations of shape
+    ``(ds,)`` or ``(*batch, ds)`` (plain ``torch.export.load(path).module()`` takes ``(batch, ds)``)."""
+    return _AnyBatchShape(torch.export.load(str(path)).module())
