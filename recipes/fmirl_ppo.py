@@ -12,7 +12,7 @@ agent minibatches → relabel the batch with the FM reward → GAE → PPO epoch
 regularizer (fresh generated pairs per minibatch) → log, evaluate, checkpoint.
 
 The run directory gets the resolved config (hydra/config.yaml), CSV/wandb logs,
-checkpoint.pt (atomic, pickle-free), student.pt22 (`torch.export.load(path).module()` maps raw
+checkpoint.pt (atomic, pickle-free), student.pt2 (`torch.export.load(path).module()` maps raw
 observations to actions), metrics.json and learning_curve.png.
 """
 from __future__ import annotations
