@@ -13,8 +13,8 @@
    throughput and logit std of the common-random-numbers estimator vs the naive independent
    estimator; the speed-up is reported at the naive estimator's std (the naive S needed to
    match the CRN std, by std ∝ 1/√S).
-4. student_vs_fp_latency_ratio: batch-1 CPU latency of the exported student ÷ a flow-matching
-   policy with 100 Euler steps (same MLP width).
+4. student_vs_fp_latency_ratio: batch-1 CPU latency of the deployed student (2×256 MLP) ÷ the
+   FP baseline actor (torchrl_fmirl.baselines.FlowMatchingBCPolicy, 100 Euler steps).
 5. minutes_per_million_frames: 1e6 ÷ the recipe's frames/s on Hopper-v5, in minutes.
 """
 from __future__ import annotations
@@ -169,22 +169,23 @@ def latency(fn, x, calls: int) -> float:
 
 
 def student_vs_fp(calls: int) -> dict:
+    """The exported-student module vs the FP baseline actor (torchrl_fmirl.baselines,
+    100 Euler steps, deterministic), both on one raw observation."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
     from torchrl.modules import MLP
 
-    from torchrl_fmirl.modules.ode import integrate
+    from torchrl_fmirl.baselines import FlowMatchingBCPolicy
     from torchrl_fmirl.training import DeployedPolicy
 
     obs_dim, act_dim = 11, 3
     student = DeployedPolicy(MLP(in_features=obs_dim, out_features=act_dim, num_cells=[256, 256]),
                              torch.zeros(obs_dim), torch.ones(obs_dim), -torch.ones(act_dim), torch.ones(act_dim))
-    velocity = MLP(in_features=obs_dim + act_dim + 1, out_features=act_dim, num_cells=[256, 256])
-
-    def fp_action(obs):  # conditional FM policy: integrate v(a_t, t, s) from a_0 = 0 in 100 Euler steps
-        a0 = torch.zeros(obs.shape[0], act_dim)
-        return integrate(lambda a, t: velocity(torch.cat((a, t.unsqueeze(-1), obs), -1)), a0, steps=100)
-
-    x = torch.zeros(1, obs_dim)
-    s, f = latency(student, x, calls), latency(fp_action, x, calls)
+    fp = FlowMatchingBCPolicy(obs_dim, act_dim, steps=100)
+    td = TensorDict({"observation": torch.zeros(1, obs_dim)}, [1])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        s = latency(student, td["observation"], calls)
+        f = latency(lambda t: fp(t.clone()), td, calls)
     return {"student_s": s, "fp_s": f, "ratio": s / f}
 
 
@@ -200,6 +201,7 @@ def main() -> None:
     quick = args.quick
     reps = args.repeats or (1 if quick else 3)
     torch.manual_seed(0)
+    torch.set_num_threads(1)
     res: dict = {"quick": quick, "repeats": reps}
 
     frames = 8192 if quick else 32768
