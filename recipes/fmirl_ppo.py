@@ -286,9 +286,10 @@ def train(cfg: DictConfig) -> dict:
         return out
 
     # ---------------------------------------------------------------- loop (Algorithm 1)
-    if frames >= total_frames:
-        raise SystemExit(f"{run_dir} is already complete ({frames} frames)")
-    collector = Collector(
+    # a run killed after its last checkpoint but before its final artefacts resumes straight
+    # to writing them (no collector)
+    done_already = frames >= total_frames
+    collector = None if done_already else Collector(
         env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - frames,
         device=cfg.device, auto_register_policy_transforms=False,
     )
@@ -302,7 +303,7 @@ def train(cfg: DictConfig) -> dict:
     bar = tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True, disable=None)
     t_start, start_frames = time.time(), frames
     elapsed_before = history[-1]["time/elapsed_s"] if history else 0.0
-    for batch in collector:
+    for batch in collector if collector is not None else []:
         t_iter = time.time()
         iteration += 1
         frames += batch.numel()
@@ -381,7 +382,8 @@ def train(cfg: DictConfig) -> dict:
         if iteration % cfg.checkpoint.interval_batches == 0 or frames >= total_frames:
             checkpoint()
     bar.close()
-    collector.shutdown()
+    if collector is not None:
+        collector.shutdown()
 
     # ---------------------------------------------------------------- final artefacts
     final = {k: v for k, v in history[-1].items() if k.startswith("eval/")} if history else {}

@@ -128,6 +128,14 @@ def test_kill_after_first_checkpoint_and_resume(tmp_path):
     history = json.loads((run_dir / "metrics.json").read_text())["history"]
     frames = [r["frames"] for r in history]
     assert frames == list(range(0, 2049, 256))  # no batch lost or repeated
+    # killed after the last checkpoint, before the final artefacts: resuming only writes them
+    (run_dir / "metrics.json").unlink()
+    (run_dir / "student.pt2").unlink()
+    again = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run_dir)], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert (run_dir / "student.pt2").exists()
+    assert [r["frames"] for r in json.loads((run_dir / "metrics.json").read_text())["history"]] == frames
 
 
 def test_evaluate_recipe_on_saved_student(tmp_path):
@@ -167,3 +175,23 @@ def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
     metrics = check_run_dir(run_dir, "success")
     assert metrics["history"][1]["train/loss_fm_regularization"] == 0.0
     assert (run_dir / "logs" / f"{method}_ppo_pointmaze_s0").exists()
+
+
+def test_every_task_profile_method_combination_composes_and_validates():
+    sys.path.insert(0, str(ROOT / "tests"))
+    from bad_input_cases import compose
+
+    tasks = sorted(p.stem for p in (ROOT / "recipes" / "config" / "task").glob("*.yaml"))
+    assert {"pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal"} <= set(tasks)
+    for task in tasks:
+        for profile in ("paper", "reference_code", "fast"):
+            for method in ("fmirl", "gail", "drail"):
+                cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
+                assert cfg.task.name == task and cfg.discriminator.kind == {"fmirl": "fm"}.get(method, method)
+                if method != "fmirl":
+                    assert cfg.fm.coeff == 0
+    paper = compose("profile=paper")
+    ref = compose("profile=reference_code", "task=hopper")
+    assert (paper.discriminator.hidden_dim, ref.discriminator.hidden_dim) == (128, 1024)
+    assert (paper.reward.type, ref.reward.type) == ("airl", "airl_positive")
+    assert (paper.fm.coeff, paper.fm.reduction, ref.fm.coeff, ref.fm.reduction) == (2.0, "sum", 0.5, "mean")

@@ -114,7 +114,7 @@ def test_killed_at_random_moments_then_resumed(tmp_path):
         last_frames = state["frames"]
         if last_frames >= 3072:
             break
-    if last_frames < 3072:
+    if last_frames < 3072 or not (run_dir / "metrics.json").exists():  # killed before the final artefacts
         done = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run_dir)], cwd=ROOT, env=env,
                               capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr[-2000:]
