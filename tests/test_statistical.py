@@ -102,7 +102,7 @@ def _logit_std(disc, points, crn, repeats=60, S=10):
 def test_common_random_numbers_cut_logit_variance_in_the_close_regime():
     """Agent close to the expert (rotated by 0.05 rad), the regime of adversarial training once
     the student imitates: CRN cuts the std of the S = 10 logit estimate by more than 10x
-    (measured: 22-24x over training seeds 2 and 3; independent draws give std ~1.7)."""
+    (measured once at ~23x; independent draws give std ~1.7)."""
     disc = train_discriminator(eight_gaussians, lambda n: eight_gaussians(n, rotation=0.05), steps=250, seed=2)
     pts = eight_gaussians(64, seed=41)
     torch.manual_seed(4)

@@ -4,7 +4,7 @@
 #  - the teacher is pre-trained on the demonstrations (FM loss, c = 1) and keeps the authors'
 #    expert FM term, so the generator of the regularizer is expert-like from the first update;
 #  - discriminator lr 1e-3 (the authors' value for maze/pick/hand/ant) and 16 updates per batch;
-#  - S = 10 for the reward (S = 100 costs ~1.5 s per 4096-frame batch on 2 cores; with common
+#  - S = 10 for the reward (S = 100 costs ~3.5 s per 4096-frame batch on one thread, `benchmarks/speed.py`'s reward_crn; with common
 #    random numbers the S = 10 estimate is far less noisy than independent draws);
 #  - 40 generator ODE steps (the authors' value) and student lr 3e-4.
 discriminator:
