@@ -4,15 +4,37 @@
 - :class:`FlowMatchingDiscriminatorLoss`: its BCE training loss (a torchrl ``LossModule``).
 - :class:`FMRewardTransform`: writes the FM-IRL reward into TensorDicts (a torchrl ``Transform``).
 - :class:`FMRegularizedPPOLoss`: ``ClipPPOLoss`` + the FM regularizer of the student.
+- Baselines: GAIL, DRAIL, AIRL, WAIL, VAIL discriminators and losses behind one interface;
+  :func:`build_discriminator` / :func:`build_discriminator_loss` / :func:`components_from_config`.
 """
-from torchrl_fmirl.modules import DRAILDiscriminator, FlowMatchingDiscriminator, GAILDiscriminator
+from torchrl_fmirl.modules import (
+    AIRLDiscriminator,
+    DRAILDiscriminator,
+    FlowMatchingDiscriminator,
+    GAILDiscriminator,
+    VAILDiscriminator,
+    WAILDiscriminator,
+    build_discriminator,
+    build_discriminator_loss,
+    build_reward_transform,
+    components_from_config,
+)
 from torchrl_fmirl.modules.student import make_student
-from torchrl_fmirl.objectives import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss, FMRegularizedPPOLoss
+from torchrl_fmirl.objectives import (
+    AdversarialDiscriminatorLoss,
+    AIRLDiscriminatorLoss,
+    FlowMatchingDiscriminatorLoss,
+    FMRegularizedPPOLoss,
+    VAILDiscriminatorLoss,
+    WAILDiscriminatorLoss,
+)
 from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AIRLDiscriminator",
+    "AIRLDiscriminatorLoss",
     "AdversarialDiscriminatorLoss",
     "DRAILDiscriminator",
     "GAILDiscriminator",
@@ -21,5 +43,13 @@ __all__ = [
     "FMRewardTransform",
     "FlowMatchingDiscriminator",
     "FlowMatchingDiscriminatorLoss",
+    "VAILDiscriminator",
+    "VAILDiscriminatorLoss",
+    "WAILDiscriminator",
+    "WAILDiscriminatorLoss",
+    "build_discriminator",
+    "build_discriminator_loss",
+    "build_reward_transform",
+    "components_from_config",
     "make_student",
 ]

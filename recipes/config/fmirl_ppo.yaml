@@ -5,7 +5,7 @@ defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
   - profile: fast            # paper | reference_code (the authors' public code) | fast
-  - method: fmirl            # fmirl | gail | drail (baselines: same envs, PPO and budget)
+  - method: fmirl            # fmirl | gail | drail | airl | wail | vail (baselines: same envs, PPO and budget)
 
 algorithm: fmirl             # set by the method group
 seed: 0
@@ -29,8 +29,14 @@ collector:
   frames_per_batch: ${task.frames_per_batch}
 
 discriminator:
-  kind: fm                   # fm | gail | drail (set by the method group)
-  mlp_hidden_sizes: [256, 256]   # GAIL's MLP discriminator
+  kind: fm                   # fm | gail | drail | airl | wail | vail (set by the method group)
+  mlp_hidden_sizes: [256, 256]   # the MLP discriminators: GAIL's, WAIL's critic, AIRL's g, VAIL's encoder
+  airl_state_only: false     # AIRL: g(s) instead of g(s, a) (Fu et al.'s disentangled reward)
+  airl_shaping_hidden_sizes: null  # AIRL's shaping potential h(s) (null: mlp_hidden_sizes); γ = ppo.gamma
+  vail_latent_dim: 32        # VAIL: size of the bottleneck z
+  vail_information_constraint: 0.5  # VAIL: I_c of β (KL − I_c) (Peng et al.)
+  vail_beta_lr: 1e-5         # VAIL: α_β of β ← max(0, β + α_β (KL − I_c)) (Peng et al.)
+  vail_beta_init: 0.0        # VAIL: initial β (a discriminator buffer, checkpointed)
   hidden_dim: 128
   num_layers: 4
   lr: 1e-4
@@ -43,14 +49,14 @@ discriminator:
   common_random_numbers: true
   fm_bc_coeff: 0.0           # + coeff × FM loss on expert data (c = 1); authors' code: 1.0
   fm_agent_coeff: 0.0
-  gp_coeff: 0.0
+  gp_coeff: 0.0              # gradient penalty λ (WAIL's WGAN-GP: 10, set by method=wail)
   normalize_observations: true
   normalize_actions: false
   pretrain_steps: 0          # FM steps on the demonstrations (c = 1) before the first rollout
   pretrain_batch_size: 512
 
 reward:
-  type: airl                 # airl | gail | airl_positive | raw
+  type: airl                 # airl | gail | airl_positive | raw | wail (critic value) | airl_f | airl_g (AIRL's f, g)
   num_samples: 100           # S of the reward's Dist estimate
   offset: 20.0               # airl_positive only
   normalize: false           # divide by the running std of the discounted return

@@ -9,16 +9,24 @@ from torchrl_fmirl._validation import check_finite, check_state_action
 
 
 class StateActionDiscriminator(nn.Module):
-    """Base of the discriminators (FM, DRAIL, GAIL): the common interface the reward
-    transform and the recipes rely on.
+    """Base of the discriminators (FM, DRAIL, GAIL, AIRL, WAIL, VAIL): the common interface
+    the reward transform and the recipes rely on.
 
     - ``logit(observation, action, **estimator_options) -> (*batch,)``: the discriminator's
       logit, ``D = σ(logit)`` the probability of "expert"; subclasses implement it.
+    - ``transition_inputs``: names of the extra per-transition inputs ``logit`` needs besides
+      ``(s, a)`` (empty; AIRL: ``("next_observation", "done", "log_prob")``), which
+      :class:`~torchrl_fmirl.transforms.FMRewardTransform` reads from its configured keys.
+    - ``logit_is_probability``: ``False`` where the score is not a logit of a probability
+      (WAIL's critic), so rewards built on ``D = σ(logit)`` are refused.
     - ``normalize`` / ``denormalize`` / ``split``: raw ``(observation, action)`` ↔ the joint
       model space ``x`` (stored statistics, fitted with :meth:`fit_normalization`).
     - ``observation_norm()``: a torchrl ``ObservationNorm`` with the same statistics.
     - ``set_action_bounds``: actions are clipped to the env's bounds before scoring.
     """
+
+    transition_inputs: tuple[str, ...] = ()
+    logit_is_probability: bool = True
 
     def __init__(
         self,
@@ -104,12 +112,17 @@ class StateActionDiscriminator(nn.Module):
         loc.copy_(data.float().mean(0))
         scale.copy_(torch.where(std < eps, torch.ones_like(std), std))
 
-    def normalize(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Raw ``(observation, action)`` → joint flow-space ``x``, shape ``(*batch, D)``."""
+    def normalize_observation(self, observation: torch.Tensor) -> torch.Tensor:
+        """Raw ``(*batch, ds)`` observation → its model-space part (the first ``ds`` of ``x``)."""
         obs = observation.float()
-        act = torch.maximum(torch.minimum(action.float(), self.action_high), self.action_low)
         if self.normalize_observations:
             obs = (obs - self.observation_loc) / self.observation_scale
+        return obs
+
+    def normalize(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Raw ``(observation, action)`` → joint flow-space ``x``, shape ``(*batch, D)``."""
+        obs = self.normalize_observation(observation)
+        act = torch.maximum(torch.minimum(action.float(), self.action_high), self.action_low)
         if self.normalize_actions:
             act = (act - self.action_loc) / self.action_scale
         return torch.cat((obs, act), dim=-1)

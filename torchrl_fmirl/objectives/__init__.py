@@ -1,9 +1,15 @@
-"""TorchRL loss modules of FM-IRL."""
+"""TorchRL loss modules of FM-IRL and of the adversarial baselines."""
 from torchrl_fmirl.objectives.discriminator_loss import (
     AdversarialDiscriminatorLoss,
     FlowMatchingDiscriminatorLoss,
     discriminator_bce,
+    interpolate_gradient_penalty,
     logit_gradient_penalty,
+)
+from torchrl_fmirl.objectives.adversarial_baselines import (
+    AIRLDiscriminatorLoss,
+    VAILDiscriminatorLoss,
+    WAILDiscriminatorLoss,
 )
 from torchrl_fmirl.objectives.ppo_loss import FMRegularizedPPOLoss
 from torchrl_fmirl.objectives.regularization import (
@@ -14,6 +20,7 @@ from torchrl_fmirl.objectives.regularization import (
 )
 
 __all__ = [
+    "AIRLDiscriminatorLoss",
     "AdversarialDiscriminatorLoss",
     "GeneratedPairPool",
     "FMRegularizedPPOLoss",
@@ -21,6 +28,9 @@ __all__ = [
     "deterministic_action",
     "discriminator_bce",
     "fm_regularization",
+    "interpolate_gradient_penalty",
     "logit_gradient_penalty",
     "policy_deterministic_action",
+    "VAILDiscriminatorLoss",
+    "WAILDiscriminatorLoss",
 ]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -21,6 +22,25 @@ def discriminator_bce(logit_expert: torch.Tensor, logit_agent: torch.Tensor) -> 
     return F.softplus(-logit_expert).mean() + F.softplus(logit_agent).mean()
 
 
+def interpolate_gradient_penalty(
+    score: Callable[..., torch.Tensor],
+    expert_inputs: Sequence[torch.Tensor],
+    agent_inputs: Sequence[torch.Tensor],
+) -> torch.Tensor:
+    """``E (‖∇ score(x̂)‖ − 1)²`` on random interpolates ``x̂ = ε x_E + (1 − ε) x_π`` of expert
+    and agent points (Eq. 44, WGAN-GP), ``ε ~ U[0, 1]`` one per pair and shared by all inputs;
+    the gradient norm is taken over all inputs together. ``score(*x̂) -> (n,)``; uses the first
+    ``n = min(N_expert, N_agent)`` rows of each ``(N, d_i)`` input."""
+    n = min(expert_inputs[0].shape[0], agent_inputs[0].shape[0])
+    eps = torch.rand(n, 1, device=expert_inputs[0].device)
+    x_hat = [
+        (eps * e[:n].detach() + (1 - eps) * a[:n].detach()).requires_grad_(True)
+        for e, a in zip(expert_inputs, agent_inputs)
+    ]
+    grads = torch.autograd.grad(score(*x_hat).sum(), x_hat, create_graph=True)
+    return (torch.cat(grads, dim=-1).norm(2, dim=-1) - 1.0).pow(2).mean()
+
+
 def logit_gradient_penalty(
     discriminator: StateActionDiscriminator,
     expert_x: torch.Tensor,
@@ -30,17 +50,16 @@ def logit_gradient_penalty(
     """``E (‖∇_x logit(x̂)‖ − 1)²`` on random interpolates ``x̂`` of expert and agent points
     (model space), as in the GAIL/WGAN-GP penalties of the baselines; uses the first
     ``min(N_expert, N_agent)`` points of each batch."""
-    n = min(expert_x.shape[0], agent_x.shape[0])
-    eps = torch.rand(n, 1, device=expert_x.device)
-    x_hat = (eps * expert_x[:n].detach() + (1 - eps) * agent_x[:n].detach()).requires_grad_(True)
-    obs, act = discriminator.denormalize(x_hat)
-    logit = discriminator.logit(obs, act, **logit_kwargs)
-    (grad,) = torch.autograd.grad(logit.sum(), x_hat, create_graph=True)
-    return (grad.norm(2, dim=-1) - 1.0).pow(2).mean()
+
+    def score(x_hat: torch.Tensor) -> torch.Tensor:
+        return discriminator.logit(*discriminator.denormalize(x_hat), **logit_kwargs)
+
+    return interpolate_gradient_penalty(score, (expert_x,), (agent_x,))
 
 
 class AdversarialDiscriminatorLoss(LossModule):
-    """BCE (Eq. 5) for any :class:`StateActionDiscriminator` (GAIL's MLP, DRAIL, FM) over an
+    """BCE (Eq. 5) for any :class:`StateActionDiscriminator` whose logit needs only ``(s, a)``
+    (GAIL's MLP, DRAIL, FM; the base of the AIRL/WAIL/VAIL losses) over an
     expert batch and an agent batch, of any (possibly different) sizes, read from one
     tensordict (defaults shown; change with :meth:`set_keys`)::
 
@@ -128,14 +147,23 @@ class AdversarialDiscriminatorLoss(LossModule):
             disc, disc.normalize(e_obs, e_act), disc.normalize(a_obs, a_act), **self.logit_kwargs
         )
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        e_obs, e_act, a_obs, a_act = self._read_batches(tensordict)
+    def _logits(self, e_obs, e_act, a_obs, a_act) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """``(logit_expert, logit_agent, extra outputs)`` from the batches of :meth:`_read_batches`
+        (one network pass for both); subclasses add terms (e.g. VAIL's bottleneck)."""
         n_e = e_obs.shape[0]
         logit = self.discriminator.logit(torch.cat((e_obs, a_obs)), torch.cat((e_act, a_act)), **self.logit_kwargs)
-        logit_e, logit_a = logit[:n_e], logit[n_e:]
-        out = {"loss_discriminator": discriminator_bce(logit_e, logit_a)}
+        return logit[:n_e], logit[n_e:], {}
+
+    def _objective(self, logit_e: torch.Tensor, logit_a: torch.Tensor) -> torch.Tensor:
+        """``loss_discriminator``: the BCE of Eq. 5 (WAIL: the critic loss)."""
+        return discriminator_bce(logit_e, logit_a)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batches = self._read_batches(tensordict)
+        logit_e, logit_a, extra = self._logits(*batches)
+        out = {"loss_discriminator": self._objective(logit_e, logit_a), **extra}
         if self.gp_coeff > 0:
-            out["loss_gradient_penalty"] = self._penalty(e_obs, e_act, a_obs, a_act)
+            out["loss_gradient_penalty"] = self._penalty(*batches)
         out.update(self._diagnostics(logit_e, logit_a))
         return TensorDict(out, batch_size=[])
 

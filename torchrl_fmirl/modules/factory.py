@@ -1,0 +1,280 @@
+"""One entry point for every discriminator kind (fm | gail | drail | airl | wail | vail): the
+discriminator, its loss, its reward transform, and the mapping from the recipe's config.
+
+    from torchrl_fmirl.modules.factory import components_from_config, discriminator_input
+    parts = components_from_config(cfg, obs_dim, act_dim)      # cfg: recipes/config/fmirl_ppo.yaml
+    parts.discriminator.fit_normalization(demos["observation"], demos["action"])
+    out = parts.loss(discriminator_input(parts.loss, expert, agent, policy=actor, observation_transform=norm))
+    batch = parts.reward_transform(batch)                      # writes ("next", "reward")
+"""
+from __future__ import annotations
+
+import inspect
+from typing import Any, Callable, Mapping, NamedTuple
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from torchrl_fmirl.modules.airl import AIRLDiscriminator
+from torchrl_fmirl.modules.base import StateActionDiscriminator
+from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator
+from torchrl_fmirl.modules.drail import DRAILDiscriminator
+from torchrl_fmirl.modules.gail import GAILDiscriminator
+from torchrl_fmirl.modules.vail import VAILDiscriminator
+from torchrl_fmirl.modules.wail import WAILDiscriminator
+from torchrl_fmirl.objectives.adversarial_baselines import (
+    AIRLDiscriminatorLoss,
+    VAILDiscriminatorLoss,
+    WAILDiscriminatorLoss,
+)
+from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
+from torchrl_fmirl.transforms.fm_reward import FMRewardTransform
+
+# subclasses before their bases (DRAIL is an FM discriminator, WAIL's critic a GAIL MLP)
+DISCRIMINATORS: dict[str, type[StateActionDiscriminator]] = {
+    "drail": DRAILDiscriminator,
+    "fm": FlowMatchingDiscriminator,
+    "wail": WAILDiscriminator,
+    "gail": GAILDiscriminator,
+    "airl": AIRLDiscriminator,
+    "vail": VAILDiscriminator,
+}
+KINDS = ("fm", "gail", "drail", "airl", "wail", "vail")
+GENERATIVE_KINDS = ("fm", "drail")  # Monte Carlo Dist estimates and an FM/diffusion loss
+LOSSES: dict[str, type[AdversarialDiscriminatorLoss]] = {
+    "fm": FlowMatchingDiscriminatorLoss,
+    "drail": FlowMatchingDiscriminatorLoss,
+    "gail": AdversarialDiscriminatorLoss,
+    "airl": AIRLDiscriminatorLoss,
+    "wail": WAILDiscriminatorLoss,
+    "vail": VAILDiscriminatorLoss,
+}
+DEFAULT_REWARD_TYPES = {"fm": "airl", "drail": "airl", "gail": "gail", "airl": "airl", "wail": "wail", "vail": "gail"}
+
+
+class DiscriminatorComponents(NamedTuple):
+    """What :func:`components_from_config` builds; the three share one live discriminator."""
+
+    kind: str
+    discriminator: StateActionDiscriminator
+    loss: AdversarialDiscriminatorLoss
+    reward_transform: FMRewardTransform
+
+    @property
+    def generative(self) -> bool:
+        """``fm``/``drail``: has ``fm_loss`` (teacher pre-training) and a Monte Carlo estimate."""
+        return self.kind in GENERATIVE_KINDS
+
+
+def _keyword_names(*functions: Callable) -> set[str]:
+    names = set()
+    for fn in functions:
+        for p in inspect.signature(fn).parameters.values():
+            if p.kind is p.KEYWORD_ONLY or (p.kind is p.POSITIONAL_OR_KEYWORD and p.default is not p.empty):
+                names.add(p.name)
+    return names
+
+
+def _check_options(what: str, options: Mapping[str, Any], accepted: set[str]) -> None:
+    unknown = set(options) - accepted
+    if unknown:
+        raise ValueError(f"{what}: unknown options {sorted(unknown)}; accepted: {sorted(accepted)}.")
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {KINDS}.")
+
+
+def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
+    """The kind (``fm`` … ``vail``) of a discriminator built here."""
+    for kind, cls in DISCRIMINATORS.items():
+        if isinstance(discriminator, cls):
+            return kind
+    raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of {KINDS}.")
+
+
+def build_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
+    """The discriminator of ``kind`` with the given constructor ``options``.
+
+    Every kind takes ``normalize_observations``, ``normalize_actions``, ``action_low``,
+    ``action_high``; besides (see each class):
+
+    - ``fm`` (:class:`FlowMatchingDiscriminator`) and ``drail`` (:class:`DRAILDiscriminator`):
+      ``hidden_dim``, ``num_layers``, ``num_samples`` (the reward's ``S``), ``time_sampling``,
+      ``jitter``, ``noise_scale``, ``temperature``, ``common_random_numbers``, ``fm_num_steps``,
+      ``max_chunk_rows``.
+    - ``gail`` (:class:`GAILDiscriminator`), ``wail`` (:class:`WAILDiscriminator`):
+      ``hidden_sizes``, ``activation``.
+    - ``airl`` (:class:`AIRLDiscriminator`): ``gamma`` (pass the RL discount, ``ppo.gamma``),
+      ``state_only``, ``hidden_sizes`` (``g``), ``shaping_hidden_sizes`` (``h``), ``activation``.
+    - ``vail`` (:class:`VAILDiscriminator`): ``latent_dim``, ``hidden_sizes`` (encoder),
+      ``head_hidden_sizes``, ``beta_init``, ``activation``.
+
+    Unknown options raise a ``ValueError`` naming the accepted ones.
+    """
+    _check_kind(kind)
+    cls = DISCRIMINATORS[kind]
+    _check_options(f"build_discriminator({kind!r})", options,
+                   _keyword_names(cls.__init__, StateActionDiscriminator.__init__) - {"observation_dim", "action_dim"})
+    return cls(observation_dim, action_dim, **options)
+
+
+def build_discriminator_loss(discriminator: StateActionDiscriminator, **options) -> AdversarialDiscriminatorLoss:
+    """The training loss of ``discriminator`` (its kind from its class); all write
+    ``loss_discriminator`` (+ ``loss_*`` terms: sum every ``loss_*`` entry to train).
+
+    - ``fm``/``drail``: :class:`FlowMatchingDiscriminatorLoss` (BCE), options ``num_samples``,
+      ``fm_bc_coeff``, ``fm_agent_coeff``, ``gp_coeff``.
+    - ``gail``: :class:`AdversarialDiscriminatorLoss` (BCE), ``gp_coeff``.
+    - ``airl``: :class:`AIRLDiscriminatorLoss` (BCE on ``f − log π``), ``gp_coeff``. Its input
+      needs, per side, ``("next", "observation")``, ``("next", "terminated")`` and
+      ``action_log_prob`` (the current policy's log-prob; for the expert side compute it
+      with :func:`policy_log_prob`, or build the input with :func:`discriminator_input`).
+    - ``wail``: :class:`WAILDiscriminatorLoss` (critic loss ``E_agent f − E_expert f`` + λ GP,
+      ``loss_gradient_penalty``), ``gp_coeff`` (default 10).
+    - ``vail``: :class:`VAILDiscriminatorLoss` (BCE + ``loss_bottleneck``; updates the
+      discriminator's ``beta`` buffer in each training-mode forward), ``information_constraint``,
+      ``beta_lr``, ``update_beta``, ``gp_coeff``.
+    """
+    kind = discriminator_kind(discriminator)
+    cls = LOSSES[kind]
+    _check_options(f"build_discriminator_loss({kind!r})", options, _keyword_names(cls.__init__))
+    return cls(discriminator, **options)
+
+
+def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_type: str | None = None, **options) -> FMRewardTransform:
+    """:class:`FMRewardTransform` for ``discriminator``; ``reward_type=None`` takes the kind's
+    default (fm/drail/airl ``"airl"``, gail/vail ``"gail"``, wail ``"wail"``). ``num_samples``
+    is passed only to ``fm``/``drail`` (the others have no Monte Carlo estimate). AIRL's
+    ``"airl"`` reward reads ``("next", "observation")``, ``("next", "terminated")`` and
+    ``action_log_prob`` from the batch (keys: ``next_observation_key``, ``done_key``,
+    ``log_prob_key``)."""
+    kind = discriminator_kind(discriminator)
+    if kind not in GENERATIVE_KINDS:
+        options["num_samples"] = None
+    return FMRewardTransform(discriminator, reward_type=reward_type or DEFAULT_REWARD_TYPES[kind], **options)
+
+
+def _tuple(value):
+    return None if value is None else tuple(int(v) for v in value)
+
+
+def config_options(cfg: Mapping) -> dict[str, Any]:
+    """Map the recipe's config (``recipes/config/fmirl_ppo.yaml``: the ``discriminator``,
+    ``reward``, ``fm`` and ``ppo`` sections; an OmegaConf ``DictConfig`` or nested dicts) to
+    ``{"kind", "discriminator": ..., "loss": ..., "reward": ...}``, the keyword options of
+    :func:`build_discriminator`, :func:`build_discriminator_loss` and
+    :func:`build_reward_transform` for ``discriminator.kind``. Keys of other kinds are ignored;
+    the AIRL/VAIL keys are optional (defaults as in the yaml)."""
+    d, r = cfg["discriminator"], cfg["reward"]
+    kind = d["kind"]
+    _check_kind(kind)
+    disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"], normalize_actions=d["normalize_actions"])
+    loss: dict[str, Any] = dict(gp_coeff=float(d["gp_coeff"]))
+    if kind in GENERATIVE_KINDS:
+        disc.update(
+            hidden_dim=d["hidden_dim"], num_layers=d["num_layers"], num_samples=r["num_samples"],
+            time_sampling=d["time_sampling"], noise_scale=d["noise_scale"], temperature=d["temperature"],
+            common_random_numbers=d["common_random_numbers"], fm_num_steps=cfg["fm"]["steps"],
+        )
+        loss.update(num_samples=d["num_samples"], fm_bc_coeff=d["fm_bc_coeff"], fm_agent_coeff=d["fm_agent_coeff"])
+    else:
+        disc["hidden_sizes"] = _tuple(d["mlp_hidden_sizes"])
+    if kind == "airl":
+        disc.update(gamma=float(cfg["ppo"]["gamma"]), state_only=bool(d.get("airl_state_only", False)),
+                    shaping_hidden_sizes=_tuple(d.get("airl_shaping_hidden_sizes", None)))
+    if kind == "vail":
+        disc.update(latent_dim=int(d.get("vail_latent_dim", 32)), beta_init=float(d.get("vail_beta_init", 0.0)))
+        loss.update(information_constraint=float(d.get("vail_information_constraint", 0.5)),
+                    beta_lr=float(d.get("vail_beta_lr", 1e-5)))
+    reward = dict(reward_type=r["type"], num_samples=r["num_samples"], offset=float(r["offset"]))
+    return {"kind": kind, "discriminator": disc, "loss": loss, "reward": reward}
+
+
+def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int) -> DiscriminatorComponents:
+    """Discriminator, loss and reward transform of the recipe's ``discriminator.kind``,
+    sharing one discriminator (see :func:`config_options`).
+
+    What the recipe must do per kind (beyond ``fit_normalization``/``set_action_bounds`` on the
+    discriminator, and summing the ``loss_*`` entries of the loss output):
+
+    - ``fm``, ``drail``, ``gail``, ``wail``, ``vail``: the loss input needs only expert and agent
+      ``observation``/``action`` (``loss.make_input(expert, agent)``); the reward needs only
+      ``observation``/``action``. ``wail``'s loss is a critic loss (may be negative) with
+      ``loss_gradient_penalty``; ``vail``'s adds ``loss_bottleneck`` and updates ``β`` (a
+      discriminator buffer: checkpointing ``discriminator.state_dict()`` keeps it).
+      ``.generative`` (fm, drail) says whether ``fm_loss`` pre-training applies.
+    - ``airl``: the loss input needs, for both sides, ``("next", "observation")``,
+      ``("next", "terminated")`` and ``action_log_prob``: the agent batch has them from the
+      collector; the expert side's log-prob is the CURRENT actor's log-prob of the expert action
+      (the demonstrations have ``next``), so build the input with
+      ``discriminator_input(loss, expert, agent, policy=actor, observation_transform=norm)``
+      (``norm`` maps raw observations to what the actor reads, e.g.
+      ``disc.observation_norm(in_keys=["observation"], out_keys=[NORM_KEY])``), and update the
+      discriminator before the PPO epochs (the collector's log-probs are then the current
+      policy's). The reward transform (``"airl"``: ``f − log π``) reads the batch's
+      ``("next", "observation")``, ``("next", "terminated")`` and ``action_log_prob``; don't
+      select only ``observation``/``action`` before it. ``discriminator.gamma`` is
+      ``ppo.gamma``.
+    """
+    opts = config_options(cfg)
+    disc = build_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])
+    return DiscriminatorComponents(
+        opts["kind"], disc, build_discriminator_loss(disc, **opts["loss"]), build_reward_transform(disc, **opts["reward"])
+    )
+
+
+@torch.no_grad()
+def policy_log_prob(
+    policy,
+    tensordict: TensorDictBase,
+    *,
+    action_key: NestedKey = "action",
+    observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+) -> torch.Tensor:
+    """``log π(a | s)`` ``(*B,)`` of ``tensordict[action_key]`` under a torchrl probabilistic
+    actor (``policy.get_dist``), without gradients. ``observation_transform`` (e.g. an
+    ``ObservationNorm`` writing the actor's input key) is applied to a shallow copy first; the
+    input is not modified. Raises a ``ValueError`` on non-finite log-probs (e.g. actions on
+    the bounds of a ``TanhNormal``)."""
+    td = tensordict.copy()
+    if observation_transform is not None:
+        td = observation_transform(td)
+    action = td.get(action_key)
+    log_prob = policy.get_dist(td).log_prob(action)
+    if log_prob.shape == action.shape:  # a non-Independent distribution: per-dimension log-probs
+        log_prob = log_prob.sum(-1)
+    if not torch.isfinite(log_prob).all():
+        raise ValueError("policy_log_prob: the policy gives non-finite log-probabilities to some actions "
+                         "(actions outside the distribution's support?).")
+    return log_prob
+
+
+def discriminator_input(
+    loss: AdversarialDiscriminatorLoss,
+    expert: TensorDictBase | Mapping,
+    agent: TensorDictBase | Mapping,
+    *,
+    policy=None,
+    observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+) -> TensorDictBase:
+    """The input ``loss`` reads, from an expert batch and an agent batch (any sizes; the default
+    ``"expert"``/``"agent"`` layout of ``make_input``), holding only ``loss.in_keys``. For
+    :class:`AIRLDiscriminatorLoss`, a side without ``action_log_prob`` gets it from
+    :func:`policy_log_prob` with ``policy`` (a ``ValueError`` if no policy is given)."""
+    shallow = [b.copy() if isinstance(b, TensorDictBase) else b for b in (expert, agent)]
+    td = loss.make_input(*shallow)  # log-probs are added to the copies, not to the caller's batches
+    if isinstance(loss, AIRLDiscriminatorLoss):
+        k = loss.tensor_keys
+        for key in (k.expert_log_prob, k.agent_log_prob):
+            if td.get(key, None) is not None:
+                continue
+            if policy is None:
+                raise ValueError(f"discriminator_input: AIRL needs {key!r} (log π of the action under the current "
+                                 "policy); pass policy=actor (and observation_transform) to compute it.")
+            if not (isinstance(key, tuple) and len(key) > 1):
+                raise ValueError(f"discriminator_input: the log-prob key {key!r} must lie inside a batch's sub-tensordict.")
+            td.set(key, policy_log_prob(policy, td.get(key[:-1]), observation_transform=observation_transform))
+    return td.select(*loss.in_keys)
