@@ -1,4 +1,5 @@
-"""Baselines of the paper (Appendix G): the behaviour-cloning policies FP and DP."""
+"""Baselines of the paper (Appendix G): the behaviour-cloning policies FP and DP, and the
+online-updated FM policies of the case study (Section 4.4): FM-PPO, FM-A2C and FPO."""
 from torchrl_fmirl.baselines.bc import (
     DiffusionActionModel,
     DiffusionBCLoss,
@@ -12,17 +13,41 @@ from torchrl_fmirl.baselines.bc import (
     make_bc_policy,
     make_beta_schedule,
 )
+from torchrl_fmirl.baselines.fm_policy import (
+    FlowMatchingActionSampler,
+    FlowMatchingRLPolicy,
+    FMA2CLoss,
+    FMPPOLoss,
+    FPOLoss,
+    cfm_losses,
+    flow_log_prob,
+    flow_model_of,
+    make_action_value_network,
+    make_fm_policy_loss,
+    rademacher_probes,
+)
 
 __all__ = [
     "DiffusionActionModel",
     "DiffusionBCLoss",
     "DiffusionBCPolicy",
+    "FMA2CLoss",
+    "FMPPOLoss",
+    "FPOLoss",
     "FlowMatchingActionModel",
+    "FlowMatchingActionSampler",
     "FlowMatchingBCLoss",
     "FlowMatchingBCPolicy",
+    "FlowMatchingRLPolicy",
     "StateConditionedField",
     "acting_deterministically",
+    "cfm_losses",
+    "flow_log_prob",
+    "flow_model_of",
+    "make_action_value_network",
     "make_bc_loss",
     "make_bc_policy",
     "make_beta_schedule",
+    "make_fm_policy_loss",
+    "rademacher_probes",
 ]

@@ -175,6 +175,12 @@ class FlowMatchingActionModel(_ActionModel):
     def velocity(self, action: torch.Tensor, observation_norm: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return self.field(action, observation_norm, t)
 
+    def integrate(self, observation: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """The UNCLIPPED Euler solution ``a_1 = Φ_θ(a_0 = noise; s)`` ``(*B, da)`` of the raw
+        observation ``(*B, ds)``: differentiable in θ and in ``noise`` (the reparameterised
+        sample the online FM-policy losses of :mod:`torchrl_fmirl.baselines.fm_policy` use)."""
+        return self.sampler.integrate(self.normalize(observation), noise.float())
+
     def forward(self, observation: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         return self.sampler(self.normalize(observation), self.initial_noise(observation, noise))
 
@@ -302,6 +308,22 @@ class DiffusionBCPolicy(TensorDictModule):
 
 
 # --------------------------------------------------------------------------------- losses
+def read_observation_action(tensordict: TensorDictBase, observation_key: NestedKey, action_key: NestedKey,
+                            model: _ActionModel, what: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (detached) raw observation ``(*B, ds)`` and float action ``(*B, da)`` a loss reads,
+    checked against ``model``'s sizes and each other (``ValueError`` naming the problem)."""
+    obs = get_key(tensordict, observation_key, what).detach()
+    act = get_key(tensordict, action_key, what).detach().float()
+    check_last_dim(obs, model.observation_dim, "observation")
+    check_last_dim(act, model.action_dim, "action")
+    if obs.shape[:-1] != act.shape[:-1]:
+        raise ValueError(f"observation and action batch shapes differ: {tuple(obs.shape[:-1])} vs "
+                         f"{tuple(act.shape[:-1])}.")
+    if act.shape[:-1].numel() == 0:
+        raise ValueError(f"{what}: empty batch.")
+    return obs, act
+
+
 def _reduce(per_sample: torch.Tensor, reduction: str) -> torch.Tensor:
     if reduction == "mean":
         return per_sample.mean()
@@ -352,16 +374,8 @@ class _BCLossBase(LossModule):
         pass
 
     def _inputs(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        name = type(self).__name__
-        obs = get_key(tensordict, self.tensor_keys.observation, name).detach()
-        act = get_key(tensordict, self.tensor_keys.action, name).detach().float()
-        check_last_dim(obs, self.model.observation_dim, "observation")
-        check_last_dim(act, self.model.action_dim, "action")
-        if obs.shape[:-1] != act.shape[:-1]:
-            raise ValueError(f"observation and action batch shapes differ: {tuple(obs.shape[:-1])} vs "
-                             f"{tuple(act.shape[:-1])}.")
-        if act.shape[:-1].numel() == 0:
-            raise ValueError(f"{name}: empty batch.")
+        obs, act = read_observation_action(tensordict, self.tensor_keys.observation, self.tensor_keys.action,
+                                           self.model, type(self).__name__)
         return self.model.normalize(obs), act
 
 

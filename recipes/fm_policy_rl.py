@@ -1,0 +1,329 @@
+"""Online-updated flow-matching policies, the paper's case study (Section 4.4, Figure 6, Table 5):
+FM-PPO, FM-A2C and FPO, with the env's reward or the FM-IRL discriminator's learned reward.
+
+    python recipes/fm_policy_rl.py                                   # FM-PPO, true reward, pointmaze
+    python recipes/fm_policy_rl.py algo=fpo                          # FPO (McAllister et al. 2025)
+    python recipes/fm_policy_rl.py algo=fm_a2c reward=learned        # Table 5: the learned FM-IRL reward
+    python recipes/fm_policy_rl.py algo=fm_ppo policy.steps=20 collector.total_frames=100000 seed=1
+    python recipes/fm_policy_rl.py --resume runs/fm_policy_rl/fm_ppo_true/pointmaze/<run>
+
+Each iteration: collect a batch with the FM policy (K Euler steps per action from ξ ~ N(0, I))
+→ [reward=learned: update the FM discriminator on expert vs agent minibatches, relabel the
+batch with its reward] → GAE → ``loss.prepare_rollout`` (the old-policy quantities: FM-PPO's
+log π_old and Hutchinson probes, FPO's (ε, t) draws and old CFM losses) → epochs of minibatch
+updates of the loss (FMPPOLoss | FMA2CLoss | FPOLoss) → log, evaluate (deterministic: the ODE
+from zero noise), checkpoint.
+
+The run directory gets the resolved config (hydra/config.yaml), CSV/wandb logs, checkpoint.pt
+(atomic, pickle-free), metrics.json (history + summary, with the seconds per minibatch update)
+and learning_curve.png.
+"""
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.envs import ObservationNorm
+from torchrl.objectives.value import GAE
+from tqdm import tqdm
+
+from torchrl_fmirl import FlowMatchingDiscriminator, FlowMatchingDiscriminatorLoss, FMRewardTransform, make_student
+from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
+from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training.run import (
+    COLLECTOR_BACKENDS,
+    NORM_KEY,
+    TrainingRun,
+    env_factory,
+    make_collector,
+    rewrite_resume_flag,
+    seed_everything,
+    select_device,
+)
+
+OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)
+ALGOS = ("fm_ppo", "fm_a2c", "fpo")
+
+
+def reward_mode(cfg: DictConfig) -> str:
+    """``reward`` is ``true`` (a YAML/CLI boolean) or ``learned``."""
+    mode = str(cfg.reward).lower()
+    if mode not in ("true", "learned"):
+        raise ValueError(f"config: reward must be 'true' (env reward) or 'learned' (FM-IRL reward), got {cfg.reward!r}")
+    return mode
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Fail early, naming the key (Hydra itself rejects unknown keys and preset names)."""
+    if cfg.algorithm not in ALGOS:
+        raise ValueError(f"config: algorithm must be one of {ALGOS} (set it with algo=...), got {cfg.algorithm!r}")
+    mode = reward_mode(cfg)
+    positive = {
+        "collector.total_frames": cfg.collector.total_frames, "collector.frames_per_batch": cfg.collector.frames_per_batch,
+        "env.num_envs": cfg.env.num_envs, "policy.steps": cfg.policy.steps, "policy.hidden_dim": cfg.policy.hidden_dim,
+        "policy.num_layers": cfg.policy.num_layers, "policy.num_time_frequencies": cfg.policy.num_time_frequencies,
+        "optim.lr": cfg.optim.lr, "optim.epochs": cfg.optim.epochs, "optim.num_minibatches": cfg.optim.num_minibatches,
+        "optim.max_grad_norm": cfg.optim.max_grad_norm, "eval.interval_frames": cfg.eval.interval_frames,
+        "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
+        "checkpoint.interval_batches": cfg.checkpoint.interval_batches, "task.max_episode_steps": cfg.task.max_episode_steps,
+        "fm_ppo.num_probes": cfg.fm_ppo.num_probes, "fpo.num_samples": cfg.fpo.num_samples,
+    }
+    if mode == "learned":
+        d = cfg.discriminator
+        positive.update({"discriminator.lr": d.lr, "discriminator.batch_size": d.batch_size,
+                         "discriminator.num_samples": d.num_samples, "discriminator.hidden_dim": d.hidden_dim,
+                         "discriminator.num_layers": d.num_layers, "learned_reward.num_samples": cfg.learned_reward.num_samples})
+    for key, value in positive.items():
+        if not value > 0:
+            raise ValueError(f"config: {key} must be > 0, got {value}")
+    for key in ("optim.critic_coeff", "fm_ppo.entropy_coeff", "discriminator.updates_per_batch",
+                "discriminator.pretrain_steps"):
+        if not OmegaConf.select(cfg, key) >= 0:
+            raise ValueError(f"config: {key} must be >= 0, got {OmegaConf.select(cfg, key)}")
+    for key in ("optim.gamma", "optim.lmbda"):
+        if not 0 <= OmegaConf.select(cfg, key) <= 1:
+            raise ValueError(f"config: {key} must lie in [0, 1], got {OmegaConf.select(cfg, key)}")
+    for key in ("fm_ppo.clip_epsilon", "fpo.clip_epsilon"):
+        if not 0 < OmegaConf.select(cfg, key) < 1:
+            raise ValueError(f"config: {key} must lie in (0, 1), got {OmegaConf.select(cfg, key)}")
+    if cfg.optim.num_minibatches > cfg.collector.frames_per_batch:
+        raise ValueError("config: optim.num_minibatches must not exceed collector.frames_per_batch "
+                         f"({cfg.optim.num_minibatches} > {cfg.collector.frames_per_batch})")
+    if cfg.collector.frames_per_batch % cfg.env.num_envs:
+        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
+                         f"multiple of env.num_envs ({cfg.env.num_envs})")
+    if cfg.collector.backend not in COLLECTOR_BACKENDS:
+        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, got {cfg.collector.backend!r}")
+    if cfg.normalization not in ("demos", "none"):
+        raise ValueError(f"config: normalization must be 'demos' or 'none', got {cfg.normalization!r}")
+    if cfg.fm_ppo.trace_estimator not in ("hutchinson", "exact"):
+        raise ValueError(f"config: fm_ppo.trace_estimator must be 'hutchinson' or 'exact', got {cfg.fm_ppo.trace_estimator!r}")
+    if cfg.fpo.cfm_reduction not in ("mean", "sum"):
+        raise ValueError(f"config: fpo.cfm_reduction must be 'mean' or 'sum', got {cfg.fpo.cfm_reduction!r}")
+    if cfg.task.metric not in ("success", "return"):
+        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
+
+
+def expert_normalization(observation: torch.Tensor | None, obs_dim: int, eps: float = 1e-6) -> ObservationNorm:
+    """``(obs − mean) / std`` of the demonstrations (dimensions with std < ``eps`` keep scale 1;
+    the discriminator's rule), or the identity when ``observation`` is ``None``."""
+    if observation is None:
+        loc, scale = torch.zeros(obs_dim), torch.ones(obs_dim)
+    else:
+        observation = observation.reshape(-1, obs_dim).float()
+        std = observation.std(0, unbiased=False)
+        loc, scale = observation.mean(0), torch.where(std < eps, torch.ones_like(std), std)
+    return ObservationNorm(loc=loc, scale=scale, in_keys=["observation"], out_keys=[NORM_KEY], standard_normal=True)
+
+
+def build_discriminator(cfg: DictConfig, obs_dim: int, act_dim: int) -> FlowMatchingDiscriminator:
+    d = cfg.discriminator
+    return FlowMatchingDiscriminator(
+        obs_dim, act_dim, hidden_dim=d.hidden_dim, num_layers=d.num_layers, num_samples=cfg.learned_reward.num_samples,
+        time_sampling=d.time_sampling, noise_scale=d.noise_scale, temperature=d.temperature,
+        common_random_numbers=d.common_random_numbers, normalize_observations=d.normalize_observations,
+        normalize_actions=d.normalize_actions,
+    )
+
+
+def loss_kwargs(cfg: DictConfig) -> dict:
+    common = {"critic_coeff": cfg.optim.critic_coeff}
+    if cfg.algorithm == "fm_ppo":
+        c = cfg.fm_ppo
+        return {**common, "clip_epsilon": c.clip_epsilon, "entropy_coeff": c.entropy_coeff,
+                "trace_estimator": c.trace_estimator, "num_probes": c.num_probes}
+    if cfg.algorithm == "fpo":
+        c = cfg.fpo
+        return {**common, "clip_epsilon": c.clip_epsilon, "num_samples": c.num_samples, "cfm_reduction": c.cfm_reduction}
+    return common
+
+
+def keep_threads(cfg: DictConfig) -> None:
+    if cfg.threads and torch.get_num_threads() != int(cfg.threads):
+        torch.set_num_threads(int(cfg.threads))
+
+
+def sample_expert(demos: TensorDict, n: int) -> TensorDict:
+    return demos[torch.randint(demos.shape[0], (n,), device=demos.device)]
+
+
+def train(cfg: DictConfig) -> dict:
+    validate_config(cfg)
+    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    seed_everything(cfg.seed)
+    keep_threads(cfg)
+    device = select_device(cfg.device)
+    mode, algo = reward_mode(cfg), cfg.algorithm
+    learned = mode == "learned"
+
+    # ---------------------------------------------------------------- data, envs, models
+    demos, demo_score = None, None
+    if learned or cfg.normalization == "demos":
+        demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
+                                    num_episodes=cfg.demos.num_episodes).select("observation", "action").to(device)
+        demo_score = load_metadata(cfg.demos.name).get(f"{cfg.task.metric}_mean")
+        obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
+    else:
+        probe = make_env(cfg.task.name, **OmegaConf.to_container(cfg.env.knobs))
+        obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]
+        probe.close()
+    disc = disc_loss = reward_transform = disc_opt = None
+    if learned:
+        d = cfg.discriminator
+        disc = build_discriminator(cfg, obs_dim, act_dim).to(device)
+        disc.fit_normalization(demos["observation"], demos["action"])
+        disc_loss = FlowMatchingDiscriminatorLoss(disc, num_samples=d.num_samples, fm_bc_coeff=d.fm_bc_coeff,
+                                                  fm_agent_coeff=d.fm_agent_coeff, gp_coeff=d.gp_coeff)
+        reward_transform = FMRewardTransform(disc, reward_type=cfg.learned_reward.type,
+                                             num_samples=cfg.learned_reward.num_samples, offset=cfg.learned_reward.offset)
+        disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr)
+    if cfg.normalization == "none":
+        norm = expert_normalization(None, obs_dim)
+    elif learned and cfg.discriminator.normalize_observations:
+        norm = disc.observation_norm()  # the policy sees the discriminator's state space
+    else:
+        norm = expert_normalization(demos["observation"].cpu(), obs_dim)
+    make_train_env = env_factory(cfg, norm, cfg.env.num_envs, cfg.seed)
+    eval_env = env_factory(cfg, norm, 1, cfg.seed + 10_000)()
+    space = eval_env.action_spec.space
+    low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
+    if disc is not None:
+        disc.set_action_bounds(low, high)
+
+    p = cfg.policy
+    actor = FlowMatchingRLPolicy(obs_dim, act_dim, steps=p.steps, low=low, high=high, hidden_dim=p.hidden_dim,
+                                 num_layers=p.num_layers, num_time_frequencies=p.num_time_frequencies,
+                                 in_keys=[NORM_KEY]).to(device)
+    _, critic = make_student(obs_dim, act_dim, hidden_sizes=tuple(cfg.critic.hidden_sizes), observation_key=NORM_KEY)
+    qvalue = None
+    if algo == "fm_a2c":
+        qvalue = make_action_value_network(obs_dim, act_dim, hidden_sizes=tuple(cfg.critic.hidden_sizes),
+                                           observation_key=NORM_KEY, action_key="fm_action")
+    loss = make_fm_policy_loss(algo, actor, critic, qvalue, **loss_kwargs(cfg)).to(device)
+    loss.set_keys(observation=NORM_KEY)
+    o = cfg.optim
+    gae = GAE(gamma=o.gamma, lmbda=o.lmbda, value_network=critic, average_gae=False)
+    opt = torch.optim.Adam(loss.parameters(), lr=o.lr, eps=o.adam_eps)
+    frames_per_batch, total_frames = cfg.collector.frames_per_batch, cfg.collector.total_frames
+    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=device), sampler=SamplerWithoutReplacement(),
+                          batch_size=max(1, frames_per_batch // o.num_minibatches))
+
+    # ---------------------------------------------------------------- run directory, resume
+    run = TrainingRun(cfg, run_dir, script="recipes/fm_policy_rl.py", eval_env=eval_env, policy=actor,
+                      demo_score=demo_score,
+                      state={"policy_loss": loss, "optimizer": opt, "discriminator": disc, "disc_opt": disc_opt})
+    if run.resume():
+        make_train_env.seed = cfg.seed + run.iteration
+    if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:
+        # the teacher fitted to the demonstrations (Eq. 27, c = 1) before the first rollout, as fmirl_ppo's fast profile
+        d = cfg.discriminator
+        for _ in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):
+            expert = sample_expert(demos, d.pretrain_batch_size)
+            pre = disc.fm_loss(expert["observation"], expert["action"], 1)
+            disc_opt.zero_grad()
+            pre.backward()
+            disc_opt.step()
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(pre.detach())})
+
+    # ---------------------------------------------------------------- loop
+    collector = None if run.done else make_collector(
+        make_train_env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - run.frames,
+        backend=cfg.collector.backend, num_workers=cfg.collector.num_workers, device=device,
+    )
+    run.start()
+    bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
+    for batch in collector if collector is not None else []:
+        # torchrl's batched env, closed by the collector after its last batch, raises the torch
+        # thread count back (SerialEnv.close); keep the configured count for the rest of the run
+        keep_threads(cfg)
+        batch = batch.to(device)
+        row = run.begin_iteration(batch.numel())
+        done = batch["next", "done"].squeeze(-1)
+        if done.any():
+            row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
+            if ("next", "success") in batch.keys(True):
+                row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
+        row["train/env_reward_mean"] = float(batch["next", "reward"].mean())
+
+        if learned:  # the discriminator on expert vs this batch's agent pairs, then the relabel
+            flat = batch.reshape(-1)
+            for _ in range(cfg.discriminator.updates_per_batch):
+                agent = flat[torch.randint(flat.shape[0], (cfg.discriminator.batch_size,), device=flat.device)]
+                expert = sample_expert(demos, cfg.discriminator.batch_size)
+                out = disc_loss(disc_loss.make_input(expert.select("observation", "action"),
+                                                     agent.select("observation", "action")))
+                total = run.total_loss(out, "discriminator")
+                disc_opt.zero_grad()
+                total.backward()
+                disc_opt.step()
+            row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
+        with torch.no_grad():
+            if learned:
+                batch = reward_transform(batch)
+                row["train/learned_reward_mean"] = float(batch["next", "reward"].mean())
+            gae(batch)
+
+        # old-policy quantities with the parameters that collected the batch, then the updates
+        flat = batch.reshape(-1)
+        t0 = time.perf_counter()
+        loss.prepare_rollout(flat)
+        row["time/prepare_rollout_s"] = time.perf_counter() - t0
+        buffer.empty()
+        buffer.extend(flat)
+        sums: dict = {}
+        step_times = []
+        for _ in range(o.epochs):
+            for mb in buffer:
+                t0 = time.perf_counter()
+                out = loss(mb)
+                total = run.total_loss(out, algo)
+                opt.zero_grad()
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), o.max_grad_norm)
+                opt.step()
+                step_times.append(time.perf_counter() - t0)
+                for k, v in out.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+        row.update({f"train/{k}": v / max(1, len(step_times)) for k, v in sums.items()})
+        row["time/update_step_s"] = statistics.median(step_times) if step_times else float("nan")
+        row["time/updates_s"] = sum(step_times)
+        collector.update_policy_weights_()
+
+        run.end_iteration(row)
+        bar.update(batch.numel())
+        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}",
+                         "loss_obj": f"{row['train/loss_objective']:.3g}"})
+    bar.close()
+    if collector is not None:
+        collector.shutdown()
+
+    keep_threads(cfg)
+    summary = run.finish(f"{algo} (reward={mode}, K={p.steps}) on {cfg.task.name}")
+    steps = [r["time/update_step_s"] for r in run.history if "time/update_step_s" in r]
+    summary.update({"reward": mode, "policy_steps": int(p.steps),
+                    "update_step_s_median": statistics.median(steps) if steps else None})
+    path = run_dir / "metrics.json"
+    path.write_text(json.dumps({"summary": summary, "history": run.history}, indent=1))
+    return summary
+
+
+@hydra.main(config_path="config", config_name="fm_policy_rl", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("WANDB_SILENT", "true")
+    sys.argv = rewrite_resume_flag(sys.argv)
+    main()
