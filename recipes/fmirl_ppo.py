@@ -1,5 +1,5 @@
 """FM-IRL with a PPO student (Algorithm 1 of the paper), from demonstrations only; the
-adversarial baselines GAIL and DRAIL run through the same loop (`method=gail|drail`).
+adversarial baselines run through the same loop (`method=gail|drail|airl|wail|vail`).
 
     python recipes/fmirl_ppo.py                                  # embedded default: pointmaze
     python recipes/fmirl_ppo.py task=fetch_pick profile=reference_code seed=1
@@ -18,108 +18,41 @@ observations to actions), metrics.json and learning_curve.png.
 from __future__ import annotations
 
 import functools
-import json
 import math
 import os
-import random
 import sys
-import time
 from pathlib import Path
 
 import hydra
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
-from torchrl.envs import ClipTransform
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
-from torchrl_fmirl import (
-    AdversarialDiscriminatorLoss,
-    DiscountedReturnNormalization,
-    DRAILDiscriminator,
-    FlowMatchingDiscriminator,
-    FlowMatchingDiscriminatorLoss,
-    FMRegularizedPPOLoss,
-    FMRewardTransform,
-    GAILDiscriminator,
-    make_student,
-)
+from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
+from torchrl_fmirl.modules.factory import KINDS, discriminator_input
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.data import load_demonstrations, load_metadata
-from torchrl_fmirl.envs import make_env
-from torchrl_fmirl.training import (
-    DeployedPolicy,
-    evaluate_policy,
-    export_student,
-    load_checkpoint,
-    make_logger,
-    plot_learning_curve,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
+from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.run import (
+    COLLECTOR_BACKENDS,
+    NORM_KEY,
+    NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
+    TrainingRun,
+    env_factory,
+    make_collector,
+    rewrite_resume_flag,
+    seed_everything,
+    select_device,
 )
-
-NORM_KEY = "observation_norm"  # what the student sees: (obs - loc) / scale, expert statistics
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def build_env(cfg: DictConfig, disc: FlowMatchingDiscriminator, num_envs: int, seed: int):
-    """Task env + the discriminator's observation normalization (a torchrl ObservationNorm
-    writing NORM_KEY) + clipping of the executed action to the env's bounds."""
-    env = make_env(cfg.task.name, num_envs=num_envs, seed=seed, **OmegaConf.to_container(cfg.env.knobs))
-    env.append_transform(disc.observation_norm(in_keys=["observation"], out_keys=[NORM_KEY]))
-    low, high = env.action_spec.space.low, env.action_spec.space.high
-    if (low == low.min()).all() and (high == high.max()).all():  # ClipTransform takes scalars
-        env.append_transform(ClipTransform(in_keys_inv=["action"], low=float(low.min()), high=float(high.max())))
-    return env
 
 
 def sample_expert(demos: TensorDict, n: int) -> TensorDict:
     return demos[torch.randint(demos.shape[0], (n,))]
-
-
-class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN/inf; raised before the optimizer step, so the models are still good."""
-
-
-def total_loss(losses: TensorDict, what: str, iteration: int, on_error) -> torch.Tensor:
-    """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which saves the
-    last good state) and stop the run naming the quantity and the iteration."""
-    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
-    for key, value in terms.items():
-        if not torch.isfinite(value).all():
-            on_error()
-            raise NonFiniteLossError(
-                f"{what}: {key} = {float(value.detach())} at iteration {iteration}; the last good state "
-                "was saved to checkpoint.pt (resume with --resume after fixing the cause)"
-            )
-    return sum(terms.values())
-
-
-def build_discriminator(cfg: DictConfig, obs_dim: int, act_dim: int):
-    """The discriminator of ``discriminator.kind``: FM-IRL's flow model, DRAIL's diffusion model
-    (same estimator settings) or GAIL's MLP. All share one interface (logit, normalization)."""
-    d = cfg.discriminator
-    common = dict(normalize_observations=d.normalize_observations, normalize_actions=d.normalize_actions)
-    if d.kind == "gail":
-        return GAILDiscriminator(obs_dim, act_dim, hidden_sizes=tuple(d.mlp_hidden_sizes), **common)
-    cls = {"fm": FlowMatchingDiscriminator, "drail": DRAILDiscriminator}[d.kind]
-    return cls(
-        obs_dim, act_dim, hidden_dim=d.hidden_dim, num_layers=d.num_layers, num_samples=cfg.reward.num_samples,
-        time_sampling=d.time_sampling, noise_scale=d.noise_scale, temperature=d.temperature,
-        common_random_numbers=d.common_random_numbers, fm_num_steps=cfg.fm.steps, **common,
-    )
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -161,11 +94,17 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
         raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
                          f"multiple of env.num_envs ({cfg.env.num_envs})")
-    if cfg.discriminator.kind not in ("fm", "gail", "drail"):
-        raise ValueError(f"config: discriminator.kind must be fm, gail or drail, got {cfg.discriminator.kind!r}")
+    if cfg.discriminator.kind not in KINDS:
+        raise ValueError(f"config: discriminator.kind must be one of {KINDS}, got {cfg.discriminator.kind!r}")
     if cfg.discriminator.kind != "fm" and cfg.fm.coeff > 0:
         raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
                          f"{cfg.discriminator.kind!r}; use method={cfg.discriminator.kind} or set fm.coeff=0")
+    if cfg.collector.backend not in COLLECTOR_BACKENDS:
+        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, got {cfg.collector.backend!r}")
+    if not cfg.collector.num_workers >= 1:
+        raise ValueError(f"config: collector.num_workers must be >= 1, got {cfg.collector.num_workers}")
+    if cfg.device not in ("cpu", "cuda", "auto") and not str(cfg.device).startswith("cuda:"):
+        raise ValueError(f"config: device must be cpu, cuda, cuda:N or auto, got {cfg.device!r}")
     if cfg.task.metric not in ("success", "return"):
         raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
 
@@ -176,36 +115,30 @@ def train(cfg: DictConfig) -> dict:
     seed_everything(cfg.seed)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
+    device = select_device(cfg.device)
 
     # ---------------------------------------------------------------- data and models
     demos = load_demonstrations(
         cfg.demos.name, num_transitions=cfg.demos.num_transitions, num_episodes=cfg.demos.num_episodes
-    )
+    ).to(device)
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     d = cfg.discriminator
-    disc = build_discriminator(cfg, obs_dim, act_dim)
+    # the discriminator of discriminator.kind, its loss and its reward transform, sharing one network
+    parts = components_from_config(cfg, obs_dim, act_dim)
+    disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
     disc.fit_normalization(demos["observation"], demos["action"])
-    env = build_env(cfg, disc, cfg.env.num_envs, cfg.seed)
-    eval_env = build_env(cfg, disc, 1, cfg.seed + 10_000)
-    space = env.action_spec.space
+    make_train_env = env_factory(cfg, disc.observation_norm(), cfg.env.num_envs, cfg.seed)
+    eval_env = env_factory(cfg, disc.observation_norm(), 1, cfg.seed + 10_000)()
+    space = eval_env.action_spec.space
     disc.set_action_bounds(space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim])
+    norm = disc.observation_norm(in_keys=["observation"], out_keys=[NORM_KEY])  # AIRL: expert log π(a|s)
+    if cfg.compile:  # the vector field dominates the discriminator's cost
+        disc.vector_field = torch.compile(disc.vector_field)
 
     actor, critic = make_student(
         obs_dim, act_dim, hidden_sizes=tuple(cfg.ppo.hidden_sizes), log_std_init=cfg.ppo.log_std_init,
         observation_key=NORM_KEY,
-    )
-    generative = d.kind in ("fm", "drail")  # Monte Carlo Dist estimates and an FM/diffusion loss
-    if generative:
-        disc_loss = FlowMatchingDiscriminatorLoss(
-            disc, num_samples=d.num_samples, fm_bc_coeff=d.fm_bc_coeff, fm_agent_coeff=d.fm_agent_coeff,
-            gp_coeff=d.gp_coeff,
-        )
-    else:
-        disc_loss = AdversarialDiscriminatorLoss(disc, gp_coeff=d.gp_coeff)
-    reward_transform = FMRewardTransform(
-        disc, reward_type=cfg.reward.type, num_samples=cfg.reward.num_samples if generative else None,
-        offset=cfg.reward.offset,
     )
     reward_norm = (
         DiscountedReturnNormalization(cfg.ppo.gamma, clip=cfg.reward.clip) if cfg.reward.normalize else None
@@ -217,37 +150,33 @@ def train(cfg: DictConfig) -> dict:
         actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=cfg.fm.num_generated,
         fm_reduction=cfg.fm.reduction, clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff,
         critic_coeff=cfg.ppo.critic_coeff, normalize_advantage=True, loss_critic_type="l2",
-    )
+    ).to(device)
     ppo_loss.set_keys(observation=NORM_KEY)
     gae = GAE(gamma=cfg.ppo.gamma, lmbda=cfg.ppo.lmbda, value_network=critic, average_gae=False)
 
-    disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr)
+    disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr, betas=tuple(d.adam_betas))
     ppo_opt = torch.optim.Adam(ppo_loss.parameters(), lr=cfg.ppo.lr, eps=cfg.ppo.adam_eps)
     frames_per_batch = cfg.collector.frames_per_batch
     total_frames = cfg.collector.total_frames
     num_batches = math.ceil(total_frames / frames_per_batch)
     minibatch = max(1, frames_per_batch // cfg.ppo.num_minibatches)
     buffer = ReplayBuffer(
-        storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(), batch_size=minibatch
+        storage=LazyTensorStorage(frames_per_batch, device=device), sampler=SamplerWithoutReplacement(),
+        batch_size=minibatch,
     )
 
-    # ---------------------------------------------------------------- resume
-    frames, iteration, history = 0, 0, []
-    ckpt_path = run_dir / "checkpoint.pt"
-    if ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path)
-        disc.load_state_dict(ckpt["discriminator"])
-        ppo_loss.load_state_dict(ckpt["ppo_loss"])
-        disc_opt.load_state_dict(ckpt["disc_opt"])
-        ppo_opt.load_state_dict(ckpt["ppo_opt"])
-        if reward_norm is not None:
-            reward_norm.load_state_dict(ckpt["reward_norm"])
-        frames, iteration, history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
-        set_rng_state(ckpt["rng"])
-        env.set_seed(cfg.seed + iteration)
-        print(f"resumed {run_dir} at frame {frames} (iteration {iteration})")
+    # ---------------------------------------------------------------- run directory, resume
+    run = TrainingRun(
+        cfg, run_dir, script="recipes/fmirl_ppo.py", eval_env=eval_env, policy=actor,
+        demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
+        state={"discriminator": disc, "ppo_loss": ppo_loss, "disc_opt": disc_opt, "ppo_opt": ppo_opt,
+               "reward_norm": reward_norm},
+    )
+    resumed = run.resume()
+    if resumed:
+        make_train_env.seed = cfg.seed + run.iteration
 
-    if frames == 0 and d.pretrain_steps > 0 and generative:
+    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:
         # fit the teacher to the demonstrations (Eq. 27, c = 1) before the first rollout, so the
         # generator of the regularizer produces expert-like pairs from the start
         for step in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):
@@ -256,60 +185,20 @@ def train(cfg: DictConfig) -> dict:
             disc_opt.zero_grad()
             loss.backward()
             disc_opt.step()
-        history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
-
-    def checkpoint(at_frames: int | None = None, at_iteration: int | None = None) -> None:
-        save_checkpoint({
-            "discriminator": disc.state_dict(), "ppo_loss": ppo_loss.state_dict(),
-            "disc_opt": disc_opt.state_dict(), "ppo_opt": ppo_opt.state_dict(),
-            "reward_norm": reward_norm.state_dict() if reward_norm is not None else {},
-            "frames": frames if at_frames is None else at_frames,
-            "iteration": iteration if at_iteration is None else at_iteration,
-            "history": history, "rng": rng_state(),
-        }, ckpt_path)
-
-    logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
-                         OmegaConf.to_container(cfg, resolve=True))
-    metric = cfg.task.metric
-    demo_score = demo_meta.get(f"{metric}_mean")
-
-    def log(values: dict, step: int) -> None:
-        if logger is not None:
-            for k, v in values.items():
-                logger.log_scalar(k, float(v), step=step)
-
-    def run_eval(episodes: int) -> dict:
-        res = evaluate_policy(eval_env, actor, episodes, max_steps=cfg.task.max_episode_steps)
-        out = {f"eval/{k}": v for k, v in res.items()}
-        if demo_score is not None:
-            out[f"eval/demo_{metric}"] = demo_score
-        return out
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
 
     # ---------------------------------------------------------------- loop (Algorithm 1)
     # a run killed after its last checkpoint but before its final artefacts resumes straight
     # to writing them (no collector)
-    done_already = frames >= total_frames
-    collector = None if done_already else Collector(
-        env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - frames,
-        device=cfg.device, auto_register_policy_transforms=False,
+    collector = None if run.done else make_collector(
+        make_train_env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - run.frames,
+        backend=cfg.collector.backend, num_workers=cfg.collector.num_workers, device=device,
     )
-    if frames == 0:  # the untrained student's score, the reference "learning" is measured against
-        if not history:
-            history.append({"frames": 0, "iteration": 0})
-        history[0].update({"time/elapsed_s": 0.0, **run_eval(cfg.eval.episodes)})
-        log(history[0], 0)
-    last_eval = next(r[f"eval/{metric}_mean"] for r in reversed(history) if f"eval/{metric}_mean" in r)
-    next_eval = (frames // cfg.eval.interval_frames + 1) * cfg.eval.interval_frames
-    bar = tqdm(total=total_frames, initial=frames, unit="frames", dynamic_ncols=True, disable=None)
-    t_start, start_frames = time.time(), frames
-    elapsed_before = history[-1]["time/elapsed_s"] if history else 0.0
+    run.start()
+    bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:
-        t_iter = time.time()
-        iteration += 1
-        frames += batch.numel()
-        # on a non-finite loss the bad step is not taken; resuming re-collects this batch
-        save_last_good = functools.partial(checkpoint, frames - batch.numel(), iteration - 1)
-        row: dict = {"frames": frames, "iteration": iteration}
+        batch = batch.to(device)
+        row = run.begin_iteration(batch.numel())
 
         # train metrics from the env's own reward/success (before relabelling)
         done = batch["next", "done"].squeeze(-1)
@@ -324,15 +213,16 @@ def train(cfg: DictConfig) -> dict:
         for _ in range(d.updates_per_batch):
             agent = flat[torch.randint(flat.shape[0], (d.batch_size,))]
             expert = sample_expert(demos, d.batch_size)
-            out = disc_loss(disc_loss.make_input(expert.select("observation", "action"),
-                                                 agent.select("observation", "action")))
-            loss = total_loss(out, "discriminator", iteration, save_last_good)
+            # AIRL also reads next observation, termination and log π (the batch's log-probs are
+            # the current policy's: this update precedes the PPO epochs)
+            out = disc_loss(discriminator_input(disc_loss, expert, agent, policy=actor, observation_transform=norm))
+            loss = run.total_loss(out, "discriminator")
             disc_opt.zero_grad()
             loss.backward()
             disc_opt.step()
         row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
 
-        # 2. relabel with the updated discriminator, 3. GAE
+        # 2. relabel with the updated discriminator (here, in the trainer process), 3. GAE
         with torch.no_grad():
             batch = reward_transform(batch)
             row["train/fm_reward_mean"] = float(batch["next", "reward"].mean())
@@ -345,7 +235,7 @@ def train(cfg: DictConfig) -> dict:
             generator.refresh()
         if cfg.ppo.anneal_lr:
             for g in ppo_opt.param_groups:
-                g["lr"] = cfg.ppo.lr * max(0.0, 1.0 - (iteration - 1) / num_batches)
+                g["lr"] = cfg.ppo.lr * max(0.0, 1.0 - (run.iteration - 1) / num_batches)
         buffer.empty()
         buffer.extend(batch.reshape(-1))
         sums: dict = {}
@@ -353,7 +243,7 @@ def train(cfg: DictConfig) -> dict:
         for _ in range(cfg.ppo.epochs):
             for mb in buffer:
                 out = ppo_loss(mb)
-                loss = total_loss(out, "ppo", iteration, save_last_good)
+                loss = run.total_loss(out, "ppo")
                 ppo_opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(ppo_loss.parameters(), cfg.ppo.max_grad_norm)
@@ -364,52 +254,23 @@ def train(cfg: DictConfig) -> dict:
                     sums[k] = sums.get(k, 0.0) + float(out[k].detach())
         row.update({f"train/{k}": v / max(1, n_updates) for k, v in sums.items()})
         row["train/lr"] = ppo_opt.param_groups[0]["lr"]
-        collector.update_policy_weights_()
+        collector.update_policy_weights_()  # workers (process/Ray backends) get the new student
 
-        # timing, eval, logging, checkpoint
-        row["time/iteration_s"] = time.time() - t_iter
-        row["time/fps"] = (frames - start_frames) / max(1e-9, time.time() - t_start)
-        row["time/elapsed_s"] = elapsed_before + time.time() - t_start
-        if frames >= next_eval or frames >= total_frames:
-            row.update(run_eval(cfg.eval.episodes if frames < total_frames else cfg.eval.final_episodes))
-            last_eval = row[f"eval/{metric}_mean"]
-            next_eval = (frames // cfg.eval.interval_frames + 1) * cfg.eval.interval_frames
-        history.append(row)
-        log(row, frames)
+        run.end_iteration(row)
         bar.update(batch.numel())
-        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{metric}": f"{last_eval:.3g}",
+        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}",
                          "D_exp": f"{row['disc/d_expert']:.2f}", "D_agent": f"{row['disc/d_agent']:.2f}"})
-        if iteration % cfg.checkpoint.interval_batches == 0 or frames >= total_frames:
-            checkpoint()
     bar.close()
     if collector is not None:
         collector.shutdown()
 
     # ---------------------------------------------------------------- final artefacts
-    final = {k: v for k, v in history[-1].items() if k.startswith("eval/")} if history else {}
-    if not final:
-        final = run_eval(cfg.eval.final_episodes)
-    norm = disc.observation_norm()
+    norm = disc.observation_norm()  # the expert statistics the student was trained behind
     student = DeployedPolicy(
         student_mean_network(actor), norm.loc, norm.scale,
         space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim],
-    )
-    export_student(student, run_dir / "student.pt2")
-    plot_learning_curve(history, run_dir / "learning_curve.png", metric, title=f"{cfg.algorithm} (PPO) on {cfg.task.name}")
-    untrained = history[0].get(f"eval/{metric}_mean")
-    summary = {
-        "task": cfg.task.name, "seed": cfg.seed, "frames": frames, "metric": metric,
-        "final": final, "demo_score": demo_score, "untrained_score": untrained, "minutes": history[-1]["time/elapsed_s"] / 60 if history else 0.0,
-        "command": " ".join(["python", "recipes/fmirl_ppo.py", *sys.argv[1:]]),
-    }
-    (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
-    print(f"final eval ({cfg.eval.final_episodes} episodes, deterministic student): "
-          f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "
-          f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; "
-          f"return = {final.get('eval/return_mean', float('nan')):.2f}; untrained student: {untrained}; "
-          f"demonstrations: {demo_score}")
-    print(f"run directory: {run_dir}")
-    return summary
+    ).cpu()
+    return run.finish(f"{cfg.algorithm} (PPO) on {cfg.task.name}", student=student)
 
 
 @hydra.main(config_path="config", config_name="fmirl_ppo", version_base="1.3")
@@ -417,23 +278,7 @@ def main(cfg: DictConfig) -> None:
     train(cfg)
 
 
-def _rewrite_resume_flag(argv: list[str]) -> list[str]:
-    """``--resume RUN_DIR`` → Hydra overrides that reuse the run's directory and config."""
-    if "--resume" not in argv:
-        return argv
-    i = argv.index("--resume")
-    if i + 1 >= len(argv):
-        raise SystemExit("--resume needs a run directory")
-    run_dir = Path(argv[i + 1])
-    if not (run_dir / "checkpoint.pt").exists():
-        raise SystemExit(f"--resume: no checkpoint.pt in {run_dir}")
-    rest = argv[:i] + argv[i + 2:]
-    saved = run_dir / "hydra" / "overrides.yaml"
-    previous = [o for o in OmegaConf.load(saved) if not o.startswith("hydra.run.dir=")] if saved.exists() else []
-    return [argv[0], *previous, *rest[1:], f"hydra.run.dir={run_dir}"]
-
-
 if __name__ == "__main__":
     os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = _rewrite_resume_flag(sys.argv)
+    sys.argv = rewrite_resume_flag(sys.argv)
     main()

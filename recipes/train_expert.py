@@ -15,7 +15,8 @@ Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state
 every ``--ckpt-every`` frames; ``--resume`` continues from it with an empty replay buffer),
 ``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``),
 ``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
-``--export-dir`` copied there too). Training stops at ``--total-frames`` or after
+``--export-dir`` copied there too), ``snapshots/<task>_sac_<frames>.pt`` + ``.json`` (the actor
+at every evaluation, for sub-optimal experts at chosen return levels). Training stops at ``--total-frames`` or after
 ``--max-minutes`` of wall time, whichever comes first.
 """
 from __future__ import annotations
@@ -199,6 +200,13 @@ def main(argv=None) -> dict:
                                 "minutes": round((time.time() - start) / 60, 2)})
                 (out_dir / "eval.json").write_text(json.dumps(history, indent=2) + "\n")
                 log(f"EVAL frames={frames_done} return={mean:.1f} +- {std:.1f} ({args.eval_episodes} ep)")
+                snap = out_dir / "snapshots" / f"{args.task}_sac_{frames_done}"
+                snap.parent.mkdir(exist_ok=True)
+                save_checkpoint({k: v.detach().clone() for k, v in actor.state_dict().items()}, snap.with_suffix(".pt"))
+                snap.with_suffix(".json").write_text(json.dumps(
+                    {"task": args.task, "algo": "sac", "architecture": arch, "frames": frames_done,
+                     "eval_return_mean": mean, "eval_return_std": std, "eval_episodes": args.eval_episodes,
+                     "seed": args.seed, "command": command}, indent=2) + "\n")
                 if mean > best["return"]:
                     best = {"return": mean, "std": std, "frames": frames_done,
                             "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()}}

@@ -152,29 +152,31 @@ def test_evaluate_recipe_on_saved_student(tmp_path):
 
 
 def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
-    import importlib.util
-
     from tensordict import TensorDict
 
-    spec = importlib.util.spec_from_file_location("fmirl_ppo_recipe", RECIPE)
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+    from torchrl_fmirl.training.run import NonFiniteLossError, guarded_total_loss
+
     saved = []
     ok = TensorDict({"loss_a": torch.tensor(1.0), "loss_b": torch.tensor(2.0), "entropy": torch.tensor(float("nan"))}, [])
-    assert float(recipe.total_loss(ok, "ppo", 3, lambda: saved.append(1))) == 3.0 and not saved
+    assert float(guarded_total_loss(ok, "ppo", 3, lambda: saved.append(1))) == 3.0 and not saved
     bad = TensorDict({"loss_a": torch.tensor(1.0), "loss_fm_regularization": torch.tensor(float("nan"))}, [])
-    with pytest.raises(recipe.NonFiniteLossError, match=r"ppo: loss_fm_regularization = nan at iteration 7"):
-        recipe.total_loss(bad, "ppo", 7, lambda: saved.append(1))
+    with pytest.raises(NonFiniteLossError, match=r"ppo: loss_fm_regularization = nan at iteration 7"):
+        guarded_total_loss(bad, "ppo", 7, lambda: saved.append(1))
     assert saved == [1]
+    with pytest.raises(ValueError, match="no loss_"):
+        guarded_total_loss(TensorDict({"entropy": torch.tensor(1.0)}, []), "ppo", 1, lambda: None)
 
 
-@pytest.mark.parametrize("method", ["gail", "drail"])
+@pytest.mark.parametrize("method", ["gail", "drail", "airl", "wail", "vail"])
 def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
     run_dir = tmp_path / method
     run_recipe([f"method={method}", "task=pointmaze", "collector.total_frames=512", "logger.backend=csv"], run_dir)
     metrics = check_run_dir(run_dir, "success")
     assert metrics["history"][1]["train/loss_fm_regularization"] == 0.0
     assert (run_dir / "logs" / f"{method}_ppo_pointmaze_s0").exists()
+    row = metrics["history"][1]
+    expected = {"wail": "disc/loss_gradient_penalty", "vail": "disc/loss_bottleneck"}.get(method, "disc/loss_discriminator")
+    assert expected in row and all(torch.isfinite(torch.tensor(v)) for k, v in row.items() if k.startswith("disc/"))
 
 
 def test_every_task_profile_method_combination_composes_and_validates():
@@ -185,7 +187,7 @@ def test_every_task_profile_method_combination_composes_and_validates():
     assert {"pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal"} <= set(tasks)
     for task in tasks:
         for profile in ("paper", "reference_code", "fast"):
-            for method in ("fmirl", "gail", "drail"):
+            for method in ("fmirl", "gail", "drail", "airl", "wail", "vail"):
                 cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
                 assert cfg.task.name == task and cfg.discriminator.kind == {"fmirl": "fm"}.get(method, method)
                 if method != "fmirl":

@@ -25,6 +25,7 @@ from torchrl_fmirl.objectives import (
     AIRLDiscriminatorLoss,
     FlowMatchingDiscriminatorLoss,
     FMRegularizedPPOLoss,
+    FMRegularizedSACLoss,
     VAILDiscriminatorLoss,
     WAILDiscriminatorLoss,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "GAILDiscriminator",
     "DiscountedReturnNormalization",
     "FMRegularizedPPOLoss",
+    "FMRegularizedSACLoss",
     "FMRewardTransform",
     "FlowMatchingDiscriminator",
     "FlowMatchingDiscriminatorLoss",

@@ -9,7 +9,9 @@ defaults:
 
 algorithm: fmirl             # set by the method group
 seed: 0
-device: cpu
+device: cpu                  # cpu | cuda | cuda:N | auto: student, critic, discriminator and
+                             # generator (the FM distance and the ODE run batched there)
+compile: false               # torch.compile the discriminator's vector field
 threads: 1                   # torch intra-op threads; 1 is as fast for these small networks and
                              # avoids 10x slow-downs when another process shares the cores; null: torch's default
 # run directory: hydra.run.dir (default runs/<algorithm>_ppo/<task>/<date>_<time>_seed<seed>);
@@ -27,6 +29,10 @@ env:
 collector:
   total_frames: ${task.total_frames}
   frames_per_batch: ${task.frames_per_batch}
+  backend: direct            # direct (one process) | process (torchrl multi-process collector)
+                             # | ray (RayCollector; RAY_ADDRESS selects a cluster)
+  num_workers: 1             # collector workers of the process/ray backends, each with
+                             # env.num_envs envs; frames_per_batch is the total over workers
 
 discriminator:
   kind: fm                   # fm | gail | drail | airl | wail | vail (set by the method group)
@@ -40,6 +46,7 @@ discriminator:
   hidden_dim: 128
   num_layers: 4
   lr: 1e-4
+  adam_betas: [0.9, 0.999]   # WAIL's WGAN-GP critic: [0.5, 0.9] (set by method=wail)
   batch_size: 256            # expert and agent minibatch size of each update
   updates_per_batch: 8       # discriminator steps per collected batch
   num_samples: 1             # S inside the BCE (S = 1 is unbiased and cheap)

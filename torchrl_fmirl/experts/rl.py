@@ -22,14 +22,15 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["CHECKPOINT_DIR", "SACExpert", "load_sac_expert", "make_sac_actor", "make_sac_qvalue"]
+__all__ = ["CHECKPOINT_DIR", "SACExpert", "TanhMeanNetwork", "load_sac_expert", "make_sac_actor", "make_sac_qvalue"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
 
 def make_sac_actor(obs_dim: int, action_dim: int, hidden=(256, 256), action_low=-1.0,
-                   action_high=1.0) -> ProbabilisticActor:
-    """``observation -> (loc, scale) -> TanhNormal`` actor, writing ``"action"`` (+ log-prob).
+                   action_high=1.0, observation_key="observation") -> ProbabilisticActor:
+    """``observation -> (loc, scale) -> TanhNormal`` actor, writing ``"action"`` (+ log-prob),
+    reading ``observation_key`` (the FM-IRL SAC student reads the normalized observation).
 
     ``action_low`` / ``action_high``: scalars or ``action_dim`` sequences.
     """
@@ -37,7 +38,7 @@ def make_sac_actor(obs_dim: int, action_dim: int, hidden=(256, 256), action_low=
               activation_class=nn.ReLU)
     module = TensorDictModule(
         nn.Sequential(net, NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4)),
-        in_keys=["observation"], out_keys=["loc", "scale"],
+        in_keys=[observation_key], out_keys=["loc", "scale"],
     )
     low = torch.as_tensor(action_low, dtype=torch.float32).expand(action_dim).clone()
     high = torch.as_tensor(action_high, dtype=torch.float32).expand(action_dim).clone()
@@ -48,13 +49,33 @@ def make_sac_actor(obs_dim: int, action_dim: int, hidden=(256, 256), action_low=
     )
 
 
-def make_sac_qvalue(obs_dim: int, action_dim: int, hidden=(256, 256)):
+def make_sac_qvalue(obs_dim: int, action_dim: int, hidden=(256, 256), observation_key="observation"):
     """``(observation, action) -> state_action_value`` critic (one copy; SACLoss makes two)."""
     from torchrl.modules import ValueOperator
 
     net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(hidden),
               activation_class=nn.ReLU)
-    return ValueOperator(net, in_keys=["observation", "action"])
+    return ValueOperator(net, in_keys=[observation_key, "action"])
+
+
+class TanhMeanNetwork(nn.Module):
+    """The deterministic action of a :func:`make_sac_actor` actor as a plain module (for
+    export): ``low + (high − low) · (tanh(loc(x)) + 1) / 2``; shares the actor's parameters."""
+
+    def __init__(self, actor: ProbabilisticActor):
+        super().__init__()
+        nets = [m for m in actor.modules() if isinstance(m, nn.Sequential) and len(m) == 2
+                and isinstance(m[1], NormalParamExtractor)]
+        if not nets:
+            raise ValueError("actor was not built by make_sac_actor: no (network, NormalParamExtractor) pair.")
+        self.net = nets[0][0]
+        kwargs = actor.distribution_kwargs if hasattr(actor, "distribution_kwargs") else actor.module[-1].distribution_kwargs
+        self.register_buffer("low", torch.as_tensor(kwargs["low"], dtype=torch.float32).clone())
+        self.register_buffer("high", torch.as_tensor(kwargs["high"], dtype=torch.float32).clone())
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        loc = self.net(observation).chunk(2, dim=-1)[0]
+        return self.low + (self.high - self.low) * (torch.tanh(loc) + 1) / 2
 
 
 class SACExpert(TensorDictModuleBase):

@@ -12,8 +12,11 @@ from torchrl_fmirl.objectives.adversarial_baselines import (
     WAILDiscriminatorLoss,
 )
 from torchrl_fmirl.objectives.ppo_loss import FMRegularizedPPOLoss
+from torchrl_fmirl.objectives.sac_loss import FMRegularizedSACLoss
 from torchrl_fmirl.objectives.regularization import (
+    FMRegularizerMixin,
     GeneratedPairPool,
+    actor_fm_regularization,
     deterministic_action,
     fm_regularization,
     policy_deterministic_action,
@@ -24,6 +27,9 @@ __all__ = [
     "AdversarialDiscriminatorLoss",
     "GeneratedPairPool",
     "FMRegularizedPPOLoss",
+    "FMRegularizedSACLoss",
+    "FMRegularizerMixin",
+    "actor_fm_regularization",
     "FlowMatchingDiscriminatorLoss",
     "deterministic_action",
     "discriminator_bce",

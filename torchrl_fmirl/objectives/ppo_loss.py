@@ -4,20 +4,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import torch
-from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import ClipPPOLoss
 
-from torchrl_fmirl.objectives.regularization import (
-    Generator,
-    fm_regularization,
-    generated_pairs,
-    policy_deterministic_action,
-)
+from torchrl_fmirl.objectives.regularization import FMRegularizerMixin, Generator
 
 
-class FMRegularizedPPOLoss(ClipPPOLoss):
+class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
     """PPO-clip for the FM-IRL student, with ``loss_fm_regularization`` =
     ``β · E ‖μ_π(s_G) − a_G‖²`` (Eq. 11), ``μ_π`` the actor's deterministic action.
 
@@ -68,7 +61,6 @@ class FMRegularizedPPOLoss(ClipPPOLoss):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    _schedulable_buffers = frozenset({"fm_coeff"})
 
     def __init__(
         self,
@@ -83,41 +75,4 @@ class FMRegularizedPPOLoss(ClipPPOLoss):
         **kwargs,
     ):
         super().__init__(actor_network, critic_network, **kwargs)
-        if fm_coeff < 0:
-            raise ValueError(f"fm_coeff must be >= 0, got {fm_coeff}.")
-        if int(num_generated) < 1:
-            raise ValueError(f"num_generated must be >= 1, got {num_generated}.")
-        if fm_reduction not in ("sum", "mean"):
-            raise ValueError(f"fm_reduction must be 'sum' or 'mean', got {fm_reduction!r}.")
-        self.register_coeff_buffer("fm_coeff", float(fm_coeff))
-        self.generator = generator
-        self.num_generated = int(num_generated)
-        self.fm_reduction = fm_reduction
-        self.generator_keys = tuple(generator_keys)
-
-    @property
-    def out_keys(self):
-        return [*super().out_keys, "loss_fm_regularization"]
-
-    @out_keys.setter
-    def out_keys(self, values):
-        self._out_keys = values
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td_out = super().forward(tensordict)
-        if float(self.fm_coeff) == 0.0:
-            td_out.set("loss_fm_regularization", torch.zeros((), device=self.fm_coeff.device))
-            return td_out
-        td_out.set("loss_fm_regularization", self.fm_coeff * self.regularization(tensordict))
-        return td_out
-
-    def regularization(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``E ‖μ_π(s_G) − a_G‖²`` (Eq. 11's second term, without β)."""
-        k = self.tensor_keys
-        obs, act = generated_pairs(
-            tensordict, k.generated_observation, k.generated_action,
-            self.generator, self.num_generated, self.generator_keys,
-        )
-        params = self.actor_network_params if self.functional else None
-        mu = policy_deterministic_action(self.actor_network, obs, k.observation, params)
-        return fm_regularization(mu, act, reduction=self.fm_reduction)
+        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys)

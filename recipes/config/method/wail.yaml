@@ -6,6 +6,7 @@ algorithm: wail
 discriminator:
   kind: wail
   gp_coeff: 10.0
+  adam_betas: [0.5, 0.9]     # the WGAN-GP Adam setting (Gulrajani et al.)
   fm_bc_coeff: 0.0
   fm_agent_coeff: 0.0
   pretrain_steps: 0

@@ -1,0 +1,219 @@
+"""FM-IRL with an off-policy SAC student, from demonstrations only: the same discriminator,
+reward transform and FM regularizer as recipes/fmirl_ppo.py, in a replay-buffer loop.
+
+    python recipes/fmirl_sac.py task=hopper                         # FM-IRL-SAC on Hopper
+    python recipes/fmirl_sac.py collector.total_frames=20000 fm.coeff=0 seed=1
+    python recipes/fmirl_sac.py method=gail                          # off-policy GAIL (DAC-like)
+    python recipes/fmirl_sac.py --resume runs/fmirl_sac/hopper/<run>
+
+Each iteration: collect ``collector.frames_per_batch`` frames with the student → append them
+(env reward and all) to the replay buffer → ``discriminator.updates_per_batch`` discriminator
+steps on expert minibatches vs replay minibatches → ``sac.utd × frames`` SAC steps on replay
+minibatches, each RELABELLED BY THE BUFFER'S TRANSFORM (``FMRewardTransform`` with the current
+discriminator) at sampling time, the actor paying β‖μ_π(s_G) − a_G‖² on generated pairs
+(``FMRegularizedSACLoss``, pairs from a pool regenerated each iteration) → log, evaluate,
+checkpoint (the replay buffer is saved beside checkpoint.pt as a tensordict memmap).
+
+Config: recipes/config/fmirl_sac.yaml = the PPO recipe's config (task/profile/method groups,
+discriminator, reward, fm, eval, logger sections) + the ``sac`` section; ``ppo.*`` is unused.
+The run directory has the same layout as fmirl_ppo.py's.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import shutil
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate
+from tqdm import tqdm
+
+from torchrl_fmirl import components_from_config
+from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
+from torchrl_fmirl.modules.factory import discriminator_input
+from torchrl_fmirl.objectives import GeneratedPairPool
+from torchrl_fmirl.objectives import FMRegularizedSACLoss
+from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.run import (
+    NORM_KEY,
+    TrainingRun,
+    env_factory,
+    make_collector,
+    rewrite_resume_flag,
+    seed_everything,
+    select_device,
+)
+
+# what the buffer keeps of each transition (the reward is recomputed at sampling time)
+KEEP = (NORM_KEY, "observation", "action", "action_log_prob", ("next", NORM_KEY), ("next", "observation"),
+        ("next", "reward"), ("next", "done"), ("next", "terminated"))
+
+
+def validate_sac_config(cfg: DictConfig) -> None:
+    s = cfg.sac
+    for key in ("lr", "batch_size", "buffer_size", "utd", "tau"):
+        if not s[key] > 0:
+            raise ValueError(f"config: sac.{key} must be > 0, got {s[key]}")
+    if not 0 <= s.gamma <= 1:
+        raise ValueError(f"config: sac.gamma must lie in [0, 1], got {s.gamma}")
+    if s.init_random_frames < 0 or cfg.discriminator.updates_per_batch < 0 or cfg.fm.coeff < 0:
+        raise ValueError("config: sac.init_random_frames, discriminator.updates_per_batch and fm.coeff must be >= 0")
+    if cfg.collector.frames_per_batch % cfg.env.num_envs:
+        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
+                         f"multiple of env.num_envs ({cfg.env.num_envs})")
+    if cfg.discriminator.kind not in ("fm",) and cfg.fm.coeff > 0:
+        raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
+                         f"{cfg.discriminator.kind!r}; use fm.coeff=0")
+
+
+def train(cfg: DictConfig) -> dict:
+    validate_sac_config(cfg)
+    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    seed_everything(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    device = select_device(cfg.device)
+    s, d = cfg.sac, cfg.discriminator
+
+    # ---------------------------------------------------------------- data and models
+    demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
+                                num_episodes=cfg.demos.num_episodes).to(device)
+    demo_meta = load_metadata(cfg.demos.name)
+    obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
+    parts = components_from_config({**cfg, "ppo": {"gamma": s.gamma}}, obs_dim, act_dim)
+    disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
+    disc.fit_normalization(demos["observation"], demos["action"])
+    make_train_env = env_factory(cfg, disc.observation_norm(), cfg.env.num_envs, cfg.seed)
+    eval_env = env_factory(cfg, disc.observation_norm(), 1, cfg.seed + 10_000)()
+    space = eval_env.action_spec.space
+    low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
+    disc.set_action_bounds(low, high)
+    norm = disc.observation_norm(in_keys=["observation"], out_keys=[NORM_KEY])  # for AIRL's expert log-probs
+
+    actor = make_sac_actor(obs_dim, act_dim, tuple(s.hidden_sizes), low.tolist(), high.tolist(), observation_key=NORM_KEY)
+    qvalue = make_sac_qvalue(obs_dim, act_dim, tuple(s.hidden_sizes), observation_key=NORM_KEY)
+    generator = None
+    if cfg.fm.coeff > 0:  # pairs from a pool regenerated once per iteration (one batched ODE solve)
+        generator = GeneratedPairPool(functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver),
+                                      cfg.fm.pool_size or s.batch_size * 16)
+    sac_loss = FMRegularizedSACLoss(
+        actor, qvalue, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=s.batch_size,
+        fm_reduction=cfg.fm.reduction, num_qvalue_nets=2, loss_function="l2", alpha_init=s.alpha_init,
+        delay_actor=False, delay_qvalue=True, action_spec=eval_env.action_spec, deactivate_vmap=True,
+    ).to(device)
+    sac_loss.set_keys(observation=NORM_KEY)
+    sac_loss.make_value_estimator(gamma=s.gamma)
+    target_updater = SoftUpdate(sac_loss, tau=s.tau)
+    sac_opt = torch.optim.Adam(sac_loss.parameters(), lr=s.lr)
+    disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr, betas=tuple(d.adam_betas))
+    # the buffer's transform relabels every sampled batch with the CURRENT discriminator
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.buffer_size, device=device),
+                                    batch_size=s.batch_size, transform=reward_transform)
+
+    # ---------------------------------------------------------------- run directory, resume
+    run = TrainingRun(
+        cfg, run_dir, script="recipes/fmirl_sac.py", eval_env=eval_env, policy=actor,
+        demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
+        state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt},
+    )
+    buffer_dir = run_dir / "replay_buffer"
+    if run.resume():
+        make_train_env.seed = cfg.seed + run.iteration
+        if buffer_dir.exists():
+            buffer.loads(buffer_dir)
+
+    def checkpoint_with_buffer() -> None:
+        tmp = run_dir / "replay_buffer.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        buffer.dumps(tmp)
+        shutil.rmtree(buffer_dir, ignore_errors=True)
+        os.replace(tmp, buffer_dir)
+
+    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:
+        for _ in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):  # Eq. 27, c = 1
+            expert = demos[torch.randint(demos.shape[0], (d.pretrain_batch_size,))]
+            loss = disc.fm_loss(expert["observation"], expert["action"], 1)
+            disc_opt.zero_grad()
+            loss.backward()
+            disc_opt.step()
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
+
+    # ---------------------------------------------------------------- loop
+    collector = None if run.done else make_collector(
+        make_train_env, actor, frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=cfg.collector.total_frames - run.frames, backend=cfg.collector.backend,
+        num_workers=cfg.collector.num_workers, device=device,
+        init_random_frames=s.init_random_frames if run.frames == 0 else 0,
+    )
+    run.start()
+    bar = tqdm(total=cfg.collector.total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
+    warmup = max(s.batch_size, s.init_random_frames)
+    for batch in collector if collector is not None else []:
+        batch = batch.to(device)
+        row = run.begin_iteration(batch.numel())
+        done = batch["next", "done"].squeeze(-1)
+        if done.any():
+            row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
+            if ("next", "success") in batch.keys(True):
+                row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
+        buffer.extend(batch.reshape(-1).select(*KEEP, strict=False))
+
+        if len(buffer) >= warmup:
+            # 1. discriminator: expert minibatches vs replay minibatches (raw, not relabelled)
+            for _ in range(d.updates_per_batch):
+                agent = buffer.storage[torch.randint(len(buffer), (d.batch_size,))]
+                expert = demos[torch.randint(demos.shape[0], (d.batch_size,))]
+                out = disc_loss(discriminator_input(disc_loss, expert, agent, policy=actor, observation_transform=norm))
+                loss = run.total_loss(out, "discriminator")
+                disc_opt.zero_grad()
+                loss.backward()
+                disc_opt.step()
+            if d.updates_per_batch:
+                row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
+            if generator is not None:
+                generator.refresh()
+            # 2. SAC steps on relabelled replay minibatches, actor + FM regularizer
+            sums, n = {}, int(round(s.utd * batch.numel()))
+            for _ in range(n):
+                sample = buffer.sample()  # ("next", "reward") = r(s, a) of the current discriminator
+                out = sac_loss(sample)
+                loss = run.total_loss(out, "sac")
+                sac_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                sac_opt.step()
+                target_updater.step()
+                for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_fm_regularization", "alpha", "entropy"):
+                    sums[k] = sums.get(k, 0.0) + float(out[k].detach())
+                sums["fm_reward_mean"] = sums.get("fm_reward_mean", 0.0) + float(sample["next", "reward"].mean())
+            row.update({f"train/{k}": v / max(1, n) for k, v in sums.items()})
+        collector.update_policy_weights_()
+        run.end_iteration(row)
+        if run.iteration % cfg.checkpoint.interval_batches == 0 or run.done:
+            checkpoint_with_buffer()
+        bar.update(batch.numel())
+        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}"})
+    bar.close()
+    if collector is not None:
+        collector.shutdown()
+
+    norm = disc.observation_norm()
+    student = DeployedPolicy(TanhMeanNetwork(actor), norm.loc, norm.scale, low, high).cpu()
+    return run.finish(f"{cfg.algorithm} (SAC) on {cfg.task.name}", student=student)
+
+
+@hydra.main(config_path="config", config_name="fmirl_sac", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    import sys
+
+    os.environ.setdefault("WANDB_SILENT", "true")
+    sys.argv = rewrite_resume_flag(sys.argv)
+    main()

@@ -1,0 +1,77 @@
+"""End-to-end smoke tests of recipes/fmirl_sac.py (subprocesses): the off-policy FM-IRL student
+built from the same discriminator, reward transform and regularizer as the PPO recipe."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "fmirl_sac.py"
+TINY = [
+    "collector.frames_per_batch=100", "sac.init_random_frames=100", "sac.utd=0.5", "sac.batch_size=64",
+    "sac.hidden_sizes=[32,32]", "sac.buffer_size=2000", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
+    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=5",
+    "reward.num_samples=4", "fm.steps=4", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=1",
+    "checkpoint.interval_batches=2",
+]
+
+
+def run_sac(args, run_dir, timeout=300):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    cmd = [sys.executable, str(RECIPE), *TINY, *args]
+    if not any(a == "--resume" for a in args):
+        cmd.append(f"hydra.run.dir={run_dir}")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+def check_sac_run(run_dir: Path, metric: str, frames: int) -> dict:
+    for name in ("checkpoint.pt", "student.pt2", "metrics.json", "learning_curve.png", "hydra/config.yaml",
+                 "replay_buffer"):
+        assert (run_dir / name).exists(), name
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["summary"]["frames"] == frames and f"eval/{metric}_mean" in metrics["summary"]["final"]
+    trained = [r for r in metrics["history"] if "train/loss_actor" in r]
+    assert trained, "no SAC update happened"
+    for key in ("train/loss_qvalue", "train/loss_fm_regularization", "train/fm_reward_mean", "disc/d_expert"):
+        assert key in trained[-1], key
+    assert all(torch.isfinite(torch.tensor(v)) for v in trained[-1].values())
+    student = torch.export.load(str(run_dir / "student.pt2")).module()
+    obs_dim = torch.load(run_dir / "checkpoint.pt", weights_only=True)["discriminator"]["observation_loc"].shape[0]
+    assert torch.isfinite(student(torch.zeros(3, obs_dim))).all()
+    return metrics
+
+
+def test_sac_student_on_a_success_task(tmp_path):
+    run_dir = tmp_path / "maze"
+    proc = run_sac(["task=pointmaze", "collector.total_frames=400"], run_dir)
+    assert "final eval" in proc.stdout
+    metrics = check_sac_run(run_dir, "success", 400)
+    assert metrics["summary"]["command"].startswith("python recipes/fmirl_sac.py")
+    trained = [r for r in metrics["history"] if "train/loss_fm_regularization" in r]
+    assert trained[-1]["train/loss_fm_regularization"] > 0  # β > 0: the regularizer is active
+
+
+def test_sac_student_on_a_return_task_resumes_with_its_replay_buffer(tmp_path):
+    run_dir = tmp_path / "hopper"
+    run_sac(["task=hopper", "collector.total_frames=200", "task.max_episode_steps=50"], run_dir)
+    check_sac_run(run_dir, "return", 200)
+    proc = run_sac(["--resume", str(run_dir), "collector.total_frames=400"], run_dir)
+    assert "resumed" in proc.stdout
+    metrics = check_sac_run(run_dir, "return", 400)
+    assert [r["frames"] for r in metrics["history"] if "time/fps" in r] == [100, 200, 300, 400]
+    # the buffer came back: the first SAC update after resuming needs >= batch_size transitions
+    assert "train/loss_actor" in next(r for r in metrics["history"] if r["frames"] == 300)
+
+
+@pytest.mark.parametrize("method", ["gail", "airl"])
+def test_sac_student_with_baseline_discriminators(tmp_path, method):
+    run_dir = tmp_path / method
+    run_sac([f"method={method}", "task=pointmaze", "collector.total_frames=300"], run_dir)
+    metrics = check_sac_run(run_dir, "success", 300)
+    assert [r for r in metrics["history"] if "train/loss_fm_regularization" in r][-1]["train/loss_fm_regularization"] == 0

@@ -1,0 +1,66 @@
+"""``FMRegularizedSACLoss``: torchrl's SACLoss plus the FM regularizer of Eq. 11 on the actor."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from tensordict.utils import NestedKey
+from torchrl.objectives import SACLoss
+
+from torchrl_fmirl.objectives.regularization import FMRegularizerMixin, Generator
+
+
+class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
+    """SAC for an off-policy FM-IRL student: every ``SACLoss`` output unchanged, plus
+    ``loss_fm_regularization = β · E ‖μ_π(s_G) − a_G‖²`` (Eq. 11) on the actor, ``μ_π`` its
+    deterministic action (``TanhNormal``: ``tanh`` of the mean, scaled to the bounds). With
+    ``fm_coeff = 0`` it is ``SACLoss`` (the generator is not called) and the term is 0.
+
+    The regularizer is the same function as :class:`FMRegularizedPPOLoss`'s
+    (:func:`~torchrl_fmirl.objectives.regularization.actor_fm_regularization`); its gradient
+    reaches only the actor (generated pairs are detached, the Q-nets are not involved).
+    Generated pairs come from the input (``("generated", "observation")``/``("generated",
+    "action")``, see :meth:`set_keys`) or, when absent, ``generator(num_generated)``.
+
+    Args:
+        actor_network, qvalue_network: as ``SACLoss``.
+        fm_coeff: β (schedulable buffer).
+        generator: optional callable ``num -> TensorDict`` (e.g. a ``GeneratedPairPool``).
+        num_generated: pairs per call of ``generator``.
+        fm_reduction: ``"sum"`` (paper) or ``"mean"`` (authors' MSE) over action dimensions.
+        generator_keys: observation and action keys of the generator's output.
+        **kwargs: forwarded to ``SACLoss``.
+    """
+
+    @dataclass
+    class _AcceptedKeys(SACLoss._AcceptedKeys):
+        """SACLoss keys plus:
+
+        Attributes:
+            observation: actor input key the generated state is fed under. Defaults to
+                ``"observation"``.
+            generated_observation: defaults to ``("generated", "observation")``.
+            generated_action: defaults to ``("generated", "action")``.
+        """
+
+        observation: NestedKey = "observation"
+        generated_observation: NestedKey = ("generated", "observation")
+        generated_action: NestedKey = ("generated", "action")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        actor_network,
+        qvalue_network,
+        *,
+        fm_coeff: float = 2.0,
+        generator: Generator | None = None,
+        num_generated: int = 256,
+        fm_reduction: Literal["sum", "mean"] = "sum",
+        generator_keys: tuple[NestedKey, NestedKey] = ("observation", "action"),
+        **kwargs,
+    ):
+        super().__init__(actor_network, qvalue_network, **kwargs)
+        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys)
