@@ -116,3 +116,20 @@ def test_recipe_on_cuda(tmp_path):
     run_dir = tmp_path / "cuda"
     run_recipe(TINY + ["device=cuda"], run_dir)
     check_run_dir(run_dir, "success")
+
+
+def test_paper_scale_config_per_task():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bad_input_cases import compose
+
+    expected = {"hopper": (25_000_000, 4096), "walker2d": (8_000_000, 4096), "antgoal": (5_000_000, 16_000),
+                "pointmaze": (5_000_000, 16_000), "fetch_pick": (10_000_000, 16_000), "hand_rotate": (3_000_000, 16_000)}
+    for task, (frames, per_batch) in expected.items():
+        cfg = compose(f"task={task}", "scale=paper", "profile=reference_code", "collector.backend=ray",
+                      "collector.num_workers=8", "env.num_envs=4")
+        assert (cfg.collector.total_frames, cfg.collector.frames_per_batch) == (frames, per_batch)
+        default = compose(f"task={task}")
+        assert default.collector.total_frames == default.task.total_frames < frames

@@ -5,6 +5,7 @@ defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
   - profile: fast            # paper | reference_code (the authors' public code) | fast
+  - scale: laptop           # laptop (task presets) | paper (the authors' frames, envs, batches)
   - method: fmirl            # fmirl | gail | drail | airl | wail | vail (baselines: same envs, PPO and budget)
 
 algorithm: fmirl             # set by the method group

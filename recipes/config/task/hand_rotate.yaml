@@ -6,3 +6,4 @@ total_frames: 1000000
 eval_interval: 50000
 max_episode_steps: 50
 reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 1024}
+paper_scale: {total_frames: 3000000, num_envs: 32, frames_per_batch: 16000}   # the authors' code: 32 envs x 500 steps

@@ -8,3 +8,4 @@ total_frames: 204800             # 50 batches of 4096
 eval_interval: 40960
 max_episode_steps: 400
 reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 512}
+paper_scale: {total_frames: 5000000, num_envs: 32, frames_per_batch: 16000}   # the authors' code: 32 envs x 500 steps
