@@ -1,0 +1,529 @@
+"""Learning benchmark (issue #6): a grid of method × task × seed at a frame budget, run one cell
+after another as recipe subprocesses, resumable, then aggregated into the Table 3 layout of the
+paper, learning curves and a JSON record.
+
+    # run (or continue) a grid; each cell is one recipe run in OUT/<task>/<method>/<budget>/seed<k>
+    python benchmarks/learning.py run --tasks pointmaze hopper --methods fmirl gail drail fp \\
+        --seeds 0 1 2 --frames 1000000 --out runs/grid
+    nohup python benchmarks/learning.py run --tasks pointmaze --methods fmirl gail drail fp \\
+        --seeds 0 --out runs/grid > /dev/null 2>&1 &          # in the background; log: runs/grid/grid.log
+
+    # table into docs/results.md (between the learning-table markers), curves into
+    # docs/img/learning_<task>.png, rows merged into docs/results.json
+    python benchmarks/learning.py aggregate --out runs/grid
+
+    python benchmarks/learning.py list                        # methods and tasks known to the grid
+
+``run``:
+- ``--frames N`` sets ``collector.total_frames=N`` of the RL recipes; without it each recipe's
+  embedded default budget of the task is used (pointmaze: 204,800 frames). The BC baselines (FP,
+  DP) never touch the env: their budget is ``train.steps`` (``--bc-steps N``, default the recipe's
+  15,000 gradient steps), recorded as such in the cell and in results.json.
+- ``--extra key=value`` is passed to every cell; ``--extra m1,m2:key=value`` only to the cells of
+  methods m1, m2 (the recipes have different config keys: ``ppo.*`` does not exist in bc.py's).
+- A cell whose ``metrics.json`` exists is skipped; one with a ``checkpoint.pt`` but no
+  ``metrics.json`` is resumed (``--resume RUN_DIR`` of the recipe, or for bc.py the same command
+  again: it resumes from the run directory's checkpoint); other cells start fresh. A failed cell
+  is recorded (``cell.json``: status, return code, output tail) and the grid goes on; rerunning
+  the same command retries it. The exit status is 1 if any cell failed.
+- Cells run strictly one at a time (a lock file ``OUT/.grid.lock`` refuses a second runner on the
+  same OUT). Progress goes to ``OUT/grid.log``, each recipe's stdout/stderr to
+  ``<cell>/recipe.log``; every invocation is appended to ``OUT/grid.json``.
+
+``aggregate``: final score of a run = ``summary.final["eval/<metric>_mean"]`` of its metrics.json
+(the last evaluation, ``eval.final_episodes`` episodes); a results.json row's ``frames`` is the
+runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to ``train_steps``
+and ``budget``); a table entry is mean ± std over seeds
+(population std, ddof = 0; 0 for one seed) of those scores. Curves: mean ± std over seeds of
+``eval/<metric>_mean`` at each evaluated frame count (BC: a horizontal line at its final score,
+as the paper's Figure 3). ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
+three outputs (the tests write into a temporary folder). Only the section between
+``<!-- learning-table:start -->`` and ``<!-- learning-table:end -->`` of the markdown file is
+rewritten (appended if missing).
+
+Add a method by adding a :class:`Method` to :data:`METHODS`.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import os
+import shlex
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TASKS = tuple(sorted(p.stem for p in (ROOT / "recipes" / "config" / "task").glob("*.yaml")))
+START, END = "<!-- learning-table:start -->", "<!-- learning-table:end -->"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One row of the grid: which recipe runs it, with which fixed overrides.
+
+    budget: ``frames`` (``collector.total_frames`` of an RL recipe) or ``steps`` (``train.steps``
+    of the demonstrations-only BC recipe). resume: ``flag`` (``recipe --resume RUN_DIR``) or
+    ``rerun`` (the same command again resumes from the run directory's checkpoint)."""
+
+    label: str
+    recipe: str
+    overrides: tuple[str, ...] = ()
+    budget: str = "frames"
+    resume: str = "flag"
+
+
+METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then the others
+    "drail": Method("DRAIL", "recipes/fmirl_ppo.py", ("method=drail",)),
+    "gail": Method("GAIL", "recipes/fmirl_ppo.py", ("method=gail",)),
+    "wail": Method("WAIL", "recipes/fmirl_ppo.py", ("method=wail",)),
+    "vail": Method("VAIL", "recipes/fmirl_ppo.py", ("method=vail",)),
+    "airl": Method("AIRL", "recipes/fmirl_ppo.py", ("method=airl",)),
+    "dp": Method("DP", "recipes/bc.py", ("policy=dp",), budget="steps", resume="rerun"),
+    "fp": Method("FP", "recipes/bc.py", ("policy=fp",), budget="steps", resume="rerun"),
+    "fmirl": Method("FM-IRL", "recipes/fmirl_ppo.py", ("method=fmirl",)),
+    "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
+    "fm_ppo": Method("FM-PPO", "recipes/fm_policy_rl.py", ("algo=fm_ppo", "reward=learned")),
+    "fm_a2c": Method("FM-A2C", "recipes/fm_policy_rl.py", ("algo=fm_a2c", "reward=learned")),
+    "fpo": Method("FPO", "recipes/fm_policy_rl.py", ("algo=fpo", "reward=learned")),
+}
+
+# The paper's numbers (mean ± std over 4 seeds, or a bare mean), transcribed from
+# shared/reference/fmirl-reference.md section 4: Table 3 for the IL methods, Table 5 (Maze2d,
+# learned reward) for the online-updated FM policies. Missing entries print as "—".
+PAPER_TASK_LABELS = {"antgoal": "Ant-goal", "pointmaze": "Maze2d", "hand_rotate": "Hand-rotate",
+                     "fetch_pick": "Fetch-pick", "hopper": "Hopper", "walker2d": "Walker2d"}
+_T3_COLUMNS = ("antgoal", "pointmaze", "hand_rotate", "fetch_pick", "hopper", "walker2d")
+_T3 = {
+    "drail": "0.7142 ± 0.0160 | 0.7780 ± 0.0373 | 0.7775 ± 0.2847 | 0.7052 ± 0.3538 | 3182.60 ± 85.25 | 3122.69 ± 764.43",
+    "gail": "0.6465 ± 0.0542 | 0.6902 ± 0.0826 | 0.9317 ± 0.0541 | 0.2798 ± 0.3316 | 2921.73 ± 243.64 | 1698.25 ± 411.42",
+    "wail": "0.6127 ± 0.0153 | 0.2978 ± 0.0785 | 0.2370 ± 0.3830 | 0.0000 | 2609.28 ± 814.05 | 1729.20 ± 984.86",
+    "vail": "0.7662 ± 0.0365 | 0.6360 ± 0.0382 | 0.5694 ± 0.2960 | 0.8539 ± 0.0551 | 2878.04 ± 286.72 | 1156.52 ± 221.67",
+    "airl": "0.5467 ± 0.0246 | 0.8239 ± 0.0241 | 0.4595 ± 0.1993 | 0.0000 | 7.86 ± 2.91 | −5.27 ± 1.18",
+    "dp": "0.8212 ± 0.0135 | 0.5618 ± 0.0268 | 0.9068 ± 0.0136 | 0.8298 ± 0.0127 | 1433.21 ± 131.03 | 2204.41 ± 226.28",
+    "fp": "0.8334 ± 0.0222 | 0.5420 ± 0.0207 | 0.9032 ± 0.0188 | 0.5460 ± 0.0367 | 1950.41 ± 170.32 | 2384.81 ± 187.98",
+    "fmirl": "0.8225 ± 0.0284 | 0.8731 ± 0.0331 | 0.9794 ± 0.0150 | 0.9984 ± 0.0023 | 3358.95 ± 72.31 | 4164.24 ± 62.19",
+}
+PAPER: dict[tuple[str, str], str] = {
+    (method, task): cell.strip() for method, row in _T3.items() for task, cell in zip(_T3_COLUMNS, row.split("|"))
+}
+PAPER.update({("fm_a2c", "pointmaze"): "0.095 (Table 5)", ("fm_ppo", "pointmaze"): "0.125 (Table 5)",
+              ("fpo", "pointmaze"): "0.053 (Table 5)"})
+
+
+# ---------------------------------------------------------------------------------- the grid
+def parse_extras(extras: list[str], methods: list[str]) -> dict[str, list[str]]:
+    """``key=value`` (all methods) or ``m1,m2:key=value`` (those methods) → method → overrides."""
+    out: dict[str, list[str]] = {m: [] for m in methods}
+    for item in extras:
+        if "=" not in item:
+            raise SystemExit(f"--extra {item!r}: expected key=value or method[,method]:key=value")
+        key = item.split("=", 1)[0]
+        if ":" in key:
+            names, override = item.split(":", 1)
+            targets = [n for n in names.split(",") if n]
+            unknown = [n for n in targets if n not in METHODS]
+            if unknown:
+                raise SystemExit(f"--extra {item!r}: unknown method(s) {unknown}; known: {', '.join(METHODS)}")
+            for n in targets:
+                if n in out:
+                    out[n].append(override)
+        else:
+            for m in methods:
+                out[m].append(item)
+    return out
+
+
+def budget_name(method: Method, frames: int | None, bc_steps: int | None) -> str:
+    """The cell folder's budget part: ``frames<N>``/``steps<N>`` or ``default`` (the recipe's)."""
+    n = frames if method.budget == "frames" else bc_steps
+    return f"{method.budget}{n}" if n is not None else "default"
+
+
+def cell_dir(out: Path, task: str, method: str, seed: int, frames: int | None, bc_steps: int | None) -> Path:
+    return out / task / method / budget_name(METHODS[method], frames, bc_steps) / f"seed{seed}"
+
+
+def cell_command(run_dir: Path, task: str, method: str, seed: int, frames: int | None, bc_steps: int | None,
+                 extras: list[str]) -> tuple[list[str], str]:
+    """(argv, mode) for one cell: mode is ``fresh``, ``resume`` or ``skip``."""
+    m = METHODS[method]
+    if (run_dir / "metrics.json").exists():
+        return [], "skip"
+    script = str(ROOT / m.recipe)
+    if (run_dir / "checkpoint.pt").exists() and m.resume == "flag":
+        return [sys.executable, script, "--resume", str(run_dir)], "resume"
+    budget = []
+    if m.budget == "frames" and frames is not None:
+        budget = [f"collector.total_frames={frames}"]
+    elif m.budget == "steps" and bc_steps is not None:
+        budget = [f"train.steps={bc_steps}"]
+    argv = [sys.executable, script, *m.overrides, f"task={task}", f"seed={seed}", *budget, *extras,
+            f"hydra.run.dir={run_dir}"]
+    return argv, "resume" if (run_dir / "checkpoint.pt").exists() else "fresh"
+
+
+class GridLock:
+    """``OUT/.grid.lock`` holding the runner's pid: one runner per grid folder."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".grid.lock"
+
+    def __enter__(self):
+        if self.path.exists():
+            try:
+                pid = int(self.path.read_text().strip() or 0)
+                os.kill(pid, 0)
+            except (ValueError, ProcessLookupError):
+                pass  # stale lock of a dead runner
+            except PermissionError:
+                raise SystemExit(f"{self.path}: another grid runner (pid {pid}) uses this folder") from None
+            else:
+                if pid != os.getpid():
+                    raise SystemExit(f"{self.path}: another grid runner (pid {pid}) uses this folder")
+        self.path.write_text(str(os.getpid()))
+        return self
+
+    def __exit__(self, *exc):
+        self.path.unlink(missing_ok=True)
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
+    """Run the cells of ``args`` one after another (``argv``: the grid's own command line, recorded)."""
+    extras = parse_extras(args.extra, args.methods)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "grid.log"
+    cells = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
+    failed = 0
+
+    def log(msg: str) -> None:
+        line = f"[{now_iso()}] {msg}"
+        print(line, flush=True)
+        with log_path.open("a") as f:
+            f.write(line + "\n")
+
+    with GridLock(out):
+        manifest = out / "grid.json"
+        record = json.loads(manifest.read_text()) if manifest.exists() else {"invocations": []}
+        record["invocations"].append({"date": now_iso(), "argv": ["python", "benchmarks/learning.py", *argv]})
+        manifest.write_text(json.dumps(record, indent=1))
+        log(f"grid: {len(cells)} cells ({len(args.tasks)} tasks x {len(args.methods)} methods x "
+            f"{len(args.seeds)} seeds), frames={args.frames}, bc_steps={args.bc_steps}, out={out}")
+        env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+               "WANDB_SILENT": "true", "PYTHONUNBUFFERED": "1"}
+        for i, (task, method, seed) in enumerate(cells, 1):
+            m = METHODS[method]
+            run_dir = cell_dir(out, task, method, seed, args.frames, args.bc_steps)
+            argv, mode = cell_command(run_dir, task, method, seed, args.frames, args.bc_steps, extras[method])
+            tag = f"[{i}/{len(cells)}] {task} {method} seed{seed}"
+            if mode == "skip":
+                log(f"{tag}: done before, skipped ({run_dir})")
+                continue
+            run_dir.mkdir(parents=True, exist_ok=True)
+            cell_file = run_dir / "cell.json"
+            info = json.loads(cell_file.read_text()) if cell_file.exists() else {"attempts": []}
+            info.update({"task": task, "method": method, "seed": seed, "recipe": m.recipe, "budget_kind": m.budget,
+                         "frames": args.frames, "train_steps": args.bc_steps if m.budget == "steps" else None})
+            log(f"{tag}: {mode} -> {run_dir}")
+            t0 = time.time()
+            with (run_dir / "recipe.log").open("a") as f:
+                f.write(f"\n=== {now_iso()} {mode}: {' '.join(argv)}\n")
+                f.flush()
+                rc = subprocess.call(argv, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL)
+            minutes = (time.time() - t0) / 60
+            ok = rc == 0 and (run_dir / "metrics.json").exists()
+            attempt = {"date": now_iso(), "mode": mode, "argv": argv, "returncode": rc, "minutes": round(minutes, 3)}
+            if not ok:
+                failed += 1
+                tail = (run_dir / "recipe.log").read_text().splitlines()[-20:]
+                attempt["output_tail"] = tail
+                log(f"{tag}: FAILED (exit {rc}, {minutes:.1f} min); see {run_dir / 'recipe.log'}")
+            else:
+                log(f"{tag}: finished in {minutes:.1f} min")
+            info["attempts"].append(attempt)
+            info["status"] = "done" if ok else "failed"
+            cell_file.write_text(json.dumps(info, indent=1))
+        log(f"grid finished: {failed} failed cell(s)")
+    return 1 if failed else 0
+
+
+# ---------------------------------------------------------------------------------- aggregate
+def load_runs(out: Path) -> list[dict]:
+    """Every finished cell under ``out``: its coordinates, final score and eval curve."""
+    runs = []
+    for metrics_path in sorted(out.glob("*/*/*/seed*/metrics.json")):
+        run_dir = metrics_path.parent
+        task, method, budget = run_dir.parts[-4:-1]
+        if method not in METHODS:
+            continue
+        metrics = json.loads(metrics_path.read_text())
+        summary = metrics["summary"]
+        metric = summary["metric"]
+        key = f"eval/{metric}_mean"
+        if key not in summary.get("final", {}):
+            continue
+        m = METHODS[method]
+        cell = json.loads((run_dir / "cell.json").read_text()) if (run_dir / "cell.json").exists() else {}
+        if m.budget == "steps":
+            frames = cell.get("frames")  # the grid's frame budget it was compared at (BC uses none)
+            curve = []
+        else:
+            frames = summary.get("frames")
+            curve = [(r["frames"], r[key]) for r in metrics["history"] if key in r]
+        runs.append({
+            "task": task, "method": method, "budget": budget, "seed": summary.get("seed"), "metric": metric,
+            "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
+            "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
+        })
+    return runs
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
+
+
+def group_runs(runs: list[dict]) -> dict[tuple[str, str, str], list[dict]]:
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["task"], r["method"], r["budget"]), []).append(r)
+    return groups
+
+
+def fmt(value: float, metric: str) -> str:
+    return f"{value:.3f}" if metric == "success" else f"{value:.1f}"
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def make_rows(groups, commit: str, date: str) -> list[dict]:
+    rows = []
+    for (task, method, budget), runs in sorted(groups.items()):
+        mean, std = mean_std([r["score"] for r in runs])
+        m = METHODS[method]
+        frames = runs[0]["frames"]
+        row = {"task": task, "method": method, "seeds": sorted(r["seed"] for r in runs), "frames": frames,
+               "metric": runs[0]["metric"], "mean": mean, "std": std, "commit": commit,
+               "command": [r["command"] for r in sorted(runs, key=lambda r: r["seed"])], "date": date}
+        if m.budget == "steps":
+            row["train_steps"] = runs[0]["train_steps"]
+            row["budget"] = f"train.steps={runs[0]['train_steps']} (demonstrations only, no env frames)"
+        rows.append(row)
+    return rows
+
+
+def pick_for_table(groups) -> dict[tuple[str, str], tuple[str, list[dict]]]:
+    """Per (task, method), the budget with the most frames (then steps) among those run."""
+    best: dict[tuple[str, str], tuple[str, list[dict]]] = {}
+    for (task, method, budget), runs in groups.items():
+        size = (runs[0]["frames"] or 0, runs[0]["train_steps"] or 0)
+        cur = best.get((task, method))
+        if cur is None or size > (cur[1][0]["frames"] or 0, cur[1][0]["train_steps"] or 0):
+            best[(task, method)] = (budget, runs)
+    return best
+
+
+def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) -> str:
+    best = pick_for_table(groups)
+    tasks = [t for t in _T3_COLUMNS if any(k[0] == t for k in best)] + sorted(
+        {k[0] for k in best} - set(_T3_COLUMNS))
+    methods = [m for m in METHODS if any(k[1] == m for k in best)]
+    manifest = out / "grid.json"
+    invocations = json.loads(manifest.read_text())["invocations"] if manifest.exists() else []
+    lines = [START, "## Learning benchmark (`benchmarks/learning.py`)", "",
+             "Final score (success rate or return of the deterministic policy, the recipe's last evaluation) "
+             "as mean ± std over seeds (population std; n = number of seeds), beside the paper's Table 3 "
+             "(4 seeds, each method's full budget of millions of frames) and Table 5 for the FM policies. "
+             "Our budgets are much smaller: see the budget lines below the table.", "",
+             f"Produced by (commit `{commit}`, aggregated {date}):", "", "```"]
+    commands = list(dict.fromkeys(shlex.join(inv["argv"]) for inv in invocations))  # distinct, in order
+    lines += commands or ["(no grid.json: runs made outside the runner)"]
+    lines += [f"python benchmarks/learning.py aggregate --out {shlex.quote(str(out))}", "```", ""]
+    header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)" for t in tasks]
+    lines.append("| " + " | ".join(header) + " |")
+    lines.append("|" + "---|" * (1 + 2 * len(tasks)))
+    for method in methods:
+        cells = [METHODS[method].label]
+        for task in tasks:
+            entry = best.get((task, method))
+            if entry is None:
+                ours = "—"
+            else:
+                runs = entry[1]
+                mean, std = mean_std([r["score"] for r in runs])
+                ours = f"{fmt(mean, runs[0]['metric'])} ± {fmt(std, runs[0]['metric'])} (n={len(runs)})"
+            cells += [ours, PAPER.get((method, task), "—")]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Budgets of our entries:", ""]
+    for task in tasks:
+        parts = []
+        for method in methods:
+            entry = best.get((task, method))
+            if entry is None:
+                continue
+            r = entry[1][0]
+            if METHODS[method].budget == "steps":
+                parts.append(f"{METHODS[method].label}: {r['train_steps']:,} BC gradient steps on the demonstrations")
+            else:
+                parts.append(f"{METHODS[method].label}: {r['frames']:,} frames")
+        lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}: " + "; ".join(parts) + ".")
+    lines += [""] + [f"![learning curves {t}]({img_rel}/learning_{t}.png)" for t in tasks] + [END]
+    return "\n".join(lines)
+
+
+def write_section(md_path: Path, section: str) -> None:
+    text = md_path.read_text() if md_path.exists() else ""
+    if START in text and END in text:
+        head, rest = text.split(START, 1)
+        tail = rest.split(END, 1)[1]
+        text = head + section + tail
+    else:
+        text = (text.rstrip("\n") + "\n\n" if text else "") + section + "\n"
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text(text)
+
+
+def plot_task(task: str, groups, path: Path) -> Path:
+    """Mean ± std over seeds of the eval metric against frames, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    best = {k: v for k, v in pick_for_table(groups).items() if k[0] == task}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    max_frames = max([f for (_, runs) in best.values() for r in runs for f, _ in r["curve"]] or [1])
+    metric = next(iter(best.values()))[1][0]["metric"]
+    for method in METHODS:
+        if (task, method) not in best:
+            continue
+        runs = best[(task, method)][1]
+        label = f"{METHODS[method].label} (n={len(runs)})"
+        if METHODS[method].budget == "steps":  # BC: no env frames, a horizontal line
+            mean, std = mean_std([r["score"] for r in runs])
+            xs, ms, ss = [0, max_frames], [mean, mean], [std, std]
+            style = {"linestyle": "--"}
+        else:
+            by_frame: dict[int, list[float]] = {}
+            for r in runs:
+                for f, v in r["curve"]:
+                    by_frame.setdefault(f, []).append(v)
+            xs = sorted(by_frame)
+            ms = [mean_std(by_frame[f])[0] for f in xs]
+            ss = [mean_std(by_frame[f])[1] for f in xs]
+            style = {"marker": "o", "markersize": 3}
+        (line,) = ax.plot(xs, ms, label=label, **style)
+        lo, hi = [m - s for m, s in zip(ms, ss)], [m + s for m, s in zip(ms, ss)]
+        if metric == "success":
+            lo, hi = [max(0.0, v) for v in lo], [min(1.0, v) for v in hi]
+        ax.fill_between(xs, lo, hi, alpha=0.15, color=line.get_color())
+    ax.set_xlabel("env frames")
+    ax.set_ylabel(f"eval {metric} (mean ± std over seeds)")
+    ax.set_title(f"{PAPER_TASK_LABELS.get(task, task)}: learning curves")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
+    """Existing rows of ``path`` with those of the same (task, method, frames) replaced."""
+    existing = json.loads(path.read_text()) if path.exists() else []
+    fresh = {(r["task"], r["method"], r["frames"]) for r in rows}
+    merged = [r for r in existing if (r.get("task"), r.get("method"), r.get("frames")) not in fresh] + rows
+    merged.sort(key=lambda r: (r["task"], r["method"], r["frames"] or 0))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(merged, indent=1, ensure_ascii=False) + "\n")
+    return merged
+
+
+def aggregate(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if not out.is_dir():
+        raise SystemExit(f"aggregate: no grid folder {out}")
+    runs = load_runs(out)
+    if not runs:
+        raise SystemExit(f"aggregate: no finished run (metrics.json) under {out}/<task>/<method>/<budget>/seed*/")
+    groups = group_runs(runs)
+    commit, date = git_commit(), _dt.date.today().isoformat()
+    md_path, img_dir, json_path = Path(args.results_md), Path(args.img_dir), Path(args.results_json)
+    img_rel = os.path.relpath(img_dir, md_path.parent)
+    write_section(md_path, markdown_section(groups, out, commit, date, img_rel))
+    for task in sorted({k[0] for k in groups}):
+        print(f"curves: {plot_task(task, groups, img_dir / f'learning_{task}.png')}")
+    merged = merge_rows(json_path, make_rows(groups, commit, date))
+    print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(groups)} from {out})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------- CLI
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run (or continue) a grid of method x task x seed")
+    r.add_argument("--tasks", nargs="+", required=True, metavar="TASK", help=f"of: {', '.join(TASKS)}")
+    r.add_argument("--methods", nargs="+", required=True, metavar="METHOD", help=f"of: {', '.join(METHODS)}")
+    r.add_argument("--seeds", nargs="+", type=int, default=[0])
+    r.add_argument("--frames", type=positive_int, default=None,
+                   help="collector.total_frames of the RL recipes (default: each recipe's task default)")
+    r.add_argument("--bc-steps", type=positive_int, default=None,
+                   help="train.steps of the BC baselines fp/dp (default: the recipe's 15000)")
+    r.add_argument("--out", default="runs/grid")
+    r.add_argument("--extra", nargs="*", default=[], metavar="[METHODS:]KEY=VALUE",
+                   help="overrides for every cell, or for the comma-separated METHODS only")
+    a = sub.add_parser("aggregate", help="table, learning curves and JSON rows from a grid folder")
+    a.add_argument("--out", default="runs/grid")
+    a.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
+    a.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
+    a.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))
+    sub.add_parser("list", help="known methods and tasks")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "list":
+        for name, m in METHODS.items():
+            print(f"{name:10s} {m.label:12s} {m.recipe} {' '.join(m.overrides)} (budget: {m.budget})")
+        print("tasks:", " ".join(TASKS))
+        return 0
+    if args.command == "run":
+        bad_t = [t for t in args.tasks if t not in TASKS]
+        bad_m = [m for m in args.methods if m not in METHODS]
+        if bad_t:
+            parser.error(f"unknown task(s) {bad_t}; known: {', '.join(TASKS)}")
+        if bad_m:
+            parser.error(f"unknown method(s) {bad_m}; known: {', '.join(METHODS)}")
+        if len(set(args.seeds)) != len(args.seeds):
+            parser.error(f"--seeds: repeated seed in {args.seeds}")
+        return run_grid(args, sys.argv[1:] if argv is None else list(argv))
+    return aggregate(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""Smoke test of benchmarks/learning.py: a 2-method x 1-task x 2-seed grid at a tiny budget, its
+aggregation (table, curves PNG, JSON rows) into a temporary docs folder, and resuming."""
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "learning.py"
+TINY = [  # tests/test_recipes.py's TINY, plus no teacher pre-training and short eval episodes
+    "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
+    "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
+    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=0",
+    "reward.num_samples=4", "fm.steps=4", "fm.num_generated=64", "fm.pool_size=256", "eval.episodes=1",
+    "eval.final_episodes=1", "eval.interval_frames=256", "task.max_episode_steps=30", "logger.backend=",
+]
+
+
+_spec = importlib.util.spec_from_file_location("learning_benchmark", SCRIPT)
+learning = sys.modules.setdefault("learning_benchmark", importlib.util.module_from_spec(_spec))
+_spec.loader.exec_module(learning)
+
+
+def grid(*args, timeout=240):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_grid_runs_aggregates_and_resumes(tmp_path):
+    out, docs = tmp_path / "grid", tmp_path / "docs"
+    run_args = ["run", "--tasks", "pointmaze", "--methods", "fmirl", "gail", "--seeds", "0", "1",
+                "--frames", "256", "--out", str(out), "--extra", *TINY]
+    proc = grid(*run_args)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    cells = sorted(out.glob("pointmaze/*/frames256/seed*/metrics.json"))
+    assert len(cells) == 4
+    log = (out / "grid.log").read_text()
+    assert log.count(": fresh ->") == 4 and "0 failed" in log
+
+    docs.mkdir()
+    (docs / "results.md").write_text("# Measured results\n\n## Speed\n\nkeep me\n")
+    agg = ["aggregate", "--out", str(out), "--results-md", str(docs / "results.md"), "--img-dir", str(docs / "img"),
+           "--results-json", str(docs / "results.json")]
+    assert learning.main(agg) == 0  # in-process: saves a python + matplotlib start-up
+    md = (docs / "results.md").read_text()
+    assert md.startswith("# Measured results\n\n## Speed\n\nkeep me\n")  # other sections untouched
+    section = md.split("<!-- learning-table:start -->")[1].split("<!-- learning-table:end -->")[0]
+    assert "| method | Maze2d (ours) | Maze2d (paper) |" in section
+    assert "| FM-IRL |" in section and "0.8731 ± 0.0331" in section and "(n=2)" in section
+    assert "| GAIL |" in section and "0.6902 ± 0.0826" in section
+    assert "benchmarks/learning.py run --tasks pointmaze" in section  # the command that produced it
+    png = docs / "img" / "learning_pointmaze.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = json.loads((docs / "results.json").read_text())
+    assert {(r["task"], r["method"], r["frames"]) for r in rows} == {("pointmaze", "fmirl", 256), ("pointmaze", "gail", 256)}
+    for r in rows:
+        assert r["seeds"] == [0, 1] and r["metric"] == "success" and 0.0 <= r["mean"] <= 1.0 and r["std"] >= 0.0
+        assert len(r["command"]) == 2 and all("recipes/fmirl_ppo.py" in c for c in r["command"])
+        assert r["commit"] and r["date"]
+
+    # resume: only the cell whose metrics.json is gone runs again (from its final checkpoint)
+    (out / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").unlink()
+    proc = grid(*run_args)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.count("skipped") == 3 and proc.stdout.count(": resume ->") == 1
+    assert "gail seed1: resume" in proc.stdout
+    assert (out / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").exists()
+
+    # a second aggregation replaces the rows of the same (task, method, frames), keeps others
+    extra = {"task": "hopper", "method": "fp", "frames": None, "mean": 1.0}
+    (docs / "results.json").write_text(json.dumps(rows + [extra]))
+    assert learning.main(agg) == 0
+    rows2 = json.loads((docs / "results.json").read_text())
+    assert len(rows2) == 3 and extra in rows2
+    assert (docs / "results.md").read_text().count("<!-- learning-table:start -->") == 1
+
+
+def test_a_failing_cell_is_recorded_and_the_grid_goes_on(tmp_path, monkeypatch):
+    """Stand-in recipes (no torch import: fast): one exits 3, the one after it writes metrics.json."""
+    broken, ok = tmp_path / "broken.py", tmp_path / "ok.py"
+    broken.write_text("import sys\nprint('boom: no_such_key')\nsys.exit(3)\n")
+    ok.write_text("import sys, pathlib\nd = pathlib.Path(sys.argv[-1].split('=', 1)[1])\n"
+                  "d.mkdir(parents=True, exist_ok=True)\n(d / 'metrics.json').write_text('{}')\n")
+    monkeypatch.setitem(learning.METHODS, "broken", learning.Method("Broken", str(broken)))
+    monkeypatch.setitem(learning.METHODS, "ok", learning.Method("OK", str(ok)))
+    out = tmp_path / "g"
+    args = ["run", "--tasks", "pointmaze", "--methods", "broken", "ok", "--out", str(out)]
+    assert learning.main(args) == 1
+    cell = json.loads((out / "pointmaze" / "broken" / "default" / "seed0" / "cell.json").read_text())
+    assert cell["status"] == "failed" and cell["attempts"][-1]["returncode"] == 3
+    assert any("boom: no_such_key" in line for line in cell["attempts"][-1]["output_tail"])
+    assert json.loads((out / "pointmaze" / "ok" / "default" / "seed0" / "cell.json").read_text())["status"] == "done"
+    log = (out / "grid.log").read_text()
+    assert "grid finished: 1 failed cell(s)" in log and "ok seed0: finished" in log
+    assert learning.main(args) == 1  # a rerun retries the failed cell, skips the finished one
+    assert len(json.loads((out / "pointmaze" / "broken" / "default" / "seed0" / "cell.json").read_text())["attempts"]) == 2
+    assert "ok seed0: done before, skipped" in (out / "grid.log").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "--tasks", "nomaze", "--methods", "fmirl"], "unknown task"),
+    (["run", "--tasks", "pointmaze", "--methods", "gial"], "unknown method"),
+    (["run", "--tasks", "pointmaze", "--methods", "fmirl", "--frames", "0"], "positive integer"),
+    (["run", "--tasks", "pointmaze", "--methods", "fmirl", "--extra", "bogus:a=1"], "unknown method"),
+])
+def test_bad_cli_input_is_refused_with_a_clear_message(tmp_path, args, message):
+    proc = grid(*args, "--out", str(tmp_path / "g"), timeout=60)
+    assert proc.returncode != 0 and message in proc.stderr
+    assert not list((tmp_path / "g").glob("*/*"))  # nothing ran
+
+
+def test_every_registry_entry_composes_with_its_recipe_config():
+    """The registry's overrides (plus the grid's task/seed/budget ones) are valid for each recipe."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        for name, m in learning.METHODS.items():
+            budget = "collector.total_frames=1000" if m.budget == "frames" else "train.steps=10"
+            cfg = compose(Path(m.recipe).stem, overrides=[*m.overrides, "task=hopper", "seed=1", budget])
+            assert cfg.task.name == "hopper" and cfg.seed == 1, name
+            assert (cfg.collector.total_frames if m.budget == "frames" else cfg.train.steps) in (1000, 10), name
+            assert cfg.get("algorithm", cfg.get("policy")) == {"fmirl_sac": "fmirl"}.get(name, name), name
