@@ -148,6 +148,22 @@ def cell_dir(out: Path, task: str, method: str, seed: int, frames: int | None, b
     return out / task / method / budget_name(METHODS[method], frames, bc_steps) / f"seed{seed}"
 
 
+def for_recipe(path: Path) -> str:
+    """``path`` as the recipe subprocess (cwd = the repository root) must see it."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def git_state() -> dict:
+    """The repository's short commit and whether tracked files differ from it."""
+    def git(*a: str) -> str:
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    try:
+        return {"commit": git("rev-parse", "--short", "HEAD"), "dirty": bool(git("status", "--porcelain", "-uno"))}
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": "unknown", "dirty": None}
+
+
 def cell_command(run_dir: Path, task: str, method: str, seed: int, frames: int | None, bc_steps: int | None,
                  extras: list[str]) -> tuple[list[str], str]:
     """(argv, mode) for one cell: mode is ``fresh``, ``resume`` or ``skip``."""
@@ -156,14 +172,14 @@ def cell_command(run_dir: Path, task: str, method: str, seed: int, frames: int |
         return [], "skip"
     script = str(ROOT / m.recipe)
     if (run_dir / "checkpoint.pt").exists() and m.resume == "flag":
-        return [sys.executable, script, "--resume", str(run_dir)], "resume"
+        return [sys.executable, script, "--resume", for_recipe(run_dir)], "resume"
     budget = []
     if m.budget == "frames" and frames is not None:
         budget = [f"collector.total_frames={frames}"]
     elif m.budget == "steps" and bc_steps is not None:
         budget = [f"train.steps={bc_steps}"]
     argv = [sys.executable, script, *m.overrides, f"task={task}", f"seed={seed}", *budget, *extras,
-            f"hydra.run.dir={run_dir}"]
+            f"hydra.run.dir={for_recipe(run_dir)}"]
     return argv, "resume" if (run_dir / "checkpoint.pt").exists() else "fresh"
 
 
@@ -199,8 +215,9 @@ def now_iso() -> str:
 def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
     """Run the cells of ``args`` one after another (``argv``: the grid's own command line, recorded)."""
     extras = parse_extras(args.extra, args.methods)
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    state = git_state()
     log_path = out / "grid.log"
     cells = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
     failed = 0
@@ -214,10 +231,12 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
     with GridLock(out):
         manifest = out / "grid.json"
         record = json.loads(manifest.read_text()) if manifest.exists() else {"invocations": []}
-        record["invocations"].append({"date": now_iso(), "argv": ["python", "benchmarks/learning.py", *argv]})
+        record["invocations"].append({"date": now_iso(), "argv": ["python", "benchmarks/learning.py", *argv],
+                                       "root": str(ROOT), **state})
         manifest.write_text(json.dumps(record, indent=1))
         log(f"grid: {len(cells)} cells ({len(args.tasks)} tasks x {len(args.methods)} methods x "
-            f"{len(args.seeds)} seeds), frames={args.frames}, bc_steps={args.bc_steps}, out={out}")
+            f"{len(args.seeds)} seeds), frames={args.frames}, bc_steps={args.bc_steps}, out={out}, "
+            f"code: {ROOT} at {state['commit']}{' with uncommitted changes' if state['dirty'] else ''}")
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
                "WANDB_SILENT": "true", "PYTHONUNBUFFERED": "1"}
         for i, (task, method, seed) in enumerate(cells, 1):
@@ -242,7 +261,8 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
                                      stdin=subprocess.DEVNULL)
             minutes = (time.time() - t0) / 60
             ok = rc == 0 and (run_dir / "metrics.json").exists()
-            attempt = {"date": now_iso(), "mode": mode, "argv": argv, "returncode": rc, "minutes": round(minutes, 3)}
+            attempt = {"date": now_iso(), "mode": mode, "argv": argv, "returncode": rc, "minutes": round(minutes, 3),
+                       **state}
             if not ok:
                 failed += 1
                 tail = (run_dir / "recipe.log").read_text().splitlines()[-20:]
@@ -284,8 +304,15 @@ def load_runs(out: Path) -> list[dict]:
             "task": task, "method": method, "budget": budget, "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
+            "run_commit": run_commit(cell),
         })
     return runs
+
+
+def run_commit(cell: dict) -> str | None:
+    """The commit the run's last attempt ran at (``+dirty``: with uncommitted changes)."""
+    last = (cell.get("attempts") or [{}])[-1]
+    return last.get("commit") and last["commit"] + ("+dirty" if last.get("dirty") else "")
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -319,7 +346,8 @@ def make_rows(groups, commit: str, date: str) -> list[dict]:
         frames = runs[0]["frames"]
         row = {"task": task, "method": method, "seeds": sorted(r["seed"] for r in runs), "frames": frames,
                "metric": runs[0]["metric"], "mean": mean, "std": std, "commit": commit,
-               "command": [r["command"] for r in sorted(runs, key=lambda r: r["seed"])], "date": date}
+               "command": [r["command"] for r in sorted(runs, key=lambda r: r["seed"])], "date": date,
+               "run_commits": sorted({r["run_commit"] for r in runs if r["run_commit"]})}
         if m.budget == "steps":
             row["train_steps"] = runs[0]["train_steps"]
             row["budget"] = f"train.steps={runs[0]['train_steps']} (demonstrations only, no env frames)"
@@ -343,6 +371,7 @@ def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) ->
     tasks = [t for t in _T3_COLUMNS if any(k[0] == t for k in best)] + sorted(
         {k[0] for k in best} - set(_T3_COLUMNS))
     methods = [m for m in METHODS if any(k[1] == m for k in best)]
+    run_commits = sorted({r["run_commit"] for runs in groups.values() for r in runs if r["run_commit"]})
     manifest = out / "grid.json"
     invocations = json.loads(manifest.read_text())["invocations"] if manifest.exists() else []
     lines = [START, "## Learning benchmark (`benchmarks/learning.py`)", "",
@@ -350,7 +379,8 @@ def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) ->
              "as mean ± std over seeds (population std; n = number of seeds), beside the paper's Table 3 "
              "(4 seeds, each method's full budget of millions of frames) and Table 5 for the FM policies. "
              "Our budgets are much smaller: see the budget lines below the table.", "",
-             f"Produced by (commit `{commit}`, aggregated {date}):", "", "```"]
+             f"Produced by (runs at commit(s) {', '.join(f'`{c}`' for c in run_commits) or 'unknown'}; "
+             f"aggregated at `{commit}` on {date}):", "", "```"]
     commands = list(dict.fromkeys(shlex.join(inv["argv"]) for inv in invocations))  # distinct, in order
     lines += commands or ["(no grid.json: runs made outside the runner)"]
     lines += [f"python benchmarks/learning.py aggregate --out {shlex.quote(str(out))}", "```", ""]

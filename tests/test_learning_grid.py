@@ -59,7 +59,7 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
     for r in rows:
         assert r["seeds"] == [0, 1] and r["metric"] == "success" and 0.0 <= r["mean"] <= 1.0 and r["std"] >= 0.0
         assert len(r["command"]) == 2 and all("recipes/fmirl_ppo.py" in c for c in r["command"])
-        assert r["commit"] and r["date"]
+        assert r["commit"] and r["date"] and len(r["run_commits"]) == 1
 
     # resume: only the cell whose metrics.json is gone runs again (from its final checkpoint)
     (out / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").unlink()
