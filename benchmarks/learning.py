@@ -242,7 +242,7 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
         for i, (task, method, seed) in enumerate(cells, 1):
             m = METHODS[method]
             run_dir = cell_dir(out, task, method, seed, args.frames, args.bc_steps)
-            argv, mode = cell_command(run_dir, task, method, seed, args.frames, args.bc_steps, extras[method])
+            cmd, mode = cell_command(run_dir, task, method, seed, args.frames, args.bc_steps, extras[method])
             tag = f"[{i}/{len(cells)}] {task} {method} seed{seed}"
             if mode == "skip":
                 log(f"{tag}: done before, skipped ({run_dir})")
@@ -255,13 +255,13 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
             log(f"{tag}: {mode} -> {run_dir}")
             t0 = time.time()
             with (run_dir / "recipe.log").open("a") as f:
-                f.write(f"\n=== {now_iso()} {mode}: {' '.join(argv)}\n")
+                f.write(f"\n=== {now_iso()} {mode}: {shlex.join(cmd)}\n")
                 f.flush()
-                rc = subprocess.call(argv, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
+                rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
             minutes = (time.time() - t0) / 60
             ok = rc == 0 and (run_dir / "metrics.json").exists()
-            attempt = {"date": now_iso(), "mode": mode, "argv": argv, "returncode": rc, "minutes": round(minutes, 3),
+            attempt = {"date": now_iso(), "mode": mode, "argv": cmd, "returncode": rc, "minutes": round(minutes, 3),
                        **state}
             if not ok:
                 failed += 1
