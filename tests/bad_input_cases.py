@@ -205,6 +205,15 @@ CASES = [
     ("recipe config", "batch not a multiple of the number of envs",
      lambda: compose("collector.frames_per_batch=100", "env.num_envs=8", "ppo.num_minibatches=4"), V,
      "must be a multiple of env.num_envs"),
+    ("recipe config", "unknown collector backend",
+     lambda: compose("collector.backend=mpi"), V, "config: collector.backend must be one of"),
+    ("recipe config", "zero collector workers",
+     lambda: compose("collector.backend=process", "collector.num_workers=0"), V,
+     "config: collector.num_workers must be >= 1"),
+    ("recipe config", "unknown device",
+     lambda: compose("device=tpu"), V, "config: device must be cpu, cuda, cuda:N or auto"),
+    ("recipe config", "unknown discriminator kind",
+     lambda: compose("discriminator.kind=gan"), V, "config: discriminator.kind must be one of"),
 ]
 
 
