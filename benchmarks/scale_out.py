@@ -29,6 +29,7 @@ def measure(factory, backend: str, workers: int, frames: int, frames_per_batch: 
     env = factory()
     obs_dim, act_dim = env.observation_spec[NORM_KEY].shape[-1], env.action_spec.shape[-1]
     env.close()
+    torch.set_num_threads(1)  # SerialEnv.close() resets torch's thread count
     actor, _ = make_student(obs_dim, act_dim, observation_key=NORM_KEY)
     collector = make_collector(factory, actor, frames_per_batch=frames_per_batch,
                                total_frames=frames + frames_per_batch, backend=backend, num_workers=workers)
@@ -43,6 +44,7 @@ def measure(factory, backend: str, workers: int, frames: int, frames_per_batch: 
         return n / (time.perf_counter() - t0)
     finally:
         collector.shutdown()
+        torch.set_num_threads(1)
 
 
 def main(argv=None) -> dict:
