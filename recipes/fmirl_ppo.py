@@ -55,6 +55,26 @@ def sample_expert(demos: TensorDict, n: int) -> TensorDict:
     return demos[torch.randint(demos.shape[0], (n,))]
 
 
+def fm_sizes(cfg: DictConfig, minibatch: int) -> tuple[int, int]:
+    """``(num_generated, pool_size)`` of the FM regularizer: ``fm.num_generated: minibatch`` is
+    the PPO minibatch size, ``fm.pool_size: epoch`` is ``num_generated × ppo.num_minibatches``
+    (one epoch's draws: each generated pair is used about once per epoch, like each rollout
+    transition); numbers are taken as they are."""
+    num = minibatch if cfg.fm.num_generated == "minibatch" else int(cfg.fm.num_generated)
+    pool = num * cfg.ppo.num_minibatches if cfg.fm.pool_size == "epoch" else int(cfg.fm.pool_size)
+    return num, pool
+
+
+def minibatches(flat: TensorDict, minibatch: int):
+    """The minibatches of one PPO epoch over ``flat`` (1-D): a random permutation cut into
+    consecutive slices of ``minibatch`` rows (the last one shorter if it does not divide), the
+    same draws as a ``ReplayBuffer`` with ``SamplerWithoutReplacement`` without its storage
+    writes and per-sample bookkeeping."""
+    perm = torch.randperm(flat.shape[0], device=flat.device)
+    for start in range(0, flat.shape[0], minibatch):
+        yield flat[perm[start:start + minibatch]]
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
     unknown keys and unknown task/profile names)."""
@@ -64,7 +84,7 @@ def validate_config(cfg: DictConfig) -> None:
         "discriminator.batch_size": cfg.discriminator.batch_size, "discriminator.num_samples": cfg.discriminator.num_samples,
         "discriminator.hidden_dim": cfg.discriminator.hidden_dim, "discriminator.num_layers": cfg.discriminator.num_layers,
         "discriminator.noise_scale": cfg.discriminator.noise_scale, "discriminator.temperature": cfg.discriminator.temperature,
-        "reward.num_samples": cfg.reward.num_samples, "fm.num_generated": cfg.fm.num_generated, "fm.steps": cfg.fm.steps,
+        "reward.num_samples": cfg.reward.num_samples, "fm.steps": cfg.fm.steps,
         "ppo.lr": cfg.ppo.lr, "ppo.epochs": cfg.ppo.epochs, "ppo.num_minibatches": cfg.ppo.num_minibatches,
         "ppo.clip_epsilon": cfg.ppo.clip_epsilon, "ppo.max_grad_norm": cfg.ppo.max_grad_norm,
         "eval.interval_frames": cfg.eval.interval_frames, "eval.episodes": cfg.eval.episodes,
@@ -76,8 +96,15 @@ def validate_config(cfg: DictConfig) -> None:
         "discriminator.fm_bc_coeff": cfg.discriminator.fm_bc_coeff,
         "discriminator.fm_agent_coeff": cfg.discriminator.fm_agent_coeff, "discriminator.gp_coeff": cfg.discriminator.gp_coeff,
         "discriminator.pretrain_steps": cfg.discriminator.pretrain_steps, "fm.coeff": cfg.fm.coeff,
-        "fm.pool_size": cfg.fm.pool_size, "ppo.entropy_coeff": cfg.ppo.entropy_coeff, "ppo.critic_coeff": cfg.ppo.critic_coeff,
+        "ppo.entropy_coeff": cfg.ppo.entropy_coeff, "ppo.critic_coeff": cfg.ppo.critic_coeff,
     }
+    if cfg.fm.num_generated != "minibatch":
+        positive["fm.num_generated"] = cfg.fm.num_generated
+    if cfg.fm.pool_size != "epoch":
+        non_negative["fm.pool_size"] = cfg.fm.pool_size
+    for key, value in {**positive, **non_negative}.items():
+        if isinstance(value, str):
+            raise ValueError(f"config: {key} must be a number, got {value!r}")
     for key, value in positive.items():
         if not value > 0:
             raise ValueError(f"config: {key} must be > 0, got {value}")
@@ -88,6 +115,8 @@ def validate_config(cfg: DictConfig) -> None:
         value = OmegaConf.select(cfg, key)
         if not 0 <= value <= 1:
             raise ValueError(f"config: {key} must lie in [0, 1], got {value}")
+    if cfg.ppo.minibatch_sampler not in ("slice", "replay_buffer"):
+        raise ValueError(f"config: ppo.minibatch_sampler must be 'slice' or 'replay_buffer', got {cfg.ppo.minibatch_sampler!r}")
     if cfg.ppo.num_minibatches > cfg.collector.frames_per_batch:
         raise ValueError("config: ppo.num_minibatches must not exceed collector.frames_per_batch "
                          f"({cfg.ppo.num_minibatches} > {cfg.collector.frames_per_batch})")
@@ -143,11 +172,14 @@ def train(cfg: DictConfig) -> dict:
     reward_norm = (
         DiscountedReturnNormalization(cfg.ppo.gamma, clip=cfg.reward.clip) if cfg.reward.normalize else None
     )
+    frames_per_batch = cfg.collector.frames_per_batch
+    minibatch = max(1, frames_per_batch // cfg.ppo.num_minibatches)
+    num_generated, pool_size = fm_sizes(cfg, minibatch)
     generator = functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver) if cfg.fm.coeff > 0 else None
-    if generator is not None and cfg.fm.pool_size:  # one batched ODE solve per iteration instead of one per minibatch
-        generator = GeneratedPairPool(generator, cfg.fm.pool_size)
+    if generator is not None and pool_size:  # one batched ODE solve per iteration instead of one per minibatch
+        generator = GeneratedPairPool(generator, pool_size)
     ppo_loss = FMRegularizedPPOLoss(
-        actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=cfg.fm.num_generated,
+        actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=num_generated,
         fm_reduction=cfg.fm.reduction, clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff,
         critic_coeff=cfg.ppo.critic_coeff, normalize_advantage=True, loss_critic_type="l2",
     ).to(device)
@@ -156,11 +188,9 @@ def train(cfg: DictConfig) -> dict:
 
     disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr, betas=tuple(d.adam_betas))
     ppo_opt = torch.optim.Adam(ppo_loss.parameters(), lr=cfg.ppo.lr, eps=cfg.ppo.adam_eps)
-    frames_per_batch = cfg.collector.frames_per_batch
     total_frames = cfg.collector.total_frames
     num_batches = math.ceil(total_frames / frames_per_batch)
-    minibatch = max(1, frames_per_batch // cfg.ppo.num_minibatches)
-    buffer = ReplayBuffer(
+    buffer = None if cfg.ppo.minibatch_sampler == "slice" else ReplayBuffer(
         storage=LazyTensorStorage(frames_per_batch, device=device), sampler=SamplerWithoutReplacement(),
         batch_size=minibatch,
     )
@@ -236,12 +266,14 @@ def train(cfg: DictConfig) -> dict:
         if cfg.ppo.anneal_lr:
             for g in ppo_opt.param_groups:
                 g["lr"] = cfg.ppo.lr * max(0.0, 1.0 - (run.iteration - 1) / num_batches)
-        buffer.empty()
-        buffer.extend(batch.reshape(-1))
+        flat = batch.reshape(-1)
+        if buffer is not None:
+            buffer.empty()
+            buffer.extend(flat)
         sums: dict = {}
         n_updates = 0
         for _ in range(cfg.ppo.epochs):
-            for mb in buffer:
+            for mb in (buffer if buffer is not None else minibatches(flat, minibatch)):
                 out = ppo_loss(mb)
                 loss = run.total_loss(out, "ppo")
                 ppo_opt.zero_grad()
@@ -251,8 +283,8 @@ def train(cfg: DictConfig) -> dict:
                 n_updates += 1
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "loss_fm_regularization", "entropy",
                           "kl_approx", "clip_fraction"):
-                    sums[k] = sums.get(k, 0.0) + float(out[k].detach())
-        row.update({f"train/{k}": v / max(1, n_updates) for k, v in sums.items()})
+                    sums.setdefault(k, []).append(out[k].detach())
+        row.update({f"train/{k}": float(torch.stack(v).sum()) / max(1, n_updates) for k, v in sums.items()})
         row["train/lr"] = ppo_opt.param_groups[0]["lr"]
         collector.update_policy_weights_()  # workers (process/Ray backends) get the new student
 

@@ -72,12 +72,20 @@ reward:
 
 fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 11
   coeff: 2.0                 # β; 0 turns FM-IRL into plain adversarial IL with an FM discriminator
-  num_generated: 1024        # fresh generated pairs per PPO minibatch
+  num_generated: 1024        # generated pairs per PPO minibatch (the paper's profile and the authors'
+                             # code: 1024, maze 512, i.e. 8x their 128-transition Hopper minibatch);
+                             # `minibatch`: as many as the PPO minibatch has transitions (the fast
+                             # profile: 64 on Hopper, 16x less actor work; same expectation, a
+                             # noisier regularizer gradient per step)
   steps: 100                 # Euler steps of the generator ODE
   solver: euler              # euler | midpoint
   reduction: sum             # sum (paper's norm) | mean (authors' MSE)
   pool_size: 16384           # >0: minibatches draw from a pool generated once per iteration;
-                             # 0: a fresh ODE solve per minibatch (the authors' code, slow on CPU)
+                             # 0: a fresh ODE solve per minibatch (the authors' code, slow on CPU);
+                             # `epoch`: num_generated x ppo.num_minibatches, one epoch's draws, so a
+                             # pair is reused about as often as a rollout transition (10x at 10
+                             # epochs) and the ODE solve scales with what is drawn (16384 pairs x 40
+                             # steps cost ~2.5 s per iteration on one thread, 2048 ~0.25 s)
 
 ppo:
   lr: 1e-4
@@ -93,6 +101,9 @@ ppo:
   max_grad_norm: 0.5
   hidden_sizes: [256, 256]
   log_std_init: 0.0
+  minibatch_sampler: slice   # slice: a random permutation of the batch cut into num_minibatches
+                             # slices per epoch | replay_buffer: torchrl ReplayBuffer with
+                             # SamplerWithoutReplacement (the same draws, ~0.5 ms more per minibatch)
 
 eval:
   interval_frames: ${task.eval_interval}

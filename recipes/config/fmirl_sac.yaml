@@ -9,6 +9,9 @@ collector:
   frames_per_batch: 1000     # frames per iteration; sac.utd × this many SAC steps follow
 env:
   num_envs: 1
+fm:
+  pool_size: 16384           # pairs per iteration's pool (0: batch_size x 16); the PPO recipe's
+                             # `epoch` (its fast profile) counts PPO minibatches, so SAC sets a number
 
 sac:
   lr: 3e-4

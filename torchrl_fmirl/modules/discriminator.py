@@ -291,8 +291,11 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         steps = self.fm_num_steps if steps is None else steps
         device = self.observation_loc.device
         x0 = torch.randn((num, self.input_dim), generator=generator, device=device)
-        c = torch.full((num,), int(label), device=device, dtype=torch.long)
-        x1 = integrate(lambda x, t: self.vector_field(x, t, c), x0, steps=steps, solver=solver)
+        c = torch.full((1,), int(label), device=device, dtype=torch.long)
+        # every row shares the step's time and the label: embed them once per step
+        field = self.vector_field
+        velocity = field.forward_shared if hasattr(field, "forward_shared") else lambda x, t, c: field(x, t, c.expand(x.shape[0]))
+        x1 = integrate(lambda x, t: velocity(x, t, c), x0, steps=steps, solver=solver)
         obs, act = self.split(x1)
         raw_obs, raw_act = self.denormalize(x1)
         return TensorDict(

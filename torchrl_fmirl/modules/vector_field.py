@@ -93,6 +93,17 @@ class ConditionalVectorField(nn.Module):
         h = self._unconditioned(x, t) + self.label_embedding(c.long())
         return self._finish(h)
 
+    def forward_shared(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` for a batch that shares one time and one label (an ODE step of the
+        generator): ``t`` and ``c`` are scalars or ``(N,)`` tensors with equal entries, of which
+        only the first is read. Same result as :meth:`forward`, but the time and label embeddings
+        are computed once for the batch instead of once per row (a quarter of the field's cost
+        at width 128)."""
+        t1 = t.reshape(-1)[:1]
+        c1 = torch.as_tensor(c, device=x.device).reshape(-1)[:1]
+        h = self.input_proj(x) + self.time_embedding(t1) + self.label_embedding(c1.long())
+        return self._finish(h)
+
     def forward_labels(self, x: torch.Tensor, t: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Velocities at the same ``(x, t)`` under each of ``K`` labels: ``(K, *batch, D)``.
 

@@ -6,7 +6,12 @@
 #  - discriminator lr 1e-3 (the authors' value for maze/pick/hand/ant) and 16 updates per batch;
 #  - S = 10 for the reward (S = 100 costs ~3.5 s per 4096-frame batch on one thread, `benchmarks/speed.py`'s reward_crn; with common
 #    random numbers the S = 10 estimate is far less noisy than independent draws);
-#  - 40 generator ODE steps (the authors' value) and student lr 3e-4.
+#  - 40 generator ODE steps (the authors' value) and student lr 3e-4;
+#  - the regularizer draws as many generated pairs per PPO minibatch as the minibatch has
+#    transitions (64 on Hopper; the paper profile and the authors' code: 1024) from a pool of
+#    one epoch's draws (num_generated x num_minibatches = 2048 on Hopper instead of 16384):
+#    same objective, a noisier regularizer gradient per step, ~4x less time per iteration
+#    (`fm.num_generated=1024 fm.pool_size=16384` restores the previous fast profile).
 discriminator:
   hidden_dim: 128
   lr: 1e-3
@@ -25,7 +30,8 @@ fm:
   coeff: 2.0
   steps: 40
   reduction: sum
-  num_generated: 1024
+  num_generated: minibatch
+  pool_size: epoch
 ppo:
   lr: 3e-4
   anneal_lr: false
