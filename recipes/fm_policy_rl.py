@@ -20,7 +20,7 @@ and learning_curve.png.
 """
 from __future__ import annotations
 
-import json
+import functools
 import os
 import statistics
 import sys
@@ -30,7 +30,6 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import ObservationNorm
@@ -41,6 +40,7 @@ from torchrl_fmirl import FlowMatchingDiscriminator, FlowMatchingDiscriminatorLo
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
 from torchrl_fmirl.data import load_demonstrations, load_metadata
 from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
@@ -149,20 +149,12 @@ def loss_kwargs(cfg: DictConfig) -> dict:
     return common
 
 
-def keep_threads(cfg: DictConfig) -> None:
-    if cfg.threads and torch.get_num_threads() != int(cfg.threads):
-        torch.set_num_threads(int(cfg.threads))
-
-
-def sample_expert(demos: TensorDict, n: int) -> TensorDict:
-    return demos[torch.randint(demos.shape[0], (n,), device=demos.device)]
-
-
 def train(cfg: DictConfig) -> dict:
     validate_config(cfg)
     run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     seed_everything(cfg.seed)
-    keep_threads(cfg)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
     device = select_device(cfg.device)
     mode, algo = reward_mode(cfg), cfg.algorithm
     learned = mode == "learned"
@@ -225,16 +217,10 @@ def train(cfg: DictConfig) -> dict:
                       state={"policy_loss": loss, "optimizer": opt, "discriminator": disc, "disc_opt": disc_opt})
     if run.resume():
         make_train_env.seed = cfg.seed + run.iteration
-    if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:
-        # the teacher fitted to the demonstrations (Eq. 27, c = 1) before the first rollout, as fmirl_ppo's fast profile
+    if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:  # Eq. 27, c = 1, as fmirl_ppo's fast profile
         d = cfg.discriminator
-        for _ in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):
-            expert = sample_expert(demos, d.pretrain_batch_size)
-            pre = disc.fm_loss(expert["observation"], expert["action"], 1)
-            disc_opt.zero_grad()
-            pre.backward()
-            disc_opt.step()
-        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(pre.detach())})
+        fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
     # ---------------------------------------------------------------- loop
     collector = None if run.done else make_collector(
@@ -244,30 +230,16 @@ def train(cfg: DictConfig) -> dict:
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:
-        # torchrl's batched env, closed by the collector after its last batch, raises the torch
-        # thread count back (SerialEnv.close); keep the configured count for the rest of the run
-        keep_threads(cfg)
         batch = batch.to(device)
         row = run.begin_iteration(batch.numel())
-        done = batch["next", "done"].squeeze(-1)
-        if done.any():
-            row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
-            if ("next", "success") in batch.keys(True):
-                row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
-        row["train/env_reward_mean"] = float(batch["next", "reward"].mean())
+        row.update(episode_metrics(batch))  # the env's own reward/success, before relabelling
 
         if learned:  # the discriminator on expert vs this batch's agent pairs, then the relabel
-            flat = batch.reshape(-1)
-            for _ in range(cfg.discriminator.updates_per_batch):
-                agent = flat[torch.randint(flat.shape[0], (cfg.discriminator.batch_size,), device=flat.device)]
-                expert = sample_expert(demos, cfg.discriminator.batch_size)
-                out = disc_loss(disc_loss.make_input(expert.select("observation", "action"),
-                                                     agent.select("observation", "action")))
-                total = run.total_loss(out, "discriminator")
-                disc_opt.zero_grad()
-                total.backward()
-                disc_opt.step()
-            row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
+            d = cfg.discriminator
+            row.update(update_discriminator(
+                disc_loss, disc_opt, demos, functools.partial(sample_rows, batch.reshape(-1)),
+                steps=d.updates_per_batch, batch_size=d.batch_size, total_loss=run.total_loss,
+            ))
         with torch.no_grad():
             if learned:
                 batch = reward_transform(batch)
@@ -308,13 +280,10 @@ def train(cfg: DictConfig) -> dict:
     if collector is not None:
         collector.shutdown()
 
-    keep_threads(cfg)
-    summary = run.finish(f"{algo} (reward={mode}, K={p.steps}) on {cfg.task.name}")
     steps = [r["time/update_step_s"] for r in run.history if "time/update_step_s" in r]
-    summary.update({"reward": mode, "policy_steps": int(p.steps),
-                    "update_step_s_median": statistics.median(steps) if steps else None})
-    path = run_dir / "metrics.json"
-    path.write_text(json.dumps({"summary": summary, "history": run.history}, indent=1))
+    summary = run.finish(f"{algo} (reward={mode}, K={p.steps}) on {cfg.task.name}", extra_summary={
+        "reward": mode, "policy_steps": int(p.steps),
+        "update_step_s_median": statistics.median(steps) if steps else None})
     return summary
 
 

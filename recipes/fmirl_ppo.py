@@ -33,11 +33,12 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
-from torchrl_fmirl.modules.factory import KINDS, discriminator_input
+from torchrl_fmirl.modules.factory import KINDS
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.data import load_demonstrations, load_metadata
 from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
@@ -49,10 +50,6 @@ from torchrl_fmirl.training.run import (
     seed_everything,
     select_device,
 )
-
-
-def sample_expert(demos: TensorDict, n: int) -> TensorDict:
-    return demos[torch.randint(demos.shape[0], (n,))]
 
 
 def fm_sizes(cfg: DictConfig, minibatch: int) -> tuple[int, int]:
@@ -206,16 +203,9 @@ def train(cfg: DictConfig) -> dict:
     if resumed:
         make_train_env.seed = cfg.seed + run.iteration
 
-    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:
-        # fit the teacher to the demonstrations (Eq. 27, c = 1) before the first rollout, so the
-        # generator of the regularizer produces expert-like pairs from the start
-        for step in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):
-            expert = sample_expert(demos, d.pretrain_batch_size)
-            loss = disc.fm_loss(expert["observation"], expert["action"], 1)
-            disc_opt.zero_grad()
-            loss.backward()
-            disc_opt.step()
-        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
+    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
+        fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
     # ---------------------------------------------------------------- loop (Algorithm 1)
     # a run killed after its last checkpoint but before its final artefacts resumes straight
@@ -230,27 +220,15 @@ def train(cfg: DictConfig) -> dict:
         batch = batch.to(device)
         row = run.begin_iteration(batch.numel())
 
-        # train metrics from the env's own reward/success (before relabelling)
-        done = batch["next", "done"].squeeze(-1)
-        if done.any():
-            row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
-            if ("next", "success") in batch.keys(True):
-                row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
-        row["train/env_reward_mean"] = float(batch["next", "reward"].mean())
+        row.update(episode_metrics(batch))  # the env's own reward/success, before relabelling
 
-        # 1. discriminator updates: expert minibatches vs agent minibatches of this batch
+        # 1. discriminator updates: expert minibatches vs agent minibatches of this batch (AIRL
+        # also reads log π: the batch's log-probs are the current policy's, this precedes PPO)
         flat = batch.reshape(-1)
-        for _ in range(d.updates_per_batch):
-            agent = flat[torch.randint(flat.shape[0], (d.batch_size,))]
-            expert = sample_expert(demos, d.batch_size)
-            # AIRL also reads next observation, termination and log π (the batch's log-probs are
-            # the current policy's: this update precedes the PPO epochs)
-            out = disc_loss(discriminator_input(disc_loss, expert, agent, policy=actor, observation_transform=norm))
-            loss = run.total_loss(out, "discriminator")
-            disc_opt.zero_grad()
-            loss.backward()
-            disc_opt.step()
-        row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
+        row.update(update_discriminator(
+            disc_loss, disc_opt, demos, functools.partial(sample_rows, flat), steps=d.updates_per_batch,
+            batch_size=d.batch_size, total_loss=run.total_loss, policy=actor, observation_transform=norm,
+        ))
 
         # 2. relabel with the updated discriminator (here, in the trainer process), 3. GAE
         with torch.no_grad():

@@ -35,10 +35,10 @@ from tqdm import tqdm
 from torchrl_fmirl import components_from_config
 from torchrl_fmirl.data import load_demonstrations, load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
-from torchrl_fmirl.modules.factory import discriminator_input
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.objectives import FMRegularizedSACLoss
 from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
@@ -134,14 +134,9 @@ def train(cfg: DictConfig) -> dict:
         shutil.rmtree(buffer_dir, ignore_errors=True)
         os.replace(tmp, buffer_dir)
 
-    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:
-        for _ in tqdm(range(d.pretrain_steps), desc="teacher pre-training", disable=None):  # Eq. 27, c = 1
-            expert = demos[torch.randint(demos.shape[0], (d.pretrain_batch_size,))]
-            loss = disc.fm_loss(expert["observation"], expert["action"], 1)
-            disc_opt.zero_grad()
-            loss.backward()
-            disc_opt.step()
-        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": float(loss.detach())})
+    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
+        fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
+        run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
     # ---------------------------------------------------------------- loop
     collector = None if run.done else make_collector(
@@ -156,25 +151,16 @@ def train(cfg: DictConfig) -> dict:
     for batch in collector if collector is not None else []:
         batch = batch.to(device)
         row = run.begin_iteration(batch.numel())
-        done = batch["next", "done"].squeeze(-1)
-        if done.any():
-            row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
-            if ("next", "success") in batch.keys(True):
-                row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
+        row.update(episode_metrics(batch))  # the env's own reward/success, before relabelling
         buffer.extend(batch.reshape(-1).select(*KEEP, strict=False))
 
         if len(buffer) >= warmup:
             # 1. discriminator: expert minibatches vs replay minibatches (raw, not relabelled)
-            for _ in range(d.updates_per_batch):
-                agent = buffer.storage[torch.randint(len(buffer), (d.batch_size,))]
-                expert = demos[torch.randint(demos.shape[0], (d.batch_size,))]
-                out = disc_loss(discriminator_input(disc_loss, expert, agent, policy=actor, observation_transform=norm))
-                loss = run.total_loss(out, "discriminator")
-                disc_opt.zero_grad()
-                loss.backward()
-                disc_opt.step()
-            if d.updates_per_batch:
-                row.update({f"disc/{k}": float(v.detach()) for k, v in out.items()})
+            row.update(update_discriminator(
+                disc_loss, disc_opt, demos, lambda n: buffer.storage[torch.randint(len(buffer), (n,))],
+                steps=d.updates_per_batch, batch_size=d.batch_size, total_loss=run.total_loss,
+                policy=actor, observation_transform=norm,
+            ))
             if generator is not None:
                 generator.refresh()
             # 2. SAC steps on relabelled replay minibatches, actor + FM regularizer

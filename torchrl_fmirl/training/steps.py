@@ -1,0 +1,79 @@
+"""Training steps every FM-IRL recipe takes the same way (PPO, SAC and FM-policy students):
+teacher pre-training, discriminator updates, and the env's own episode metrics of a batch."""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tqdm import tqdm
+
+from torchrl_fmirl.modules.factory import discriminator_input
+
+
+def sample_rows(data: TensorDictBase, n: int) -> TensorDictBase:
+    """``n`` rows of a flat tensordict drawn uniformly with replacement."""
+    if data.shape[0] == 0:
+        raise ValueError("cannot sample from an empty batch")
+    return data[torch.randint(data.shape[0], (n,), device=data.device)]
+
+
+def pretrain_teacher(disc, optimizer: torch.optim.Optimizer, demos: TensorDictBase, steps: int,
+                     batch_size: int) -> float:
+    """Fit the teacher to the demonstrations before the first rollout (Eq. 27 with c = 1), so the
+    generator of the regularizer produces expert-like pairs from the start; returns the last
+    FM loss."""
+    loss = torch.zeros(())
+    for _ in tqdm(range(steps), desc="teacher pre-training", disable=None):
+        expert = sample_rows(demos, batch_size)
+        loss = disc.fm_loss(expert["observation"], expert["action"], 1)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return float(loss.detach())
+
+
+def update_discriminator(
+    disc_loss,
+    optimizer: torch.optim.Optimizer,
+    demos: TensorDictBase,
+    agent_sampler: Callable[[int], TensorDictBase],
+    *,
+    steps: int,
+    batch_size: int,
+    total_loss: Callable[[TensorDictBase, str], torch.Tensor],
+    policy=None,
+    observation_transform=None,
+) -> dict:
+    """``steps`` discriminator updates on expert minibatches (``demos``) vs agent minibatches
+    (``agent_sampler(batch_size)``: a collected batch, replay samples); returns the last
+    update's outputs as ``disc/<key>`` floats (empty for ``steps = 0``). ``total_loss`` sums the
+    ``loss_*`` entries and guards against NaN/inf (:meth:`TrainingRun.total_loss`). AIRL's
+    input also needs ``policy`` (log π of the expert actions) and ``observation_transform``
+    (raw observation → what the policy reads); the agent side's log-probs must be the current
+    policy's, so update before the policy does."""
+    out = None
+    for _ in range(steps):
+        agent = agent_sampler(batch_size)
+        td = discriminator_input(disc_loss, sample_rows(demos, batch_size), agent, policy=policy,
+                                 observation_transform=observation_transform)
+        out = disc_loss(td)
+        loss = total_loss(out, "discriminator")
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return {} if out is None else {f"disc/{k}": float(v.detach()) for k, v in out.items()}
+
+
+def episode_metrics(batch: TensorDictBase) -> dict:
+    """The env's own scores in a collected batch, before any relabelling:
+    ``train/episode_return`` and ``train/success`` over the episodes that ended in it (absent
+    if none did), ``train/env_reward_mean`` over all its frames."""
+    row = {}
+    done = batch["next", "done"].squeeze(-1)
+    if done.any():
+        row["train/episode_return"] = float(batch["next", "episode_reward"].squeeze(-1)[done].mean())
+        if ("next", "success") in batch.keys(True):
+            row["train/success"] = float(batch["next", "success"].squeeze(-1)[done].float().mean())
+    row["train/env_reward_mean"] = float(batch["next", "reward"].mean())
+    return row
