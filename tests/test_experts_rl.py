@@ -82,3 +82,31 @@ def test_train_expert_smoke(tmp_path):
     expert = load_sac_expert("hopper", path=tmp_path / "export" / "hopper_sac.pt")
     roll = make_env("hopper", seed=1).rollout(20, expert)
     assert roll["action"].abs().max() <= 1
+
+
+def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("export_suboptimal", ROOT / "recipes" / "export_suboptimal_experts.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    snaps = tmp_path / "run" / "snapshots"
+    snaps.mkdir(parents=True)
+    returns = [250.0, 260.0, 900.0, 1400.0, 1500.0, 2600.0, 3900.0, 5000.0]
+    for i, ret in enumerate(returns):
+        name = snaps / f"walker2d_sac_{(i + 1) * 1000}"
+        torch.save({"w": torch.full((2,), float(i))}, name.with_suffix(".pt"))
+        name.with_suffix(".json").write_text(json.dumps(
+            {"task": "walker2d", "frames": (i + 1) * 1000, "eval_return_mean": ret, "eval_return_std": 1.0}))
+    chosen = mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "5",
+                       "--export-dir", str(tmp_path / "out")])
+    got = [r["eval_return_mean"] for r in chosen]
+    assert got == sorted(got) and len(set(got)) == 5
+    assert got[0] == 250.0 and got[-1] == 5000.0  # the weakest and the strongest are IDs 1 and 5
+    assert got[2] in (2600.0,)  # closest to the middle target 2625
+    for k in range(1, 6):
+        info = json.loads((tmp_path / "out" / f"walker2d_sac_id{k}.json").read_text())
+        assert info["level_id"] == k and (tmp_path / "out" / f"walker2d_sac_id{k}.pt").is_file()
+    with pytest.raises(SystemExit, match="--levels"):
+        mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "9", "--export-dir", str(tmp_path / "o")])

@@ -5,7 +5,7 @@
 """
 from torchrl_fmirl.experts.fetch import FetchPickExpert
 from torchrl_fmirl.experts.pointmaze import PointMazeExpert, maze_map_of, shortest_next_cells
-from torchrl_fmirl.experts.rl import SACExpert, load_sac_expert
+from torchrl_fmirl.experts.rl import CHECKPOINT_DIR, SACExpert, load_sac_expert
 
 __all__ = ["EXPERTS", "FetchPickExpert", "PointMazeExpert", "SACExpert", "load_sac_expert", "make_expert",
            "maze_map_of", "shortest_next_cells"]
@@ -16,6 +16,13 @@ EXPERTS: dict[str, dict] = {
     # SAC on the true reward (recipes/train_expert.py), deterministic actions;
     # weights in torchrl_fmirl/experts/checkpoints/hopper_sac.pt
     "hopper": {"sac": lambda env, **kw: load_sac_expert("hopper", **kw)},
+    # the best actor, and five sub-optimal ones at spread-out returns (the robustness study's IDs
+    # 1-5, recipes/export_suboptimal_experts.py)
+    "walker2d": {
+        "sac": lambda env, **kw: load_sac_expert("walker2d", **kw),
+        **{f"sac_id{k}": (lambda env, k=k, **kw: load_sac_expert("walker2d", CHECKPOINT_DIR / f"walker2d_sac_id{k}.pt"))
+           for k in range(1, 6)},
+    },
 }
 
 
