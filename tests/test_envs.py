@@ -141,5 +141,5 @@ def test_expert_rejects_wrong_observation():
         PointMazeExpert()(make_env("Pendulum-v1").reset())
     with pytest.raises(ValueError, match="No 'planner' expert for 'hopper'"):
         make_expert("hopper", "planner", None)
-    with pytest.raises(ValueError, match="No expert"):
-        make_expert("walker2d", "planner", None)
+    with pytest.raises(ValueError, match="No expert"):  # a task without any expert
+        make_expert("hand_rotate", "planner", None)

@@ -116,7 +116,7 @@ def make_collector(
     import ray  # the optional dependency: a clear ImportError if it is missing
 
     collector = Collector(
-        [create_env_fn] * num_workers, policy, backend="ray", num_collectors=num_workers, sync=True,
+        [create_env_fn] * num_workers, policy, backend="ray", weight_updater=_object_store_weight_updater(), num_collectors=num_workers, sync=True,
         backend_options={
             # joins RAY_ADDRESS's cluster if set, else starts a local instance
             "ray_init_config": None if ray.is_initialized() else {
@@ -126,9 +126,29 @@ def make_collector(
         },
         **common,
     )
-    # the workers start from a copy of the trainer's student; weight sync starts with the
-    # first update_policy_weights_() (an explicit sync before the first batch stalls RayCollector)
+    # the workers start from a copy of the trainer's student
     return collector
+
+
+def _object_store_weight_updater():
+    """torchrl's Ray object-store weight updater (``ray.put`` of the weights, one remote call per
+    worker), built lazily from the collector it is registered with. RayCollector's default
+    ``RayWeightSyncScheme`` rendezvouses over a gloo process group with a fixed 60 s timeout,
+    which workers miss on a loaded machine (``DistStoreError: wait timeout``); the object store
+    has no such rendezvous."""
+    from torchrl.collectors.weight_update import RayWeightUpdater
+
+    class ObjectStoreWeightUpdater(RayWeightUpdater):
+        def __init__(self):
+            self.max_interval = 0
+
+        def register_collector(self, collector):
+            super().register_collector(collector)
+            self.policy_weights = collector.policy_weights
+            self.remote_collectors = collector.remote_collectors
+            self._batches_since_weight_update = [0] * len(self.remote_collectors)
+
+    return ObjectStoreWeightUpdater
 
 
 class NonFiniteLossError(FloatingPointError):
