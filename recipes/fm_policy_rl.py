@@ -36,7 +36,7 @@ from torchrl.envs import ObservationNorm
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
-from torchrl_fmirl import FlowMatchingDiscriminator, FlowMatchingDiscriminatorLoss, FMRewardTransform, make_student
+from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
 from torchrl_fmirl.data import load_demonstrations, load_metadata
 from torchrl_fmirl.envs import make_env
@@ -46,7 +46,6 @@ from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
     env_factory,
-    make_collector,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -127,16 +126,6 @@ def expert_normalization(observation: torch.Tensor | None, obs_dim: int, eps: fl
     return ObservationNorm(loc=loc, scale=scale, in_keys=["observation"], out_keys=[NORM_KEY], standard_normal=True)
 
 
-def build_discriminator(cfg: DictConfig, obs_dim: int, act_dim: int) -> FlowMatchingDiscriminator:
-    d = cfg.discriminator
-    return FlowMatchingDiscriminator(
-        obs_dim, act_dim, hidden_dim=d.hidden_dim, num_layers=d.num_layers, num_samples=cfg.learned_reward.num_samples,
-        time_sampling=d.time_sampling, noise_scale=d.noise_scale, temperature=d.temperature,
-        common_random_numbers=d.common_random_numbers, normalize_observations=d.normalize_observations,
-        normalize_actions=d.normalize_actions,
-    )
-
-
 def loss_kwargs(cfg: DictConfig) -> dict:
     common = {"critic_coeff": cfg.optim.critic_coeff}
     if cfg.algorithm == "fm_ppo":
@@ -173,12 +162,12 @@ def train(cfg: DictConfig) -> dict:
     disc = disc_loss = reward_transform = disc_opt = None
     if learned:
         d = cfg.discriminator
-        disc = build_discriminator(cfg, obs_dim, act_dim).to(device)
+        # the FM-IRL teacher, its loss and reward through the same factory as fmirl_ppo.py (no
+        # generator here: fm.steps only sets the t grid of antithetic sampling, default 100)
+        parts = components_from_config({"discriminator": {**d, "kind": "fm"}, "reward": cfg.learned_reward,
+                                        "fm": {"steps": 100}}, obs_dim, act_dim)
+        disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
         disc.fit_normalization(demos["observation"], demos["action"])
-        disc_loss = FlowMatchingDiscriminatorLoss(disc, num_samples=d.num_samples, fm_bc_coeff=d.fm_bc_coeff,
-                                                  fm_agent_coeff=d.fm_agent_coeff, gp_coeff=d.gp_coeff)
-        reward_transform = FMRewardTransform(disc, reward_type=cfg.learned_reward.type,
-                                             num_samples=cfg.learned_reward.num_samples, offset=cfg.learned_reward.offset)
         disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr)
     if cfg.normalization == "none":
         norm = expert_normalization(None, obs_dim)
@@ -223,10 +212,7 @@ def train(cfg: DictConfig) -> dict:
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
     # ---------------------------------------------------------------- loop
-    collector = None if run.done else make_collector(
-        make_train_env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - run.frames,
-        backend=cfg.collector.backend, num_workers=cfg.collector.num_workers, device=device,
-    )
+    collector = run.make_collector(make_train_env, actor, device=device)
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:

@@ -45,7 +45,6 @@ from torchrl_fmirl.training.run import (
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
     env_factory,
-    make_collector,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -210,10 +209,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- loop (Algorithm 1)
     # a run killed after its last checkpoint but before its final artefacts resumes straight
     # to writing them (no collector)
-    collector = None if run.done else make_collector(
-        make_train_env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames - run.frames,
-        backend=cfg.collector.backend, num_workers=cfg.collector.num_workers, device=device,
-    )
+    collector = run.make_collector(make_train_env, actor, device=device)
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:

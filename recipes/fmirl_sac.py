@@ -43,7 +43,6 @@ from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
     env_factory,
-    make_collector,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -139,12 +138,8 @@ def train(cfg: DictConfig) -> dict:
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
     # ---------------------------------------------------------------- loop
-    collector = None if run.done else make_collector(
-        make_train_env, actor, frames_per_batch=cfg.collector.frames_per_batch,
-        total_frames=cfg.collector.total_frames - run.frames, backend=cfg.collector.backend,
-        num_workers=cfg.collector.num_workers, device=device,
-        init_random_frames=s.init_random_frames if run.frames == 0 else 0,
-    )
+    collector = run.make_collector(make_train_env, actor, device=device,
+        init_random_frames=s.init_random_frames if run.frames == 0 else 0)
     run.start()
     bar = tqdm(total=cfg.collector.total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     warmup = max(s.batch_size, s.init_random_frames)

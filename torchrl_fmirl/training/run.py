@@ -227,6 +227,17 @@ class TrainingRun:
         }, self.ckpt_path)
 
     # ------------------------------------------------------------------ the loop
+    def make_collector(self, create_env_fn: Callable, policy, *, device="cpu", **kwargs):
+        """The collector for the frames still to collect (``cfg.collector``: ``frames_per_batch``,
+        ``total_frames``, ``backend``, ``num_workers``), or ``None`` when a resumed run has
+        collected them all (it only writes its final artefacts)."""
+        c = self.cfg.collector
+        if self.done:
+            return None
+        return make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
+                              total_frames=c.total_frames - self.frames, backend=c.backend,
+                              num_workers=c.num_workers, device=device, **kwargs)
+
     def start(self) -> None:
         """Call once before the loop: logs the untrained policy's score on a fresh run and
         starts the clocks."""
