@@ -196,4 +196,8 @@ def test_every_task_profile_method_combination_composes_and_validates():
     ref = compose("profile=reference_code", "task=hopper")
     assert (paper.discriminator.hidden_dim, ref.discriminator.hidden_dim) == (128, 1024)
     assert (paper.reward.type, ref.reward.type) == ("airl", "airl_positive")
+    # the fast profile takes the task's reward type: the positive offset where falling ends episodes
+    fast = {t: compose(f"task={t}").reward.type for t in ("hopper", "walker2d", "pointmaze", "fetch_pick")}
+    assert fast == {"hopper": "airl_positive", "walker2d": "airl_positive", "pointmaze": "airl", "fetch_pick": "airl"}
+    assert compose("task=hopper", "method=gail").reward.type == "gail"
     assert (paper.fm.coeff, paper.fm.reduction, ref.fm.coeff, ref.fm.reduction) == (2.0, "sum", 0.5, "mean")

@@ -11,7 +11,10 @@
 #    transitions (64 on Hopper; the paper profile and the authors' code: 1024) from a pool of
 #    one epoch's draws (num_generated x num_minibatches = 2048 on Hopper instead of 16384):
 #    same objective, a noisier regularizer gradient per step, ~4x less time per iteration
-#    (`fm.num_generated=1024 fm.pool_size=16384` restores the previous fast profile).
+#    (`fm.num_generated=1024 fm.pool_size=16384` restores the previous fast profile);
+#  - the reward type is the task's, as in the authors' code: `airl_positive` (logit + 20) on
+#    Hopper/Walker2d, whose episodes end when the robot falls: the plain logit is negative while
+#    D < 1/2, so it pays the student to fall early (measured: Hopper did not learn with `airl`).
 discriminator:
   hidden_dim: 128
   lr: 1e-3
@@ -23,7 +26,7 @@ discriminator:
   fm_bc_coeff: 1.0
   pretrain_steps: 1000
 reward:
-  type: airl
+  type: ${task.reference_code.reward_type}
   num_samples: 10
   normalize: false
 fm:
