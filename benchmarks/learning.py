@@ -12,6 +12,10 @@ paper, learning curves and a JSON record.
     # docs/img/learning_<task>.png, rows merged into docs/results.json
     python benchmarks/learning.py aggregate --out runs/grid
 
+    # several grid folders at once (e.g. one per background runner, one per core), plus every RL
+    # method's evaluation at equal frame counts and when each seed first scored >= 3359
+    python benchmarks/learning.py aggregate --out runs/grid runs/grid_sac --at-frames 150000 300000 --reach 3359
+
     python benchmarks/learning.py list                        # methods and tasks known to the grid
 
 ``run``:
@@ -36,7 +40,10 @@ runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to 
 and ``budget``); a table entry is mean ± std over seeds
 (population std, ddof = 0; 0 for one seed) of those scores. Curves: mean ± std over seeds of
 ``eval/<metric>_mean`` at each evaluated frame count (BC: a horizontal line at its final score,
-as the paper's Figure 3). ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
+as the paper's Figure 3). ``--at-frames F ...`` adds a table (between ``<!-- equal-frames:start/end -->``) of each RL
+method's evaluation at F frames (the evaluation within ±5 % of F; a run that has none there is left
+out), with ``--reach X`` each seed's first evaluated frame count scoring >= X; its rows go to
+results.json with ``"kind": "at_frames"``. ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
 three outputs (the tests write into a temporary folder). Only the section between
 ``<!-- learning-table:start -->`` and ``<!-- learning-table:end -->`` of the markdown file is
 rewritten (appended if missing).
@@ -60,6 +67,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = tuple(sorted(p.stem for p in (ROOT / "recipes" / "config" / "task").glob("*.yaml")))
 START, END = "<!-- learning-table:start -->", "<!-- learning-table:end -->"
+AT_START, AT_END = "<!-- equal-frames:start -->", "<!-- equal-frames:end -->"
+AT_TOLERANCE = 0.05  # a run's score "at F frames" is its evaluation within ±5 % of F (PPO batches overshoot)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -366,14 +375,14 @@ def pick_for_table(groups) -> dict[tuple[str, str], tuple[str, list[dict]]]:
     return best
 
 
-def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) -> str:
+def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: str) -> str:
     best = pick_for_table(groups)
     tasks = [t for t in _T3_COLUMNS if any(k[0] == t for k in best)] + sorted(
         {k[0] for k in best} - set(_T3_COLUMNS))
     methods = [m for m in METHODS if any(k[1] == m for k in best)]
     run_commits = sorted({r["run_commit"] for runs in groups.values() for r in runs if r["run_commit"]})
-    manifest = out / "grid.json"
-    invocations = json.loads(manifest.read_text())["invocations"] if manifest.exists() else []
+    invocations = [inv for out in outs if (out / "grid.json").exists()
+                   for inv in json.loads((out / "grid.json").read_text())["invocations"]]
     lines = [START, "## Learning benchmark (`benchmarks/learning.py`)", "",
              "Final score (success rate or return of the deterministic policy, the recipe's last evaluation) "
              "as mean ± std over seeds (population std; n = number of seeds), beside the paper's Table 3 "
@@ -383,7 +392,7 @@ def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) ->
              f"aggregated at `{commit}` on {date}):", "", "```"]
     commands = list(dict.fromkeys(shlex.join(inv["argv"]) for inv in invocations))  # distinct, in order
     lines += commands or ["(no grid.json: runs made outside the runner)"]
-    lines += [f"python benchmarks/learning.py aggregate --out {shlex.quote(str(out))}", "```", ""]
+    lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(str(o)) for o in outs)}", "```", ""]
     header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)" for t in tasks]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * (1 + 2 * len(tasks)))
@@ -416,11 +425,11 @@ def markdown_section(groups, out: Path, commit: str, date: str, img_rel: str) ->
     return "\n".join(lines)
 
 
-def write_section(md_path: Path, section: str) -> None:
+def write_section(md_path: Path, section: str, start: str = START, end: str = END) -> None:
     text = md_path.read_text() if md_path.exists() else ""
-    if START in text and END in text:
-        head, rest = text.split(START, 1)
-        tail = rest.split(END, 1)[1]
+    if start in text and end in text:
+        head, rest = text.split(start, 1)
+        tail = rest.split(end, 1)[1]
         text = head + section + tail
     else:
         text = (text.rstrip("\n") + "\n\n" if text else "") + section + "\n"
@@ -474,10 +483,16 @@ def plot_task(task: str, groups, path: Path) -> Path:
 
 
 def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
-    """Existing rows of ``path`` with those of the same (task, method, frames) replaced."""
+    """Existing rows of ``path`` with those of the same (task, method, frames, kind) replaced
+    (kind: ``final``, a run's last evaluation, the default; ``at_frames``, its evaluation at
+    ``frames`` of a longer run)."""
     existing = json.loads(path.read_text()) if path.exists() else []
-    fresh = {(r["task"], r["method"], r["frames"]) for r in rows}
-    merged = [r for r in existing if (r.get("task"), r.get("method"), r.get("frames")) not in fresh] + rows
+
+    def key(r: dict) -> tuple:
+        return r.get("task"), r.get("method"), r.get("frames"), r.get("kind", "final")
+
+    fresh = {key(r) for r in rows}
+    merged = [r for r in existing if key(r) not in fresh] + rows
     merged.sort(key=lambda r: (r["task"], r["method"], r["frames"] or 0))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(merged, indent=1, ensure_ascii=False) + "\n")
@@ -485,22 +500,98 @@ def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
 
 
 def aggregate(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if not out.is_dir():
-        raise SystemExit(f"aggregate: no grid folder {out}")
-    runs = load_runs(out)
+    outs = [Path(o) for o in args.out]
+    missing = [str(o) for o in outs if not o.is_dir()]
+    if missing:
+        raise SystemExit(f"aggregate: no grid folder {', '.join(missing)}")
+    runs = [r for out in outs for r in load_runs(out)]
     if not runs:
-        raise SystemExit(f"aggregate: no finished run (metrics.json) under {out}/<task>/<method>/<budget>/seed*/")
+        raise SystemExit(f"aggregate: no finished run (metrics.json) under {', '.join(map(str, outs))}"
+                         "/<task>/<method>/<budget>/seed*/")
     groups = group_runs(runs)
     commit, date = git_commit(), _dt.date.today().isoformat()
     md_path, img_dir, json_path = Path(args.results_md), Path(args.img_dir), Path(args.results_json)
     img_rel = os.path.relpath(img_dir, md_path.parent)
-    write_section(md_path, markdown_section(groups, out, commit, date, img_rel))
+    write_section(md_path, markdown_section(groups, outs, commit, date, img_rel))
     for task in sorted({k[0] for k in groups}):
         print(f"curves: {plot_task(task, groups, img_dir / f'learning_{task}.png')}")
-    merged = merge_rows(json_path, make_rows(groups, commit, date))
-    print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(groups)} from {out})")
+    rows = make_rows(groups, commit, date)
+    if args.at_frames:
+        at_rows = at_frames_rows(groups, args.at_frames, args.reach, commit, date)
+        write_section(md_path, at_frames_section(at_rows, outs, commit, date, args.reach), AT_START, AT_END)
+        rows += at_rows
+    merged = merge_rows(json_path, rows)
+    print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {', '.join(map(str, outs))})")
     return 0
+
+
+# ------------------------------------------------------------------------- equal-frames comparison
+def score_at(curve: list[tuple[int, float]], frames: int) -> float | None:
+    """A run's evaluation at ``frames`` (the one closest to it within ±AT_TOLERANCE), or None."""
+    near = [(abs(f - frames), v) for f, v in curve if abs(f - frames) <= AT_TOLERANCE * frames]
+    return min(near)[1] if near else None
+
+
+def first_reaching(curve: list[tuple[int, float]], threshold: float) -> int | None:
+    """The first evaluated frame count whose score is >= ``threshold`` (None: never)."""
+    return next((f for f, v in sorted(curve) if v >= threshold), None)
+
+
+def at_frames_rows(groups, frames_list: list[int], reach: float | None, commit: str, date: str) -> list[dict]:
+    """Per (task, method) of the RL recipes (the longest budget run) and per F in ``frames_list``:
+    mean ± std over seeds of each run's evaluation at F; with ``reach``, each seed's first frame
+    count scoring >= reach."""
+    rows = []
+    for (task, method), (budget, runs) in sorted(pick_for_table(groups).items()):
+        if METHODS[method].budget != "frames":
+            continue
+        for frames in frames_list:
+            scored = [(r, score_at(r["curve"], frames)) for r in runs]
+            scored = [(r, v) for r, v in scored if v is not None]
+            if not scored:
+                continue
+            mean, std = mean_std([v for _, v in scored])
+            row = {"task": task, "method": method, "kind": "at_frames", "frames": frames,
+                   "seeds": sorted(r["seed"] for r, _ in scored), "metric": runs[0]["metric"], "mean": mean,
+                   "std": std, "run_frames": runs[0]["frames"], "budget": budget, "commit": commit, "date": date,
+                   "command": [r["command"] for r, _ in sorted(scored, key=lambda x: x[0]["seed"])],
+                   "run_commits": sorted({r["run_commit"] for r, _ in scored if r["run_commit"]})}
+            if reach is not None:
+                row["reach"] = reach
+                row["first_frames_reaching"] = {str(r["seed"]): first_reaching(r["curve"], reach) for r, _ in scored}
+            rows.append(row)
+    return rows
+
+
+def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str, reach: float | None) -> str:
+    frames_list = sorted({r["frames"] for r in rows})
+    lines = [AT_START, "## At equal frames (`benchmarks/learning.py aggregate --at-frames`)", "",
+             f"Each run's evaluation at F frames (the one within ±{AT_TOLERANCE:.0%} of F: a PPO batch "
+             "overshoots F by up to one batch), mean ± std over seeds (n); each method's longest run. "
+             f"Aggregated at `{commit}` on {date} from {', '.join(f'`{o}`' for o in outs)}.", ""]
+    for task in sorted({r["task"] for r in rows}):
+        task_rows = [r for r in rows if r["task"] == task]
+        methods = [m for m in METHODS if any(r["method"] == m for r in task_rows)]
+        lines += [f"**{PAPER_TASK_LABELS.get(task, task)}** ({task_rows[0]['metric']})", "",
+                  "| method | " + " | ".join(f"{f:,} frames" for f in frames_list)
+                  + (f" | first frames with score ≥ {reach:g} (per seed)" if reach is not None else "") + " |",
+                  "|" + "---|" * (1 + len(frames_list) + (reach is not None))]
+        for method in methods:
+            by_f = {r["frames"]: r for r in task_rows if r["method"] == method}
+            cells = [METHODS[method].label]
+            for f in frames_list:
+                r = by_f.get(f)
+                cells.append("—" if r is None else
+                             f"{fmt(r['mean'], r['metric'])} ± {fmt(r['std'], r['metric'])} (n={len(r['seeds'])})")
+            if reach is not None:
+                last = by_f[max(by_f)]
+                firsts = last["first_frames_reaching"]
+                cells.append(", ".join(f"s{s}: {'not within ' + format(last['run_frames'], ',') if v is None else format(v, ',')}"
+                                       for s, v in sorted(firsts.items())))
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    lines.append(AT_END)
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -526,7 +617,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--extra", nargs="*", default=[], metavar="[METHODS:]KEY=VALUE",
                    help="overrides for every cell, or for the comma-separated METHODS only")
     a = sub.add_parser("aggregate", help="table, learning curves and JSON rows from a grid folder")
-    a.add_argument("--out", default="runs/grid")
+    a.add_argument("--out", nargs="+", default=["runs/grid"], help="one or more grid folders")
+    a.add_argument("--at-frames", nargs="*", type=positive_int, default=[], metavar="F",
+                   help="also tabulate every RL method's evaluation at these frame counts (equal-frames comparison)")
+    a.add_argument("--reach", type=float, default=None,
+                   help="with --at-frames: each seed's first evaluated frame count scoring >= this")
     a.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
     a.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
     a.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))

@@ -61,6 +61,18 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
         assert len(r["command"]) == 2 and all("recipes/fmirl_ppo.py" in c for c in r["command"])
         assert r["commit"] and r["date"] and len(r["run_commits"]) == 1
 
+    # equal-frames table: every run evaluated at 256 frames, and when it first scored >= 0
+    assert learning.main([*agg, "--at-frames", "256", "--reach", "0"]) == 0
+    md = (docs / "results.md").read_text()
+    assert "<!-- learning-table:start -->" in md  # both sections
+    at = md.split("<!-- equal-frames:start -->")[1].split("<!-- equal-frames:end -->")[0]
+    assert "| method | 256 frames | first frames with score ≥ 0 (per seed) |" in at and "| FM-IRL |" in at
+    at_rows = [r for r in json.loads((docs / "results.json").read_text()) if r.get("kind") == "at_frames"]
+    assert {(r["method"], r["frames"]) for r in at_rows} == {("fmirl", 256), ("gail", 256)}
+    assert all(r["first_frames_reaching"] == {"0": 0, "1": 0} for r in at_rows)  # the evaluation before training
+    rows = [r for r in json.loads((docs / "results.json").read_text()) if r.get("kind") != "at_frames"]
+    (docs / "results.json").write_text(json.dumps(rows))
+
     # resume: only the cell whose metrics.json is gone runs again (from its final checkpoint)
     (out / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").unlink()
     proc = grid(*run_args)
@@ -123,3 +135,10 @@ def test_every_registry_entry_composes_with_its_recipe_config():
             assert cfg.task.name == "hopper" and cfg.seed == 1, name
             assert (cfg.collector.total_frames if m.budget == "frames" else cfg.train.steps) in (1000, 10), name
             assert cfg.get("algorithm", cfg.get("policy")) == {"fmirl_sac": "fmirl"}.get(name, name), name
+
+
+def test_score_at_frames_and_first_reaching():
+    curve = [(0, 1.0), (51200, 5.0), (100352, 9.0), (151552, 4.0)]
+    assert learning.score_at(curve, 50000) == 5.0 and learning.score_at(curve, 150000) == 4.0
+    assert learning.score_at(curve, 75000) is None  # no evaluation within 5 %
+    assert learning.first_reaching(curve, 4.5) == 51200 and learning.first_reaching(curve, 10) is None
