@@ -200,4 +200,5 @@ def test_every_task_profile_method_combination_composes_and_validates():
     fast = {t: compose(f"task={t}").reward.type for t in ("hopper", "walker2d", "pointmaze", "fetch_pick")}
     assert fast == {"hopper": "airl_positive", "walker2d": "airl_positive", "pointmaze": "airl", "fetch_pick": "airl"}
     assert compose("task=hopper", "method=gail").reward.type == "gail"
+    assert [compose(f"task={t}", "method=drail").reward.type for t in ("hopper", "pointmaze")] == ["airl_positive", "airl"]
     assert (paper.fm.coeff, paper.fm.reduction, ref.fm.coeff, ref.fm.reduction) == (2.0, "sum", 0.5, "mean")

@@ -8,6 +8,7 @@ discriminator:
   fm_agent_coeff: 0.0
   pretrain_steps: 0
 reward:
-  type: airl
+  type: ${task.reference_code.reward_type}   # as FM-IRL: airl, airl_positive on Hopper/Walker2d
+                                            # (DRAIL's own walker configs: reward-type airl-positive)
 fm:
   coeff: 0.0
