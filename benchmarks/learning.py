@@ -14,7 +14,8 @@ paper, learning curves and a JSON record.
 
     # several grid folders at once (e.g. one per background runner, one per core), plus every RL
     # method's evaluation at equal frame counts and when each seed first scored >= 3359
-    python benchmarks/learning.py aggregate --out runs/grid runs/grid_sac --at-frames 150000 300000 --reach 3359
+    python benchmarks/learning.py aggregate --out runs/grid runs/grid_sac --at-frames 50000 100000 300000 \\
+        --at-tasks hopper --reach 3359
 
     python benchmarks/learning.py list                        # methods and tasks known to the grid
 
@@ -40,7 +41,7 @@ runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to 
 and ``budget``); a table entry is mean ± std over seeds
 (population std, ddof = 0; 0 for one seed) of those scores. Curves: mean ± std over seeds of
 ``eval/<metric>_mean`` at each evaluated frame count (BC: a horizontal line at its final score,
-as the paper's Figure 3). ``--at-frames F ...`` adds a table (between ``<!-- equal-frames:start/end -->``) of each RL
+as the paper's Figure 3). ``--at-frames F ...`` (``--at-tasks T ...`` to restrict it) adds a table (between ``<!-- equal-frames:start/end -->``) of each RL
 method's evaluation at F frames (the evaluation within ±5 % of F; a run that has none there is left
 out), with ``--reach X`` each seed's first evaluated frame count scoring >= X; its rows go to
 results.json with ``"kind": "at_frames"``. ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
@@ -313,7 +314,7 @@ def load_runs(out: Path) -> list[dict]:
             "task": task, "method": method, "budget": budget, "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
-            "run_commit": run_commit(cell),
+            "run_commit": run_commit(cell), "run_date": ((cell.get("attempts") or [{}])[-1].get("date") or "")[:10],
         })
     return runs
 
@@ -416,10 +417,13 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
             if entry is None:
                 continue
             r = entry[1][0]
+            commits = sorted({x["run_commit"] for x in entry[1] if x["run_commit"]})
+            dates = sorted({x["run_date"] for x in entry[1] if x["run_date"]})
+            where = f" (runs at {', '.join(f'`{c}`' for c in commits) or 'unknown commit'}, {', '.join(dates) or 'unknown date'})"
             if METHODS[method].budget == "steps":
-                parts.append(f"{METHODS[method].label}: {r['train_steps']:,} BC gradient steps on the demonstrations")
+                parts.append(f"{METHODS[method].label}: {r['train_steps']:,} BC gradient steps on the demonstrations{where}")
             else:
-                parts.append(f"{METHODS[method].label}: {r['frames']:,} frames")
+                parts.append(f"{METHODS[method].label}: {r['frames']:,} frames{where}")
         lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}: " + "; ".join(parts) + ".")
     lines += [""] + [f"![learning curves {t}]({img_rel}/learning_{t}.png)" for t in tasks] + [END]
     return "\n".join(lines)
@@ -517,7 +521,8 @@ def aggregate(args: argparse.Namespace) -> int:
         print(f"curves: {plot_task(task, groups, img_dir / f'learning_{task}.png')}")
     rows = make_rows(groups, commit, date)
     if args.at_frames:
-        at_rows = at_frames_rows(groups, args.at_frames, args.reach, commit, date)
+        at_groups = {k: v for k, v in groups.items() if not args.at_tasks or k[0] in args.at_tasks}
+        at_rows = at_frames_rows(at_groups, args.at_frames, args.reach, commit, date)
         write_section(md_path, at_frames_section(at_rows, outs, commit, date, args.reach), AT_START, AT_END)
         rows += at_rows
     merged = merge_rows(json_path, rows)
@@ -620,6 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", nargs="+", default=["runs/grid"], help="one or more grid folders")
     a.add_argument("--at-frames", nargs="*", type=positive_int, default=[], metavar="F",
                    help="also tabulate every RL method's evaluation at these frame counts (equal-frames comparison)")
+    a.add_argument("--at-tasks", nargs="*", default=[], metavar="TASK", help="with --at-frames: only these tasks")
     a.add_argument("--reach", type=float, default=None,
                    help="with --at-frames: each seed's first evaluated frame count scoring >= this")
     a.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))

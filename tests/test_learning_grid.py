@@ -2,6 +2,7 @@
 aggregation (table, curves PNG, JSON rows) into a temporary docs folder, and resuming."""
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -52,6 +53,7 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
     assert "| FM-IRL |" in section and "0.8731 ± 0.0331" in section and "(n=2)" in section
     assert "| GAIL |" in section and "0.6902 ± 0.0826" in section
     assert "benchmarks/learning.py run --tasks pointmaze" in section  # the command that produced it
+    assert re.search(r"FM-IRL: 256 frames \(runs at `[0-9a-f]{7,}(\+dirty)?`, \d{4}-\d\d-\d\d\)", section)  # per entry
     png = docs / "img" / "learning_pointmaze.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = json.loads((docs / "results.json").read_text())
@@ -62,7 +64,7 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
         assert r["commit"] and r["date"] and len(r["run_commits"]) == 1
 
     # equal-frames table: every run evaluated at 256 frames, and when it first scored >= 0
-    assert learning.main([*agg, "--at-frames", "256", "--reach", "0"]) == 0
+    assert learning.main([*agg, "--at-frames", "256", "--at-tasks", "pointmaze", "--reach", "0"]) == 0
     md = (docs / "results.md").read_text()
     assert "<!-- learning-table:start -->" in md  # both sections
     at = md.split("<!-- equal-frames:start -->")[1].split("<!-- equal-frames:end -->")[0]
