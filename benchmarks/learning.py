@@ -593,7 +593,7 @@ def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str
                 last = by_f[max(by_f)]
                 firsts = last["first_frames_reaching"]
                 cells.append(", ".join(f"s{s}: {'not within ' + format(last['run_frames'], ',') if v is None else format(v, ',')}"
-                                       for s, v in sorted(firsts.items())))
+                                       for s, v in sorted(firsts.items(), key=lambda kv: int(kv[0]))))
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     lines.append(AT_END)

@@ -144,3 +144,10 @@ def test_score_at_frames_and_first_reaching():
     assert learning.score_at(curve, 50000) == 5.0 and learning.score_at(curve, 150000) == 4.0
     assert learning.score_at(curve, 75000) is None  # no evaluation within 5 %
     assert learning.first_reaching(curve, 4.5) == 51200 and learning.first_reaching(curve, 10) is None
+
+
+def test_equal_frames_table_lists_seeds_in_numeric_order():
+    row = {"task": "hopper", "method": "fmirl", "frames": 1000, "metric": "return", "mean": 1.0, "std": 0.0,
+           "seeds": [2, 10], "run_frames": 1000, "first_frames_reaching": {"10": 500, "2": None}}
+    section = learning.at_frames_section([row], [Path("runs/grid")], "abc1234", "2026-12-15", reach=1.0)
+    assert "s2: not within 1,000, s10: 500" in section
