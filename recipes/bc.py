@@ -33,7 +33,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from torchrl_fmirl.baselines import make_bc_loss, make_bc_policy
-from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training import (
     evaluate_policy,
@@ -89,8 +89,7 @@ def train(cfg: DictConfig) -> dict:
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
 
-    demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
-                                num_episodes=cfg.demos.num_episodes).select("observation", "action")
+    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).select("observation", "action")
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     eval_env = make_env(cfg.task.name, seed=cfg.seed + 10_000)

@@ -13,8 +13,10 @@ import sys
 import time
 
 from torchrl_fmirl.data import collect_episodes, load_metadata, save_demonstrations
-from torchrl_fmirl.envs import make_env, task_spec
+from torchrl_fmirl.data.coverage import coverage_scenarios
+from torchrl_fmirl.envs import make_env, make_gym_env, task_spec
 from torchrl_fmirl.experts import EXPERTS, make_expert
+from torchrl_fmirl.experts.pointmaze import maze_of
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -25,13 +27,32 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--output", required=True, help="directory to write")
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--coverage", type=float, default=None,
+                   help="maze tasks: draw every episode's start/goal from this fraction of the scenarios")
+    p.add_argument("--coverage-seed", type=int, default=0, help="seed of the scenario choice of --coverage")
     return p.parse_args(argv)
+
+
+def _maze(task: str):
+    """The task's gymnasium-robotics maze (map, cell size), or ``None`` for tasks without one."""
+    gym_env = make_gym_env(task)
+    try:
+        return maze_of(gym_env)
+    except ValueError:
+        return None
+    finally:
+        gym_env.close()
 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
     command = "python recipes/collect_demos.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    env = make_env(args.task, seed=args.seed)
+    knobs, maze = {}, _maze(args.task)
+    if args.coverage is not None:
+        if maze is None:
+            raise SystemExit(f"--coverage needs a maze task; {args.task!r} has no maze.")
+        knobs["cell_pairs"] = coverage_scenarios(maze.maze_map, args.coverage, args.coverage_seed)
+    env = make_env(args.task, seed=args.seed, **knobs)
     expert = make_expert(args.task, args.expert, env)
     start = time.time()
     td = collect_episodes(env, expert, args.num_episodes, progress=True)
@@ -48,6 +69,11 @@ def main(argv=None) -> dict:
             "seed": args.seed,
             "command": command,
             "collect_seconds": round(time.time() - start, 1),
+            **({} if maze is None else {"maze_map": [[int(c) if str(c).isdigit() else str(c) for c in row]
+                                                     for row in maze.maze_map],
+                                        "maze_size_scaling": float(maze.maze_size_scaling)}),
+            **({} if args.coverage is None else {"coverage": args.coverage, "coverage_seed": args.coverage_seed,
+                                                  "num_scenarios": len(knobs["cell_pairs"])}),
         },
         overwrite=args.overwrite,
     )

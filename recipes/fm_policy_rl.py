@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
-from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
@@ -151,8 +151,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- data, envs, models
     demos, demo_score = None, None
     if learned or cfg.normalization == "demos":
-        demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
-                                    num_episodes=cfg.demos.num_episodes).select("observation", "action").to(device)
+        demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).select("observation", "action").to(device)
         demo_score = load_metadata(cfg.demos.name).get(f"{cfg.task.metric}_mean")
         obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     else:

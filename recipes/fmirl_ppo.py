@@ -36,7 +36,7 @@ from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, c
 from torchrl_fmirl.modules.factory import KINDS
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
-from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
@@ -143,10 +143,10 @@ def train(cfg: DictConfig) -> dict:
     device = select_device(cfg.device)
 
     # ---------------------------------------------------------------- data and models
-    demos = load_demonstrations(
-        cfg.demos.name, num_transitions=cfg.demos.num_transitions, num_episodes=cfg.demos.num_episodes
-    ).to(device)
+    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).to(device)
     demo_meta = load_metadata(cfg.demos.name)
+    print(f"demonstrations {cfg.demos.name}: {demos.shape[0]} transitions, "
+          f"{torch.unique(demos['episode']).numel()} episodes ({subset_options(cfg.demos) or 'all'})")
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     d = cfg.discriminator
     # the discriminator of discriminator.kind, its loss and its reward transform, sharing one network

@@ -33,7 +33,7 @@ from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config
-from torchrl_fmirl.data import load_demonstrations, load_metadata
+from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.objectives import FMRegularizedSACLoss
@@ -80,8 +80,7 @@ def train(cfg: DictConfig) -> dict:
     s, d = cfg.sac, cfg.discriminator
 
     # ---------------------------------------------------------------- data and models
-    demos = load_demonstrations(cfg.demos.name, num_transitions=cfg.demos.num_transitions,
-                                num_episodes=cfg.demos.num_episodes).to(device)
+    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).to(device)
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     parts = components_from_config({**cfg, "ppo": {"gamma": s.gamma}}, obs_dim, act_dim)

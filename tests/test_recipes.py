@@ -66,8 +66,14 @@ def check_run_dir(run_dir: Path, metric: str):
 
 def test_pointmaze_success_task_with_csv_logging(tmp_path):
     run_dir = tmp_path / "maze"
-    proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256"], run_dir)
+    proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256",
+                       "demos.coverage=0.5"], run_dir)
     assert "final eval" in proc.stdout
+    from torchrl_fmirl.data import load_demonstrations
+
+    n = load_demonstrations("pointmaze", coverage=0.5).shape[0]
+    assert n < load_demonstrations("pointmaze").shape[0]
+    assert f"demonstrations pointmaze: {n} transitions" in proc.stdout  # demos.coverage reaches the data
     metrics = check_run_dir(run_dir, "success")
     assert any("eval/success_mean" in r for r in metrics["history"][:-1])  # periodic eval
     scalars = run_dir / "logs" / "fmirl_ppo_pointmaze_s0" / "scalars"

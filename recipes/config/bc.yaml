@@ -14,6 +14,8 @@ demos:
   name: ${task.name}         # shipped set name or a folder written by save_demonstrations
   num_transitions: null
   num_episodes: null
+  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
+  coverage_seed: 0
 
 network:                     # f(a_t, t, s): residual MLP with a sinusoidal time embedding
   hidden_dim: 256

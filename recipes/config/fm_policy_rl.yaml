@@ -22,6 +22,8 @@ demos:
   name: ${task.name}
   num_transitions: null
   num_episodes: null
+  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
+  coverage_seed: 0
 
 env:
   num_envs: ${task.num_envs}

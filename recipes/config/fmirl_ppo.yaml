@@ -22,6 +22,8 @@ demos:
   name: ${task.name}         # shipped set name or a folder written by save_demonstrations
   num_transitions: null      # first-N transitions (Walker2d 1k–2.5k study)
   num_episodes: null
+  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
+  coverage_seed: 0
 
 env:
   num_envs: ${task.num_envs}

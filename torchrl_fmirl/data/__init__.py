@@ -10,8 +10,10 @@ from torchrl_fmirl.data.demonstrations import (
     load_metadata,
     save_demonstrations,
     subset_demonstrations,
+    subset_options,
     validate_demonstrations,
 )
+from torchrl_fmirl.data.coverage import coverage_scenarios, subset_by_coverage
 
 __all__ = [
     "collect_episodes",
@@ -24,5 +26,8 @@ __all__ = [
     "load_metadata",
     "save_demonstrations",
     "subset_demonstrations",
+    "subset_options",
+    "coverage_scenarios",
+    "subset_by_coverage",
     "validate_demonstrations",
 ]

@@ -237,8 +237,18 @@ def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = N
     return td
 
 
+SUBSET_OPTIONS = ("num_transitions", "num_episodes", "coverage", "coverage_seed")
+
+
+def subset_options(cfg) -> dict:
+    """The :func:`load_demonstrations` subset arguments found in a mapping such as a recipe's
+    ``demos:`` config group (missing ones keep their defaults)."""
+    return {k: cfg[k] for k in SUBSET_OPTIONS if k in cfg and cfg[k] is not None}
+
+
 def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None = None,
-                        num_episodes: int | None = None) -> TensorDictBase:
+                        num_episodes: int | None = None, coverage: float | None = None,
+                        coverage_seed: int = 0) -> TensorDictBase:
     """Loads a demonstration set into memory and validates it.
 
     Args:
@@ -246,7 +256,10 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
             ``"pointmaze"``) or a directory written by :func:`save_demonstrations`.
         env: if given, observation / action shapes and dtypes are checked against its specs.
         num_transitions: keep only the first ``N`` transitions (after ``num_episodes``).
-        num_episodes: keep only the first ``N`` episodes.
+        num_episodes: keep only the first ``N`` episodes (after ``coverage``).
+        coverage: for maze sets (metadata with ``maze_map``), keep only the episodes of
+            the fraction ``coverage`` of start/goal scenarios chosen with ``coverage_seed``
+            (:func:`torchrl_fmirl.data.coverage.subset_by_coverage`).
 
     Returns:
         A ``TensorDict`` with batch ``[N]`` and the keys listed in this module's docstring.
@@ -254,4 +267,14 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
     path = _resolve(name_or_path)
     td = TensorDict.load_memmap(path / _TD_DIR).to_tensordict()
     validate_demonstrations(td, env)
+    if coverage is not None:
+        from torchrl_fmirl.data.coverage import subset_by_coverage
+
+        meta = load_metadata(path)
+        if "maze_map" not in meta:
+            raise ValueError(
+                f"coverage={coverage} needs a maze demonstration set whose metadata.json records "
+                f"'maze_map' (recipes/collect_demos.py writes it for maze tasks); {path} has none."
+            )
+        td = subset_by_coverage(td, meta["maze_map"], coverage, coverage_seed, meta.get("maze_size_scaling", 1.0))
     return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes)

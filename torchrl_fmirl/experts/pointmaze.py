@@ -45,15 +45,21 @@ def shortest_next_cells(maze_map: Sequence[Sequence]) -> dict[tuple, dict[tuple,
     return table
 
 
-def maze_map_of(env) -> list[list]:
-    """The maze map of a PointMaze env: gymnasium env, torchrl ``GymEnv`` or ``TransformedEnv``."""
+def maze_of(env):
+    """The gymnasium-robotics ``Maze`` of a PointMaze env (gymnasium env, torchrl ``GymEnv`` or
+    ``TransformedEnv``): ``.maze_map``, ``.maze_size_scaling``."""
     while hasattr(env, "base_env"):
         env = env.base_env
     env = getattr(env, "_env", env)
     try:
-        return env.unwrapped.maze.maze_map
+        return env.unwrapped.maze
     except AttributeError:
         raise ValueError(f"{type(env).__name__} is not a PointMaze env (no .maze.maze_map).") from None
+
+
+def maze_map_of(env) -> list[list]:
+    """The maze map of a PointMaze env (see :func:`maze_of`)."""
+    return maze_of(env).maze_map
 
 
 class PointMazeExpert(TensorDictModuleBase):
