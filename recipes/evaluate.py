@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 
-import torch
 from tensordict.nn import TensorDictModule
 
 from torchrl_fmirl.envs import make_env

@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
