@@ -14,7 +14,7 @@ import time
 
 from torchrl_fmirl.data import collect_episodes, load_metadata, save_demonstrations
 from torchrl_fmirl.data.coverage import coverage_scenarios
-from torchrl_fmirl.envs import make_env, make_gym_env, task_spec
+from torchrl_fmirl.envs import make_env, make_gym_env, parse_knobs, task_spec
 from torchrl_fmirl.experts import EXPERTS, make_expert
 from torchrl_fmirl.experts.pointmaze import maze_of
 
@@ -27,6 +27,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--output", required=True, help="directory to write")
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--knob", action="append", default=[], metavar="KEY=VALUE",
+                   help="env knob for make_env, repeatable (e.g. noise_scale=2.0 for fetch_pick)")
     p.add_argument("--coverage", type=float, default=None,
                    help="maze tasks: draw every episode's start/goal from this fraction of the scenarios")
     p.add_argument("--coverage-seed", type=int, default=0, help="seed of the scenario choice of --coverage")
@@ -47,7 +49,8 @@ def _maze(task: str):
 def main(argv=None) -> dict:
     args = parse_args(argv)
     command = "python recipes/collect_demos.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    knobs, maze = {}, _maze(args.task)
+    user_knobs, maze = parse_knobs(args.knob), _maze(args.task)
+    knobs = dict(user_knobs)
     if args.coverage is not None:
         if maze is None:
             raise SystemExit(f"--coverage needs a maze task; {args.task!r} has no maze.")
@@ -67,6 +70,7 @@ def main(argv=None) -> dict:
             "metric": spec.metric,
             "expert": args.expert,
             "seed": args.seed,
+            **({"knobs": user_knobs} if user_knobs else {}),
             "command": command,
             "collect_seconds": round(time.time() - start, 1),
             **({} if maze is None else {"maze_map": [[int(c) if str(c).isdigit() else str(c) for c in row]

@@ -143,3 +143,28 @@ def test_expert_rejects_wrong_observation():
         make_expert("hopper", "planner", None)
     with pytest.raises(ValueError, match="No expert"):  # a task without any expert
         make_expert("hand_rotate", "planner", None)
+
+
+def test_parse_knobs_reads_json_values_and_rejects_malformed_items():
+    from torchrl_fmirl.envs import parse_knobs
+
+    assert parse_knobs(["noise_scale=2.25", "horizon=100", "reward_type=dense", "cell_pairs=[[[1,1],[1,2]]]"]) == {
+        "noise_scale": 2.25, "horizon": 100, "reward_type": "dense", "cell_pairs": [[[1, 1], [1, 2]]]}
+    assert parse_knobs(None) == {}
+    for bad in ("noise_scale", "=2"):
+        with pytest.raises(ValueError, match="KEY=VALUE"):
+            parse_knobs([bad])
+
+
+def test_eval_expert_recipe_passes_knobs_to_the_env():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "recipes" / "eval_expert.py"
+    spec = importlib.util.spec_from_file_location("eval_expert", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.main(["--task", "fetch_pick", "--expert", "scripted", "--num-episodes", "2", "--knob", "horizon=7"])
+    assert out["knobs"] == {"horizon": 7} and out["transitions"] == 14  # 2 episodes truncated at 7 steps
+    with pytest.raises(ValueError, match="noise_scale"):
+        module.main(["--task", "fetch_pick", "--expert", "scripted", "--num-episodes", "1", "--knob", "noise_scale=-1"])

@@ -14,6 +14,7 @@ from torchrl_fmirl.envs.factory import (
     make_hopper,
     make_pointmaze,
     make_walker2d,
+    parse_knobs,
 )
 from torchrl_fmirl.envs.point_maze import free_cells
 from torchrl_fmirl.envs.registry import TASKS, TaskSpec, make_gym_env, task_spec
@@ -28,6 +29,7 @@ __all__ = [
     "make_gym_env",
     "make_hand_rotate",
     "make_hopper",
+    "parse_knobs",
     "make_pointmaze",
     "make_walker2d",
     "task_spec",

@@ -124,3 +124,21 @@ make_pointmaze = _factory("pointmaze")
 make_fetch_pick = _factory("fetch_pick")
 make_hand_rotate = _factory("hand_rotate")
 make_antgoal = _factory("antgoal")
+
+
+def parse_knobs(items) -> dict:
+    """``["noise_scale=2.0", "horizon=100"]`` -> ``{"noise_scale": 2.0, "horizon": 100}`` for
+    command lines (values are read as JSON when they parse, else kept as strings)."""
+    import json
+
+    knobs = {}
+    for item in items or ():
+        key, sep, text = str(item).partition("=")
+        if not sep or not key:
+            raise ValueError(f"A knob must look like KEY=VALUE, got {item!r}.")
+        try:
+            knobs[key] = json.loads(text)
+        except json.JSONDecodeError:
+            knobs[key] = text
+    return knobs
+
