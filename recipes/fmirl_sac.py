@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import os
-import shutil
 from pathlib import Path
 
 import hydra
@@ -37,7 +36,7 @@ from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_option
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.objectives import FMRegularizedSACLoss
-from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training import DeployedPolicy, load_replay_buffer, save_replay_buffer
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.run import (
     NORM_KEY,
@@ -122,15 +121,7 @@ def train(cfg: DictConfig) -> dict:
     buffer_dir = run_dir / "replay_buffer"
     if run.resume():
         make_train_env.seed = cfg.seed + run.iteration
-        if buffer_dir.exists():
-            buffer.loads(buffer_dir)
-
-    def checkpoint_with_buffer() -> None:
-        tmp = run_dir / "replay_buffer.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        buffer.dumps(tmp)
-        shutil.rmtree(buffer_dir, ignore_errors=True)
-        os.replace(tmp, buffer_dir)
+        load_replay_buffer(buffer, buffer_dir)
 
     if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
@@ -174,7 +165,7 @@ def train(cfg: DictConfig) -> dict:
         collector.update_policy_weights_()
         run.end_iteration(row)
         if run.iteration % cfg.checkpoint.interval_batches == 0 or run.done:
-            checkpoint_with_buffer()
+            save_replay_buffer(buffer, buffer_dir)
         bar.update(batch.numel())
         bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}"})
     bar.close()

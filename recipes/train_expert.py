@@ -12,7 +12,9 @@ random actions for the first ``--init-random-frames``), ``TensorDictReplayBuffer
 (``--utd``), a ``TanhNormal`` actor from :func:`torchrl_fmirl.experts.rl.make_sac_actor`.
 
 Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state, atomic,
-every ``--ckpt-every`` frames; ``--resume`` continues from it with an empty replay buffer),
+every ``--ckpt-every`` frames; ``--resume`` continues from it), ``replay_buffer/`` (the replay
+buffer as a tensordict memmap, saved with each checkpoint unless ``--no-save-buffer``; ``--resume``
+refills the buffer from it, or starts it empty when there is none),
 ``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``),
 ``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
 ``--export-dir`` copied there too), ``snapshots/<task>_sac_<frames>.pt`` + ``.json`` (the actor
@@ -38,7 +40,8 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_fmirl.envs import TASKS, make_env
 from torchrl_fmirl.experts.rl import make_sac_actor, make_sac_qvalue
-from torchrl_fmirl.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from torchrl_fmirl.training import (load_checkpoint, load_replay_buffer, rng_state, save_checkpoint,
+                                   save_replay_buffer, set_rng_state)
 
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
          ("next", "terminated"))
@@ -56,6 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--init-random-frames", type=int, default=5000)
     p.add_argument("--utd", type=float, default=1.0, help="gradient updates per collected frame")
     p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--buffer-size", type=int, default=1_000_000,
+                   help="replay capacity (on --resume: the capacity the run started with)")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--tau", type=float, default=0.005)
@@ -65,7 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ckpt-every", type=int, default=50_000)
     p.add_argument("--max-minutes", type=float, default=None, help="wall-time limit")
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
-    p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.pt")
+    p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.pt (+ replay_buffer/)")
+    p.add_argument("--save-buffer", action=argparse.BooleanOptionalAction, default=True,
+                   help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size)")
     return p.parse_args(argv)
 
 
@@ -115,6 +122,7 @@ def main(argv=None) -> dict:
     optim = torch.optim.Adam(loss.parameters(), lr=args.lr)
 
     frames_done, updates_done, history, best = 0, 0, [], {"return": -float("inf"), "frames": 0}
+    resumed = False
     ckpt_path = out_dir / "checkpoint.pt"
     if args.resume and ckpt_path.is_file():
         state = load_checkpoint(ckpt_path)
@@ -123,7 +131,13 @@ def main(argv=None) -> dict:
         frames_done, updates_done = int(state["frames"]), int(state["updates"])
         history, best = list(state["history"]), dict(state["best"])
         set_rng_state(state["rng"])
-        log(f"resumed from {ckpt_path} at {frames_done} frames (replay buffer starts empty)")
+        resumed = True
+        # the saved buffer only loads into a storage of its own capacity (older runs: total frames)
+        capacity = int(state["args"].get("buffer_size", state["args"]["total_frames"]))
+        if capacity != args.buffer_size:
+            log(f"replay capacity {capacity} (the run's own) instead of --buffer-size {args.buffer_size}")
+            args.buffer_size = capacity
+        log(f"resumed from {ckpt_path} at {frames_done} frames")
     remaining = args.total_frames - frames_done
     if remaining <= 0:
         log("nothing to do: total frames reached")
@@ -132,7 +146,12 @@ def main(argv=None) -> dict:
         init_random_frames=args.init_random_frames if frames_done == 0 else 0,
         auto_register_policy_transforms=False,
     )
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.total_frames), batch_size=args.batch_size)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.buffer_size), batch_size=args.batch_size)
+    buffer_dir = out_dir / "replay_buffer"
+    if resumed:
+        restored = load_replay_buffer(rb, buffer_dir)
+        log(f"replay buffer: {len(rb)} transitions restored from {buffer_dir}" if restored
+            else f"replay buffer starts empty (no {buffer_dir})")
     warmup = max(args.batch_size, args.init_random_frames)
     log(f"train_expert: {command}")
     log(f"task={args.task} obs={obs_dim} act={act_dim} threads={torch.get_num_threads()} "
@@ -152,7 +171,10 @@ def main(argv=None) -> dict:
         save_checkpoint({"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done,
                          "updates": updates_done, "history": history, "best": best, "rng": rng_state(),
                          "args": vars(args)}, ckpt_path)
-        log(f"checkpoint {ckpt_path} at {frames_done} frames")
+        if args.save_buffer:
+            save_replay_buffer(rb, buffer_dir)
+        log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions in {buffer_dir})"
+                                                                  if args.save_buffer else ""))
 
     start = last_t = time.time()
     last_frames, next_eval = frames_done, (frames_done // args.eval_every + 1) * args.eval_every

@@ -68,7 +68,7 @@ def test_train_expert_smoke(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "recipes" / "train_expert.py"), "--task", "hopper",
            "--algo", "sac", "--total-frames", "500", "--seed", "0", "--output", str(out),
-           "--frames-per-batch", "100", "--init-random-frames", "200", "--batch-size", "32",
+           "--frames-per-batch", "100", "--init-random-frames", "200", "--batch-size", "32", "--buffer-size", "1000",
            "--hidden", "32", "32", "--eval-every", "250", "--eval-episodes", "1",
            "--ckpt-every", "250", "--export-dir", str(tmp_path / "export")]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
@@ -82,6 +82,17 @@ def test_train_expert_smoke(tmp_path):
     expert = load_sac_expert("hopper", path=tmp_path / "export" / "hopper_sac.pt")
     roll = make_env("hopper", seed=1).rollout(20, expert)
     assert roll["action"].abs().max() <= 1
+    assert (out / "replay_buffer").is_dir() and not (out / "replay_buffer.tmp").exists()
+
+    # --resume continues from the checkpoint with the saved replay buffer (no new warm-up)
+    resume = [*cmd, "--resume"]
+    resume[resume.index("--total-frames") + 1] = "700"
+    proc = subprocess.run(resume, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log = (out / "train.log").read_text()
+    assert "resumed from" in log and "replay buffer: 500 transitions restored" in log
+    assert "done: frames=700 updates=600" in log  # 200 more frames, one update each
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["frames"] == 700
 
 
 def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import random
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -59,3 +60,31 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"No checkpoint at {path}.")
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def save_replay_buffer(buffer, path: str | os.PathLike) -> Path:
+    """``buffer.dumps(...)`` (torchrl: storage as a tensordict memmap + JSON, no pickle) to the
+    folder ``path``, swapped in whole: written to ``path.tmp``, the previous copy kept as
+    ``path.old`` until the new one is in place (see :func:`load_replay_buffer`)."""
+    path = Path(path)
+    tmp, old = path.with_name(path.name + ".tmp"), path.with_name(path.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    buffer.dumps(tmp)
+    shutil.rmtree(old, ignore_errors=True)
+    if path.exists():
+        os.replace(path, old)
+    os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+    return path
+
+
+def load_replay_buffer(buffer, path: str | os.PathLike) -> bool:
+    """Fill ``buffer`` from a folder written by :func:`save_replay_buffer` (or the ``.old`` copy
+    a writer killed mid-swap left); ``False`` if neither exists."""
+    path = Path(path)
+    for candidate in (path, path.with_name(path.name + ".old")):
+        if candidate.is_dir():
+            buffer.loads(candidate)
+            return True
+    return False
+
