@@ -13,8 +13,8 @@ import sys
 import time
 
 from torchrl_fmirl.data import collect_episodes, load_metadata, save_demonstrations
-from torchrl_fmirl.data.coverage import coverage_scenarios
-from torchrl_fmirl.envs import make_env, make_gym_env, parse_knobs, task_spec
+from torchrl_fmirl.data.coverage import coverage_scenarios, maze_metadata
+from torchrl_fmirl.envs import make_env, parse_knobs, task_spec
 from torchrl_fmirl.experts import EXPERTS, make_expert
 from torchrl_fmirl.experts.pointmaze import maze_of
 
@@ -35,26 +35,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _maze(task: str):
-    """The task's gymnasium-robotics maze (map, cell size), or ``None`` for tasks without one."""
-    gym_env = make_gym_env(task)
-    try:
-        return maze_of(gym_env)
-    except ValueError:
-        return None
-    finally:
-        gym_env.close()
-
-
 def main(argv=None) -> dict:
     args = parse_args(argv)
     command = "python recipes/collect_demos.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    user_knobs, maze = parse_knobs(args.knob), _maze(args.task)
+    user_knobs = parse_knobs(args.knob)
     knobs = dict(user_knobs)
     if args.coverage is not None:
-        if maze is None:
-            raise SystemExit(f"--coverage needs a maze task; {args.task!r} has no maze.")
-        knobs["cell_pairs"] = coverage_scenarios(maze.maze_map, args.coverage, args.coverage_seed)
+        if args.task != "pointmaze":
+            raise SystemExit(f"--coverage is defined for the pointmaze task (maze start/goal cells), not {args.task!r}.")
+        if "cell_pairs" in knobs:
+            raise SystemExit("--coverage chooses the cell pairs itself; drop --knob cell_pairs=...")
+        maze_map = maze_of(make_env(args.task, **user_knobs)).maze_map
+        # without replacement: num_episodes >= the number of scenarios visits each one
+        knobs.update(cell_pairs=coverage_scenarios(maze_map, args.coverage, args.coverage_seed), cycle_pairs=True)
     env = make_env(args.task, seed=args.seed, **knobs)
     expert = make_expert(args.task, args.expert, env)
     start = time.time()
@@ -73,9 +66,7 @@ def main(argv=None) -> dict:
             **({"knobs": user_knobs} if user_knobs else {}),
             "command": command,
             "collect_seconds": round(time.time() - start, 1),
-            **({} if maze is None else {"maze_map": [[int(c) if str(c).isdigit() else str(c) for c in row]
-                                                     for row in maze.maze_map],
-                                        "maze_size_scaling": float(maze.maze_size_scaling)}),
+            **(maze_metadata(maze_of(env), td) if args.task == "pointmaze" else {}),
             **({} if args.coverage is None else {"coverage": args.coverage, "coverage_seed": args.coverage_seed,
                                                   "num_scenarios": len(knobs["cell_pairs"])}),
         },

@@ -165,7 +165,7 @@ def train(cfg: DictConfig) -> dict:
         collector.update_policy_weights_()
         run.end_iteration(row)
         if run.iteration % cfg.checkpoint.interval_batches == 0 or run.done:
-            save_replay_buffer(buffer, buffer_dir)
+            save_replay_buffer(buffer, buffer_dir, frames=run.frames)
         bar.update(batch.numel())
         bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}"})
     bar.close()

@@ -60,7 +60,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--utd", type=float, default=1.0, help="gradient updates per collected frame")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--buffer-size", type=int, default=1_000_000,
-                   help="replay capacity (on --resume: the capacity the run started with)")
+                   help="replay capacity, at most --total-frames (on --resume with a saved buffer: its capacity)")
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--tau", type=float, default=0.005)
@@ -132,12 +132,16 @@ def main(argv=None) -> dict:
         history, best = list(state["history"]), dict(state["best"])
         set_rng_state(state["rng"])
         resumed = True
-        # the saved buffer only loads into a storage of its own capacity (older runs: total frames)
+        log(f"resumed from {ckpt_path} at {frames_done} frames")
+    buffer_dir = out_dir / "replay_buffer"
+    saved_buffer = resumed and any(p.is_dir() for p in (buffer_dir, buffer_dir.with_name(buffer_dir.name + ".old")))
+    if saved_buffer:  # a saved buffer only loads into a storage of its own capacity
         capacity = int(state["args"].get("buffer_size", state["args"]["total_frames"]))
         if capacity != args.buffer_size:
-            log(f"replay capacity {capacity} (the run's own) instead of --buffer-size {args.buffer_size}")
+            log(f"replay capacity {capacity} (the saved buffer's) instead of --buffer-size {args.buffer_size}")
             args.buffer_size = capacity
-        log(f"resumed from {ckpt_path} at {frames_done} frames")
+    elif frames_done == 0:
+        args.buffer_size = min(args.buffer_size, args.total_frames)  # LazyTensorStorage allocates it all
     remaining = args.total_frames - frames_done
     if remaining <= 0:
         log("nothing to do: total frames reached")
@@ -147,11 +151,13 @@ def main(argv=None) -> dict:
         auto_register_policy_transforms=False,
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.buffer_size), batch_size=args.batch_size)
-    buffer_dir = out_dir / "replay_buffer"
-    if resumed:
-        restored = load_replay_buffer(rb, buffer_dir)
-        log(f"replay buffer: {len(rb)} transitions restored from {buffer_dir}" if restored
-            else f"replay buffer starts empty (no {buffer_dir})")
+    if saved_buffer:
+        buffer_frames = load_replay_buffer(rb, buffer_dir)
+        log(f"replay buffer: {len(rb)} transitions restored from {buffer_dir}"
+            + ("" if buffer_frames == frames_done else
+               f" (WARNING: saved at {buffer_frames} frames, the checkpoint at {frames_done})"))
+    elif resumed:
+        log(f"replay buffer starts empty (no {buffer_dir})")
     warmup = max(args.batch_size, args.init_random_frames)
     log(f"train_expert: {command}")
     log(f"task={args.task} obs={obs_dim} act={act_dim} threads={torch.get_num_threads()} "
@@ -172,7 +178,7 @@ def main(argv=None) -> dict:
                          "updates": updates_done, "history": history, "best": best, "rng": rng_state(),
                          "args": vars(args)}, ckpt_path)
         if args.save_buffer:
-            save_replay_buffer(rb, buffer_dir)
+            save_replay_buffer(rb, buffer_dir, frames=frames_done)
         log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions in {buffer_dir})"
                                                                   if args.save_buffer else ""))
 

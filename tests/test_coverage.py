@@ -58,6 +58,7 @@ def test_shipped_pointmaze_set_filters_by_coverage():
     full = load_demonstrations("pointmaze")
     meta = load_metadata("pointmaze")
     maze_map = meta["maze_map"]
+    assert meta["scenarios_total"] == 650 and meta["scenarios_covered"] == 94
     per_episode = episode_scenarios(full, maze_map)
     cells = set(free_cells(maze_map))
     decoded = [((a, b), (c, d)) for a, b, c, d in per_episode.tolist()]
@@ -80,7 +81,7 @@ def test_shipped_pointmaze_set_filters_by_coverage():
 
 
 def test_coverage_needs_a_maze_set_and_covering_episodes():
-    with pytest.raises(ValueError, match="maze_map"):
+    with pytest.raises(ValueError, match="pointmaze demonstration set"):
         load_demonstrations("fetch_pick", coverage=0.5)
     one_episode = load_demonstrations("pointmaze", num_episodes=1)
     maze_map = load_metadata("pointmaze")["maze_map"]
@@ -90,19 +91,28 @@ def test_coverage_needs_a_maze_set_and_covering_episodes():
         subset_by_coverage(one_episode, maze_map, 0.01, seed=seed)
 
 
-def test_collect_recipe_restricts_episodes_to_the_coverage_scenarios(tmp_path):
+def test_collect_recipe_visits_every_chosen_scenario(tmp_path):
     spec = importlib.util.spec_from_file_location("collect_demos", ROOT / "recipes" / "collect_demos.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    meta = module.main(["--task", "pointmaze", "--expert", "planner", "--num-episodes", "4", "--seed", "5",
-                        "--coverage", "0.02", "--coverage-seed", "1", "--output", str(tmp_path / "cov")])
-    chosen = set(coverage_scenarios(MEDIUM_MAZE, 0.02, seed=1))
-    assert meta["coverage"] == 0.02 and meta["coverage_seed"] == 1 and meta["num_scenarios"] == len(chosen) == 13
-    assert meta["maze_map"] == MEDIUM_MAZE and meta["maze_size_scaling"] == 1.0
+    meta = module.main(["--task", "pointmaze", "--expert", "planner", "--num-episodes", "6", "--seed", "5",
+                        "--coverage", "0.01", "--coverage-seed", "1", "--output", str(tmp_path / "cov")])
+    chosen = set(coverage_scenarios(MEDIUM_MAZE, 0.01, seed=1))
+    assert meta["coverage"] == 0.01 and meta["coverage_seed"] == 1 and meta["num_scenarios"] == len(chosen) == 6
+    assert meta["maze_map"] == MEDIUM_MAZE and meta["maze_size_scaling"] == 1.0 and meta["scenarios_total"] == 650
     td = load_demonstrations(tmp_path / "cov")
-    decoded = {((a, b), (c, d)) for a, b, c, d in episode_scenarios(td, meta["maze_map"]).tolist()}
-    assert decoded <= chosen and meta["num_episodes"] == 4
-    assert load_demonstrations(tmp_path / "cov", coverage=0.02, coverage_seed=1).shape == td.shape
-    with pytest.raises(SystemExit, match="maze"):
+    decoded = [((a, b), (c, d)) for a, b, c, d in episode_scenarios(td, meta["maze_map"]).tolist()]
+    assert set(decoded) == chosen and len(decoded) == 6  # without replacement: each scenario once
+    assert meta["scenarios_covered"] == 6
+    assert load_demonstrations(tmp_path / "cov", coverage=0.01, coverage_seed=1).shape == td.shape
+    with pytest.raises(SystemExit, match="pointmaze"):
         module.main(["--task", "fetch_pick", "--expert", "scripted", "--num-episodes", "1", "--coverage", "0.5",
                      "--output", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="cell_pairs"):
+        module.main(["--task", "pointmaze", "--expert", "planner", "--num-episodes", "1", "--coverage", "0.5",
+                     "--knob", "cell_pairs=[[[1,1],[1,2]]]", "--output", str(tmp_path / "y")])
+
+
+def test_cycle_pairs_needs_pairs():
+    with pytest.raises(ValueError, match="cycle_pairs needs cell_pairs"):
+        make_gym_env("pointmaze", cycle_pairs=True)

@@ -84,6 +84,34 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     assert not list(tmp_path.glob("*.tmp"))  # and no temporary file is left behind
 
 
+def test_replay_buffer_save_swaps_whole_folders_and_survives_a_killed_swap(tmp_path):
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from tensordict import TensorDict
+
+    from torchrl_fmirl.training import load_replay_buffer, save_replay_buffer
+
+    def buffer(values=()):
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(8), batch_size=2)
+        if len(values):
+            rb.extend(TensorDict({"x": torch.tensor(values, dtype=torch.float32)}, [len(values)]))
+        return rb
+
+    path = tmp_path / "replay_buffer"
+    assert load_replay_buffer(buffer(), path) is False  # nothing saved yet
+    save_replay_buffer(buffer([1.0, 2.0]), path, frames=2)
+    save_replay_buffer(buffer([1.0, 2.0, 3.0]), path, frames=3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay_buffer"]  # no .tmp / .old left
+    rb = buffer()
+    assert load_replay_buffer(rb, path) == 3 and len(rb) == 3
+    os.replace(path, tmp_path / "replay_buffer.old")  # a writer killed between its two renames
+    rb = buffer()
+    assert load_replay_buffer(rb, path) == 3 and len(rb) == 3  # the previous copy is used
+    save_replay_buffer(buffer([5.0]), path, frames=4)  # the next save goes straight into place
+    rb = buffer()
+    assert load_replay_buffer(rb, path) == 4 and rb[:]["x"].tolist() == [5.0]
+    assert not (tmp_path / "replay_buffer.old").exists()
+
+
 def test_killed_at_random_moments_then_resumed(tmp_path):
     """kill -9 three times at random moments; each time the checkpoint loads, and the final
     metrics have every iteration exactly once."""

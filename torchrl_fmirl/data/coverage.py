@@ -1,19 +1,22 @@
-"""Maze coverage subsets: demonstrations that cover k % of a maze's start/goal scenarios.
+"""Maze coverage subsets: demonstrations drawn from k % of a maze's start/goal scenarios.
 
 The paper's Table 4 trains on Maze2d demonstrations covering 25 / 50 / 75 / 100 % "of all
 possible scenarios". A *scenario* here is a ``(start cell, goal cell)`` pair of distinct free
 cells of the maze map (``(row, col)``, ``1`` = wall); PointMaze_Medium has 26 free cells, so
-650 scenarios. A coverage level ``k`` keeps the first ``round(k · 650)`` scenarios of one
+650 scenarios. A coverage level ``k`` chooses the first ``round(k · 650)`` scenarios of one
 seeded permutation, so for one seed the levels are nested (25 % ⊂ 50 % ⊂ 75 % ⊂ 100 %).
 
-Two ways to get a coverage set, with the same scenario choice:
+Two ways to get a set for a level, with the same scenario choice:
 
-* filter an existing set (fewer episodes): :func:`subset_by_coverage`, or
-  ``load_demonstrations(name, coverage=0.25)`` for a set whose metadata records its maze;
-* collect a new set of the same size restricted to those scenarios:
-  ``recipes/collect_demos.py --task pointmaze --coverage 0.25`` (the env draws every
-  episode's start/goal pair from :func:`coverage_scenarios`).
+* collect one restricted to those scenarios: ``recipes/collect_demos.py --task pointmaze
+  --coverage 0.25`` (the env goes through the chosen scenarios without replacement, so
+  ``--num-episodes >= round(k · 650)`` visits every one and the set really covers ``k``);
+* filter an existing set: :func:`subset_by_coverage`, or ``load_demonstrations(name,
+  coverage=0.25)`` for a PointMaze set. This keeps the episodes whose scenario was chosen; a
+  set that covers few scenarios to begin with (the shipped 100 episodes visit 94 of the 650)
+  loses episodes as well as coverage, so use it for quick looks, collecting for the study.
 
+Sets record ``scenarios_covered`` (distinct scenarios of their episodes) in their metadata.
 Observations follow this package's PointMaze layout: ``[x, y, vx, vy, goal_x, goal_y]``
 (position first, goal last).
 """
@@ -27,7 +30,8 @@ from tensordict import TensorDictBase
 
 from torchrl_fmirl.envs.point_maze import Cell, free_cells
 
-__all__ = ["coverage_scenarios", "episode_scenarios", "maze_scenarios", "subset_by_coverage", "xy_to_cell"]
+__all__ = ["coverage_scenarios", "episode_scenarios", "maze_metadata", "maze_scenarios", "subset_by_coverage",
+           "xy_to_cell"]
 
 
 def maze_scenarios(maze_map: Sequence[Sequence]) -> list[tuple[Cell, Cell]]:
@@ -92,3 +96,14 @@ def subset_by_coverage(td: TensorDictBase, maze_map: Sequence[Sequence], fractio
             f"{fraction} (seed {seed}); collect a set for it with recipes/collect_demos.py --coverage."
         )
     return td[torch.isin(td["episode"], kept_ids)]
+
+
+def maze_metadata(maze, td: TensorDictBase) -> dict:
+    """Metadata entries of a PointMaze set collected in ``maze`` (a gymnasium-robotics ``Maze``):
+    its map (``maze_map``; ints, or the map's own strings such as ``"g"``), ``maze_size_scaling``,
+    ``scenarios_total`` and ``scenarios_covered`` (distinct start/goal scenarios of ``td``)."""
+    maze_map = [[c if isinstance(c, str) else int(c) for c in row] for row in maze.maze_map]
+    scaling = float(maze.maze_size_scaling)
+    covered = torch.unique(episode_scenarios(td, maze_map, scaling), dim=0).shape[0]
+    return {"maze_map": maze_map, "maze_size_scaling": scaling, "scenarios_total": len(maze_scenarios(maze_map)),
+            "scenarios_covered": int(covered)}

@@ -257,9 +257,10 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
         env: if given, observation / action shapes and dtypes are checked against its specs.
         num_transitions: keep only the first ``N`` transitions (after ``num_episodes``).
         num_episodes: keep only the first ``N`` episodes (after ``coverage``).
-        coverage: for maze sets (metadata with ``maze_map``), keep only the episodes of
+        coverage: for PointMaze sets (metadata with ``maze_map``), keep only the episodes of
             the fraction ``coverage`` of start/goal scenarios chosen with ``coverage_seed``
-            (:func:`torchrl_fmirl.data.coverage.subset_by_coverage`).
+            (:func:`torchrl_fmirl.data.coverage.subset_by_coverage`; applied first).
+        coverage_seed: seed of that scenario choice (one seed gives nested levels).
 
     Returns:
         A ``TensorDict`` with batch ``[N]`` and the keys listed in this module's docstring.
@@ -271,10 +272,11 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
         from torchrl_fmirl.data.coverage import subset_by_coverage
 
         meta = load_metadata(path)
-        if "maze_map" not in meta:
+        if meta.get("task") != "pointmaze" or "maze_map" not in meta:
             raise ValueError(
-                f"coverage={coverage} needs a maze demonstration set whose metadata.json records "
-                f"'maze_map' (recipes/collect_demos.py writes it for maze tasks); {path} has none."
+                f"coverage={coverage} needs a pointmaze demonstration set whose metadata.json records "
+                f"'maze_map' (recipes/collect_demos.py writes it); {path} is task {meta.get('task')!r}"
+                + ("" if "maze_map" in meta else " without one") + "."
             )
         td = subset_by_coverage(td, meta["maze_map"], coverage, coverage_seed, meta.get("maze_size_scaling", 1.0))
     return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes)

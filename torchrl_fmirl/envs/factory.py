@@ -134,6 +134,7 @@ def parse_knobs(items) -> dict:
     knobs = {}
     for item in items or ():
         key, sep, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
         if not sep or not key:
             raise ValueError(f"A knob must look like KEY=VALUE, got {item!r}.")
         try:

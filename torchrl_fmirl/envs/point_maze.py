@@ -52,12 +52,17 @@ class PointMazeCells(gym.Wrapper):
         goal_cell: fixed goal cell, or ``None`` for random.
         cell_pairs: a list of ``(start_cell, goal_cell)`` pairs; each reset picks one
             uniformly (for coverage subsets). Exclusive with ``start_cell`` / ``goal_cell``.
+        cycle_pairs: draw ``cell_pairs`` without replacement: each pass goes through a fresh
+            shuffle of all of them, so ``n >= len(cell_pairs)`` episodes visit every pair. A
+            reset with a seed restarts the cycle without using it up (its episode gets the
+            first pair and so does the next reset), because torchrl's ``set_seed`` resets once
+            with the seed before the episodes that are kept.
 
     Random choices use the wrapper's own generator, seeded by ``reset(seed=...)``.
     Explicit ``options`` passed to ``reset`` win over the wrapper's choice.
     """
 
-    def __init__(self, env: gym.Env, start_cell=None, goal_cell=None, cell_pairs=None):
+    def __init__(self, env: gym.Env, start_cell=None, goal_cell=None, cell_pairs=None, cycle_pairs: bool = False):
         super().__init__(env)
         maze_map = env.unwrapped.maze.maze_map
         self.free_cells = free_cells(maze_map)
@@ -81,11 +86,21 @@ class PointMazeCells(gym.Wrapper):
                     raise ValueError(f"Cell pair {pair!r} has the same start and goal.")
                 pairs.append((s, g))
             self._pairs = pairs
+        if cycle_pairs and self._pairs is None:
+            raise ValueError("cycle_pairs needs cell_pairs.")
+        self._cycle, self._queue = bool(cycle_pairs), []
         self._rng = np.random.default_rng()
 
-    def _choose(self) -> dict | None:
+    def _next_pair(self, peek: bool) -> tuple[Cell, Cell]:
+        if not self._cycle:
+            return self._pairs[self._rng.integers(len(self._pairs))]
+        if not self._queue:
+            self._queue = [self._pairs[i] for i in self._rng.permutation(len(self._pairs))]
+        return self._queue[-1] if peek else self._queue.pop()
+
+    def _choose(self, peek: bool = False) -> dict | None:
         if self._pairs is not None:
-            s, g = self._pairs[self._rng.integers(len(self._pairs))]
+            s, g = self._next_pair(peek)
             return {"reset_cell": np.array(s), "goal_cell": np.array(g)}
         if self._start is None and self._goal is None:
             return None
@@ -101,9 +116,9 @@ class PointMazeCells(gym.Wrapper):
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng, self._queue = np.random.default_rng(seed), []
         if options is None:
-            options = self._choose()
+            options = self._choose(peek=seed is not None)
         return self.env.reset(seed=seed, options=options)
 
 
@@ -113,6 +128,7 @@ def make_pointmaze_gym(
     start_cell=None,
     goal_cell=None,
     cell_pairs=None,
+    cycle_pairs: bool = False,
     continuing_task: bool = False,
     **kwargs,
 ) -> gym.Env:
@@ -131,4 +147,5 @@ def make_pointmaze_gym(
         disable_env_checker=True,
         **kwargs,
     )
-    return PointMazeCells(env, start_cell=start_cell, goal_cell=goal_cell, cell_pairs=cell_pairs)
+    return PointMazeCells(env, start_cell=start_cell, goal_cell=goal_cell, cell_pairs=cell_pairs,
+                          cycle_pairs=cycle_pairs)

@@ -70,7 +70,7 @@ TASKS: dict[str, TaskSpec] = {
                  None, _make_gym("Walker2d-v5", 1000)),
         TaskSpec("pointmaze", "PointMaze_Medium-v3", "torchrl_fmirl/PointMaze-v0", 400,
                  "success", 6, 2, "success", make_pointmaze_gym,
-                 {"start_cell": None, "goal_cell": None, "cell_pairs": None}),
+                 {"start_cell": None, "goal_cell": None, "cell_pairs": None, "cycle_pairs": False}),
         TaskSpec("fetch_pick", "FetchPickAndPlace-v4", "torchrl_fmirl/FetchPick-v0", 50,
                  "success", 28, 4, "is_success", make_fetch_pick_gym, {"noise_scale": 1.0}),
         TaskSpec("hand_rotate", "HandManipulateBlockRotateZ-v1", "torchrl_fmirl/HandRotate-v0",

@@ -62,29 +62,36 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
-def save_replay_buffer(buffer, path: str | os.PathLike) -> Path:
+def save_replay_buffer(buffer, path: str | os.PathLike, frames: int | None = None) -> Path:
     """``buffer.dumps(...)`` (torchrl: storage as a tensordict memmap + JSON, no pickle) to the
     folder ``path``, swapped in whole: written to ``path.tmp``, the previous copy kept as
-    ``path.old`` until the new one is in place (see :func:`load_replay_buffer`)."""
+    ``path.old`` until the new one is in place (see :func:`load_replay_buffer`). ``frames``
+    (e.g. the frame count of the checkpoint saved with it) is recorded in ``frames.json``."""
+    import json
+
     path = Path(path)
     tmp, old = path.with_name(path.name + ".tmp"), path.with_name(path.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     buffer.dumps(tmp)
-    shutil.rmtree(old, ignore_errors=True)
-    if path.exists():
+    (tmp / "frames.json").write_text(json.dumps({"frames": frames}))
+    if path.exists():  # only then is .old stale: path is a complete copy while .old goes
+        shutil.rmtree(old, ignore_errors=True)
         os.replace(path, old)
     os.replace(tmp, path)
     shutil.rmtree(old, ignore_errors=True)
     return path
 
 
-def load_replay_buffer(buffer, path: str | os.PathLike) -> bool:
+def load_replay_buffer(buffer, path: str | os.PathLike) -> int | None | bool:
     """Fill ``buffer`` from a folder written by :func:`save_replay_buffer` (or the ``.old`` copy
-    a writer killed mid-swap left); ``False`` if neither exists."""
+    a writer killed mid-swap left). Returns the ``frames`` recorded with it (``None`` if none
+    was), or ``False`` if there is no saved buffer."""
+    import json
+
     path = Path(path)
     for candidate in (path, path.with_name(path.name + ".old")):
         if candidate.is_dir():
             buffer.loads(candidate)
-            return True
+            marker = candidate / "frames.json"
+            return json.loads(marker.read_text())["frames"] if marker.is_file() else None
     return False
-
