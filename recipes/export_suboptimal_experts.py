@@ -20,16 +20,7 @@ import shutil
 import sys
 from pathlib import Path
 
-
-def snapshots(run: Path, task: str) -> list[dict]:
-    rows = []
-    for meta in sorted((run / "snapshots").glob(f"{task}_sac_*.json")):
-        info = json.loads(meta.read_text())
-        if meta.with_suffix(".pt").is_file():
-            rows.append({**info, "json": meta, "pt": meta.with_suffix(".pt")})
-    if not rows:
-        raise SystemExit(f"no snapshots in {run / 'snapshots'} (run recipes/train_expert.py first)")
-    return rows
+from torchrl_fmirl.experts.rl import list_snapshots
 
 
 def pick_levels(rows: list[dict], levels: int) -> list[dict]:
@@ -55,7 +46,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--export-dir", required=True, type=Path)
     args = p.parse_args(argv)
     command = "python recipes/export_suboptimal_experts.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    chosen = pick_levels(snapshots(args.run, args.task), args.levels)
+    chosen = pick_levels(list_snapshots(args.run, args.task), args.levels)
     args.export_dir.mkdir(parents=True, exist_ok=True)
     for k, row in enumerate(chosen, start=1):
         name = f"{args.task}_sac_id{k}"

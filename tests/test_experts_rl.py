@@ -1,4 +1,5 @@
 """RL-trained experts: the shipped Hopper SAC actor and demos, and a smoke run of the trainer."""
+import importlib.util
 import json
 import os
 import subprocess
@@ -93,6 +94,20 @@ def test_train_expert_smoke(tmp_path):
     assert "resumed from" in log and "replay buffer: 500 transitions restored" in log
     assert "done: frames=700 updates=600" in log  # 200 more frames, one update each
     assert torch.load(out / "checkpoint.pt", weights_only=True)["frames"] == 700
+
+    # select_expert: re-evaluate the 2 best snapshots on a selection seed, export the better one
+    spec = importlib.util.spec_from_file_location("select_expert", ROOT / "recipes" / "select_expert.py")
+    select = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(select)
+    info = select.main(["--run", str(out), "--task", "hopper", "--top", "2", "--episodes", "2", "--seed", "7",
+                        "--export-dir", str(tmp_path / "selected")])
+    candidates = info["selection"]["candidates"]
+    assert len(candidates) == 2 and info["selection"]["snapshot"] in candidates
+    assert round(info["selection"]["return_mean"], 1) == max(candidates.values())
+    chosen = torch.load(tmp_path / "selected" / "hopper_sac.pt", weights_only=True)
+    snap = torch.load(out / "snapshots" / info["selection"]["snapshot"], weights_only=True)
+    assert all(torch.equal(chosen[k], snap[k]) for k in snap)
+    assert load_sac_expert("hopper", path=tmp_path / "selected" / "hopper_sac.pt").info["selection"]["seed"] == 7
 
 
 def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):

@@ -22,7 +22,8 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["CHECKPOINT_DIR", "SACExpert", "TanhMeanNetwork", "load_sac_expert", "make_sac_actor", "make_sac_qvalue"]
+__all__ = ["CHECKPOINT_DIR", "SACExpert", "TanhMeanNetwork", "list_snapshots", "load_sac_expert", "make_sac_actor",
+           "make_sac_qvalue"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
@@ -111,3 +112,17 @@ def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SAC
     actor.load_state_dict(torch.load(pt, map_location="cpu", weights_only=True))
     actor.eval()
     return SACExpert(actor, info)
+
+
+def list_snapshots(run: str | Path, task: str) -> list[dict]:
+    """The evaluation snapshots of a ``recipes/train_expert.py`` run (``run/snapshots/<task>_sac_<frames>
+    .pt/.json``): each snapshot's JSON (``frames``, ``eval_return_mean`` ...) plus ``"json"``/``"pt"`` paths,
+    sorted by file name. Raises ``FileNotFoundError`` when there is none."""
+    rows = []
+    for meta in sorted((Path(run) / "snapshots").glob(f"{task}_sac_*.json")):
+        if meta.with_suffix(".pt").is_file():
+            rows.append({**json.loads(meta.read_text()), "json": meta, "pt": meta.with_suffix(".pt")})
+    if not rows:
+        raise FileNotFoundError(f"No snapshots in {Path(run) / 'snapshots'} (run recipes/train_expert.py first).")
+    return rows
+
