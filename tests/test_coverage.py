@@ -116,3 +116,17 @@ def test_collect_recipe_visits_every_chosen_scenario(tmp_path):
 def test_cycle_pairs_needs_pairs():
     with pytest.raises(ValueError, match="cycle_pairs needs cell_pairs"):
         make_gym_env("pointmaze", cycle_pairs=True)
+
+
+def test_subset_options_of_a_demos_config_group():
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.data import subset_options
+
+    cfg = OmegaConf.create({"name": "pointmaze", "num_transitions": None, "num_episodes": 10, "coverage": None,
+                            "coverage_seed": 0})
+    assert subset_options(cfg) == {"num_episodes": 10}
+    cfg.coverage = 0.5
+    assert subset_options(cfg) == {"num_episodes": 10, "coverage": 0.5, "coverage_seed": 0}
+    assert subset_options({"name": "x"}) == {}
+

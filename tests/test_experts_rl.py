@@ -47,16 +47,23 @@ def test_shipped_hopper_checkpoint(hopper_env):
     assert torch.isfinite(roll["next", "reward"]).all()
 
 
-def test_shipped_hopper_demos(hopper_env):
-    assert "hopper" in available_demonstrations()
-    td = load_demonstrations("hopper", env=hopper_env)
-    meta = load_metadata("hopper")
+@pytest.mark.parametrize("task", ["hopper", "walker2d"])
+def test_shipped_rl_expert_demos(task):
+    from torchrl_fmirl.data import episode_returns
+
+    env = make_env(task, seed=0)
+    assert task in available_demonstrations()
+    td = load_demonstrations(task, env=env)
+    meta = load_metadata(task)
     assert td.shape == (meta["num_transitions"],)
-    assert meta["task"] == "hopper" and meta["env_id"] == TASKS["hopper"].env_id
+    assert meta["task"] == task and meta["env_id"] == TASKS[task].env_id
     assert meta["expert"] == "sac"
-    assert meta["command"].startswith("python recipes/collect_demos.py")
-    assert meta["num_episodes"] == td["episode"].unique().numel()
+    assert meta["command"].startswith(f"python recipes/collect_demos.py --task {task} --expert sac")
+    assert meta["num_episodes"] == td["episode"].unique().numel() >= 20
     assert (td["action"].abs() <= 1).all()
+    returns = episode_returns(td).double()  # the metadata's statistics are those of the stored data
+    assert abs(returns.mean().item() - meta["return_mean"]) < 1e-3 * abs(meta["return_mean"])
+    assert abs(returns.std(unbiased=False).item() - meta["return_std"]) < 1e-3 * meta["return_std"] + 1e-6
 
 
 def test_load_sac_expert_missing(tmp_path):

@@ -243,7 +243,10 @@ SUBSET_OPTIONS = ("num_transitions", "num_episodes", "coverage", "coverage_seed"
 def subset_options(cfg) -> dict:
     """The :func:`load_demonstrations` subset arguments found in a mapping such as a recipe's
     ``demos:`` config group (missing ones keep their defaults)."""
-    return {k: cfg[k] for k in SUBSET_OPTIONS if k in cfg and cfg[k] is not None}
+    out = {k: cfg[k] for k in SUBSET_OPTIONS if k in cfg and cfg[k] is not None}
+    if "coverage" not in out:
+        out.pop("coverage_seed", None)  # meaningless without a coverage level
+    return out
 
 
 def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None = None,
