@@ -3,10 +3,10 @@
     python benchmarks/sac_update.py                 # Walker2d sizes, 1 and 2 threads, 3 repetitions
     python benchmarks/sac_update.py --threads 1 --repeats 5
 
-One step = the recipe's update: torchrl ``SACLoss`` (2 Q-nets, loop instead of vmap as in the
-recipe, learned temperature) on a batch of ``--batch`` random transitions, backward, Adam, the
-``SoftUpdate`` of the target Q-nets; 256×256 ReLU actor and critics. Also timed: the same
-step's matmuls alone (a 256-wide dense layer forward at the batch size, the floor of the cost).
+One step = the recipe's update (``make_expert_sac`` + ``sac_step``): torchrl ``SACLoss`` (2 Q-nets,
+a loop instead of vmap, learned temperature) on a batch of ``--batch`` random transitions, backward,
+Adam, the ``SoftUpdate`` of the target Q-nets; 256×256 ReLU actor and critics. Also timed: one
+``batch × 256 × 256`` matmul (a dense layer's forward at the batch size, the floor of the cost).
 Each repetition times ``--steps`` steps after 20 warm-up steps; the median over repetitions is
 reported, interleaved over thread counts. The last printed line is one JSON object.
 """
@@ -20,31 +20,21 @@ import time
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
-from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_fmirl.experts.rl import make_sac_actor, make_sac_qvalue
+from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
 
 
 def make_step(obs_dim: int, act_dim: int, batch: int):
-    actor = make_sac_actor(obs_dim, act_dim, (256, 256))
-    loss = SACLoss(actor, make_sac_qvalue(obs_dim, act_dim, (256, 256)), num_qvalue_nets=2, loss_function="l2",
-                   alpha_init=1.0, delay_actor=False, delay_qvalue=True, deactivate_vmap=True,
-                   action_spec=Bounded(-1.0, 1.0, shape=(act_dim,)))
-    loss.make_value_estimator(gamma=0.99)
-    target = SoftUpdate(loss, tau=0.005)
-    optim = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    loss, target, optim = make_expert_sac(make_sac_actor(obs_dim, act_dim, (256, 256)),
+                                          make_sac_qvalue(obs_dim, act_dim, (256, 256)),
+                                          Bounded(-1.0, 1.0, shape=(act_dim,)))
     flags = torch.zeros(batch, 1, dtype=torch.bool)
     data = TensorDict({"observation": torch.randn(batch, obs_dim), "action": torch.rand(batch, act_dim) * 2 - 1,
                        "next": {"observation": torch.randn(batch, obs_dim), "reward": torch.randn(batch, 1),
                                 "done": flags, "terminated": flags}}, [batch])
 
     def step() -> None:
-        out = loss(data)
-        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-        optim.zero_grad(set_to_none=True)
-        total.backward()
-        optim.step()
-        target.step()
+        sac_step(loss, target, optim, data)
 
     return step
 

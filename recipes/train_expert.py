@@ -36,10 +36,9 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_fmirl.envs import TASKS, make_env
-from torchrl_fmirl.experts.rl import make_sac_actor, make_sac_qvalue
+from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
 from torchrl_fmirl.training import (load_checkpoint, load_replay_buffer, rng_state, save_checkpoint,
                                    save_replay_buffer, set_rng_state)
 
@@ -114,12 +113,8 @@ def main(argv=None) -> dict:
             "distribution": "TanhNormal", "scale_mapping": "biased_softplus_1.0"}
     actor = make_sac_actor(obs_dim, act_dim, tuple(args.hidden), low, high)
     qvalue = make_sac_qvalue(obs_dim, act_dim, tuple(args.hidden))
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
-                   delay_actor=False, delay_qvalue=True, action_spec=env.action_spec,
-                   deactivate_vmap=True)  # a plain loop over the 2 Q-nets is faster on CPU
-    loss.make_value_estimator(gamma=args.gamma)
-    target_updater = SoftUpdate(loss, tau=args.tau)
-    optim = torch.optim.Adam(loss.parameters(), lr=args.lr)
+    loss, target_updater, optim = make_expert_sac(actor, qvalue, env.action_spec, gamma=args.gamma, tau=args.tau,
+                                                  lr=args.lr)
 
     frames_done, updates_done, history, best = 0, 0, [], {"return": -float("inf"), "frames": 0}
     resumed = False
@@ -199,13 +194,7 @@ def main(argv=None) -> dict:
             rb.extend(data.select(*_KEEP))
             if len(rb) >= warmup:
                 for _ in range(int(round(args.utd * data.numel()))):
-                    batch = rb.sample()
-                    ltd = loss(batch)
-                    total = ltd["loss_actor"] + ltd["loss_qvalue"] + ltd["loss_alpha"]
-                    optim.zero_grad(set_to_none=True)
-                    total.backward()
-                    optim.step()
-                    target_updater.step()
+                    ltd = sac_step(loss, target_updater, optim, rb.sample())
                     updates_done += 1
                 stats = {k: float(ltd[k].detach()) for k in ("loss_actor", "loss_qvalue", "alpha", "entropy")}
             now = time.time()

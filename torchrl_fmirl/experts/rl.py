@@ -22,8 +22,8 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["CHECKPOINT_DIR", "SACExpert", "TanhMeanNetwork", "list_snapshots", "load_sac_expert", "make_sac_actor",
-           "make_sac_qvalue"]
+__all__ = ["CHECKPOINT_DIR", "SACExpert", "TanhMeanNetwork", "list_snapshots", "load_sac_expert", "make_expert_sac",
+           "make_sac_actor", "make_sac_qvalue", "sac_step"]
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
@@ -125,4 +125,29 @@ def list_snapshots(run: str | Path, task: str) -> list[dict]:
     if not rows:
         raise FileNotFoundError(f"No snapshots in {Path(run) / 'snapshots'} (run recipes/train_expert.py first).")
     return rows
+
+
+def make_expert_sac(actor: ProbabilisticActor, qvalue, action_spec, *, gamma: float = 0.99, tau: float = 0.005,
+                    lr: float = 3e-4):
+    """The expert trainer's SAC pieces: torchrl ``SACLoss`` (2 Q-nets, learned temperature, target
+    entropy ``-action_dim``, a loop over the Q-nets instead of vmap: faster on CPU), its
+    ``SoftUpdate`` and one Adam over all its parameters. Returns ``(loss, target_updater, optim)``."""
+    from torchrl.objectives import SACLoss, SoftUpdate
+
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0, delay_actor=False,
+                   delay_qvalue=True, action_spec=action_spec, deactivate_vmap=True)
+    loss.make_value_estimator(gamma=gamma)
+    return loss, SoftUpdate(loss, tau=tau), torch.optim.Adam(loss.parameters(), lr=lr)
+
+
+def sac_step(loss, target_updater, optim, batch: TensorDictBase) -> TensorDictBase:
+    """One gradient step on ``batch`` (actor + Q + temperature losses, Adam, target update); returns
+    the loss tensordict."""
+    out = loss(batch)
+    total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    optim.zero_grad(set_to_none=True)
+    total.backward()
+    optim.step()
+    target_updater.step()
+    return out
 
