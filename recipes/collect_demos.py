@@ -30,7 +30,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--knob", action="append", default=[], metavar="KEY=VALUE",
                    help="env knob for make_env, repeatable (e.g. noise_scale=2.0 for fetch_pick)")
     p.add_argument("--coverage", type=float, default=None,
-                   help="maze tasks: draw every episode's start/goal from this fraction of the scenarios")
+                   help="pointmaze: draw the episodes' start/goal cells from this fraction of the scenarios")
     p.add_argument("--coverage-seed", type=int, default=0, help="seed of the scenario choice of --coverage")
     return p.parse_args(argv)
 
