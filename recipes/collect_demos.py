@@ -45,7 +45,9 @@ def main(argv=None) -> dict:
             raise SystemExit(f"--coverage is defined for the pointmaze task (maze start/goal cells), not {args.task!r}.")
         if "cell_pairs" in knobs:
             raise SystemExit("--coverage chooses the cell pairs itself; drop --knob cell_pairs=...")
-        maze_map = maze_of(make_env(args.task, **user_knobs)).maze_map
+        probe = make_env(args.task, **user_knobs)
+        maze_map = maze_of(probe).maze_map
+        probe.close()
         # without replacement: num_episodes >= the number of scenarios visits each one
         knobs.update(cell_pairs=coverage_scenarios(maze_map, args.coverage, args.coverage_seed), cycle_pairs=True)
     env = make_env(args.task, seed=args.seed, **knobs)
