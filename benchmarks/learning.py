@@ -98,6 +98,8 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
     "fmirl": Method("FM-IRL", "recipes/fmirl_ppo.py", ("method=fmirl",)),
     "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
     "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py", ("method=fmirl", "fm.coeff=0", "algorithm=fmirl_beta0")),  # no regularizer
+    # constant reward = reward.offset, no discriminator: what "don't fall" alone teaches
+    "survival": Method("Survival bonus (control)", "recipes/fmirl_ppo.py", ("method=survival",)),
     "fm_ppo": Method("FM-PPO", "recipes/fm_policy_rl.py", ("algo=fm_ppo", "reward=learned")),
     "fm_a2c": Method("FM-A2C", "recipes/fm_policy_rl.py", ("algo=fm_a2c", "reward=learned")),
     "fpo": Method("FPO", "recipes/fm_policy_rl.py", ("algo=fpo", "reward=learned")),

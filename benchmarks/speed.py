@@ -1,26 +1,52 @@
-"""Speed benchmarks of torchrl_fmirl, each a ratio measured side by side in one run
-(median of --repeats repetitions). The last printed line is one JSON object.
+"""Speed benchmarks of torchrl_fmirl, each a ratio measured side by side in one run (median of
+--repeats interleaved repetitions). The last printed line is one JSON object.
 
-    python benchmarks/speed.py            # full (several minutes)
-    python benchmarks/speed.py --quick    # under ~2 minutes, noisier
+    python benchmarks/speed.py            # full (~20 minutes on 2 cores)
+    python benchmarks/speed.py --quick    # fewer frames, 1 repetition (~6 minutes; the peer venv is cached)
 
-1. overhead_ratio: FM-IRL recipe frames/s ÷ plain torchrl PPO frames/s on Hopper-v5, same
-   Collector, envs and PPO settings (the recipe run has no evaluation inside the window).
-2. collection_efficiency: the recipe's collector frames/s (8 envs, the real student policy) ÷
-   raw gymnasium Hopper-v5 steps/s (one env, random actions, no torch).
-3. reward_speedup_at_equal_std: S = 100 on a 4096 batch of 14-dim transitions, a trained field
+1. Peer comparison at imitation's published Hopper GAIL settings (8 envs, 4,096-frame rollouts,
+   20 epochs of 512-row minibatches, 64x64 networks, 1 torch thread), the same number of frames
+   (49,152; quick 16,384), run one after the other in each repetition:
+   - imitation 1.0.1's GAIL (stable-baselines3 PPO) in a virtualenv of its own (its gymnasium 0.29
+     pin conflicts with ours), created on first use under --peer-venv (default
+     ~/.cache/torchrl_fmirl/peer_venv) and reused after; our shipped Hopper demonstrations as its
+     Transitions; the settings are printed;
+   - this project's ``method=gail`` and ``method=fmirl`` (fast profile) recipes with
+     ``collector.frames_per_batch=4096 ppo.epochs=20 ppo.num_minibatches=8 'ppo.hidden_sizes=[64,64]'``,
+     8 envs, their ``speed`` defaults.
+   ``gail_vs_imitation_ratio`` and ``fmirl_vs_imitation_ratio``: frames/s ÷ imitation's frames/s
+   (each over its whole training loop: collection and updates, no evaluation).
+2. The authors' PPO settings (Hopper-v5, 8 envs, 2,048-frame batches, 10 epochs × 32 minibatches,
+   256×256 networks; 32,768 frames, quick 10,240): the FM-IRL recipe (fast profile) and plain
+   torchrl PPO (true reward, no discriminator, the recipe's env pipeline and PPO loss), both with the
+   same speed features (lean env and collector policy, fused PPO, fused Adam, flush-denormal, the
+   compiled PPO loss a 1M-frame run has), in steady state (the first batch, with the compile and warm-up, left out of both):
+   - ``overhead_ratio``: FM-IRL frames/s ÷ plain PPO frames/s;
+   - ``collection_efficiency``: the recipe's collector frames/s (8 envs, the real student) ÷ raw
+     gymnasium Hopper-v5 steps/s (one env, random actions, no torch);
+   - ``minutes_per_million_frames``: 1e6 ÷ the recipe's frames/s, in minutes; the details add
+     ``minutes_per_million_frames_idle_estimate``, that × the share of a core the recipe process got
+     (its CPU time ÷ wall time, one torch thread), i.e. about what an idle machine would show.
+3. ``sac_update_ms``: one SAC update (batch 256, 256×256 networks, 1 thread), from
+   ``benchmarks/sac_update.py`` (its last JSON line).
+4. ``reward_speedup_at_equal_std``: S = 100 on a 4096 batch of 14-dim transitions, a trained field
    with agent ≈ expert (the regime of adversarial training once the student imitates):
    throughput and logit std of the common-random-numbers estimator vs the naive independent
    estimator; the speed-up is reported at the naive estimator's std (the naive S needed to
    match the CRN std, by std ∝ 1/√S).
-4. student_vs_fp_latency_ratio: batch-1 CPU latency of the deployed student (2×256 MLP) ÷ the
+5. ``student_vs_fp_latency_ratio``: batch-1 CPU latency of the deployed student (2×256 MLP) ÷ the
    FP baseline actor (torchrl_fmirl.baselines.FlowMatchingBCPolicy, 100 Euler steps).
-5. minutes_per_million_frames: 1e6 ÷ the recipe's frames/s on Hopper-v5, in minutes.
+
+``--plain`` runs this project's side with every ``speed`` switch off; ``--recipe-root DIR`` runs the
+recipes of another checkout (e.g. a worktree of an older commit, without ``speed`` keys: pass
+``--plain`` too) for before/after measurements on the same machine; ``--sections`` picks parts.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -28,14 +54,38 @@ import tempfile
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
-import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("peer", "authors", "sac", "reward", "latency")
+DEFAULT_PEER_VENV = Path.home() / ".cache" / "torchrl_fmirl" / "peer_venv"
+
+#: imitation's benchmarking/example_gail_seals_hopper_best_hp_eval.json (imitation 1.0.x)
+IMITATION_GAIL_HOPPER = {
+    # seals/Hopper-v1 (the published env) observes 12 numbers (x position included); our Hopper
+    # demonstrations have gymnasium's 11, so gymnasium's Hopper-v4 (mujoco, 1,000-step limit, falls
+    # end episodes as in our Hopper-v5: allow_variable_horizon)
+    "env": "Hopper-v4", "n_envs": 8, "rollout_frames": 4096, "allow_variable_horizon": True,
+    "algorithm_kwargs": {"demo_batch_size": 128, "gen_replay_buffer_capacity": 4096, "n_disc_updates_per_round": 8},
+    "reward_net": "BasicRewardNet(normalize_input_layer=RunningNorm) + NormalizedRewardNet(RunningNorm)",
+    "ppo": {"n_steps": 512, "batch_size": 512, "clip_range": 0.1, "ent_coef": 0.001255299425412744,
+            "gae_lambda": 0.98, "gamma": 0.995, "learning_rate": 4.3984856156897565e-5, "max_grad_norm": 0.9,
+            "n_epochs": 20, "vf_coef": 0.20315938606555833},
+    "policy": "MlpPolicy, ReLU, NormalizeFeaturesExtractor(RunningNorm), net_arch pi [64, 64], vf [64, 64]",
+    "torch_threads": 1,
+}
+#: this project's recipes at imitation's PPO settings (the issue's command line)
+OUR_PEER_SETTINGS = ["collector.frames_per_batch=4096", "ppo.epochs=20", "ppo.num_minibatches=8",
+                     "ppo.hidden_sizes=[64,64]", "env.num_envs=8"]
+#: the authors' PPO settings on Hopper (the recipe's hopper task with the fast profile)
+AUTHORS_SETTINGS = {"frames_per_batch": 2048, "num_envs": 8, "epochs": 10, "minibatches": 32, "hidden": (256, 256)}
+SPEED_OFF = ["speed.env_backend=serial", "speed.lean_policy=false", "speed.fused_ppo=false", "speed.fused_adam=false",
+             "speed.flush_denormal=false", "speed.compile_ppo=false"]
 
 
 def raw_gym_steps_per_s(steps: int) -> float:
+    import gymnasium as gym
+
     env = gym.make("Hopper-v5")
     env.reset(seed=0)
     space = env.action_space
@@ -48,49 +98,70 @@ def raw_gym_steps_per_s(steps: int) -> float:
     return steps / (time.perf_counter() - t)
 
 
-def plain_ppo_fps(frames: int, frames_per_batch: int, num_envs: int, epochs: int, minibatches: int) -> dict:
-    """Plain torchrl PPO (true reward) with the recipe's collector, envs and PPO settings."""
-    from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, ReplayBuffer
-    from torchrl.data.replay_buffers import SamplerWithoutReplacement
-    from torchrl.objectives import ClipPPOLoss
+def steady(rows: list[dict], skip_first: bool) -> dict:
+    """frames/s and collector frames/s of a recipe's history rows (``time/iteration_s`` is an
+    iteration's training time, the rest of the elapsed time is collection); ``skip_first`` leaves
+    the first batch out (the compile and warm-up)."""
+    if skip_first and len(rows) < 2:
+        raise ValueError("steady(skip_first=True) needs at least two batches")
+    t0, f0 = (rows[0]["time/elapsed_s"], rows[0]["frames"]) if skip_first else (0.0, 0)
+    used = rows[1:] if skip_first else rows
+    total_s = rows[-1]["time/elapsed_s"] - t0
+    train_s = sum(r["time/iteration_s"] for r in used)
+    n = rows[-1]["frames"] - f0
+    out = {"fps": n / total_s, "collect_fps": n / max(1e-9, total_s - train_s), "train_s_per_batch": train_s / len(used)}
+    if "cpu_share" in rows[-1]:
+        out["cpu_share"] = rows[-1]["cpu_share"]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- plain PPO
+def plain_ppo_fps(frames: int, *, speed: bool, compile: bool) -> dict:
+    """Plain torchrl PPO on Hopper-v5 with the true reward at the authors' settings, through the
+    recipe's env pipeline (TaskEnvFactory: ObservationNorm, action clipping; the lean env and lean
+    collector policy with ``speed``) and its PPO loss (FMRegularizedPPOLoss with β = 0, i.e. ClipPPOLoss, through
+    ``ppo_epochs``: fused, fused Adam and compiled per ``speed``/``compile``), GAE, no discriminator."""
+    import torch
     from torchrl.objectives.value import GAE
 
-    from torchrl_fmirl import make_student
-    from torchrl_fmirl.envs import make_env
+    from torchrl_fmirl import FMRegularizedPPOLoss, make_student
+    from torchrl_fmirl.training.collection import LeanGaussianPolicy
+    from torchrl_fmirl.training.ppo_update import FusedPPOUpdate, ppo_epochs, use_fused_adam
+    from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, guarded_total_loss, make_collector
 
-    env = make_env("hopper", num_envs=num_envs, seed=0)
-    actor, critic = make_student(11, 3)
-    loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, entropy_coeff=1e-3, critic_coeff=0.5,
-                       normalize_advantage=True, loss_critic_type="l2")
+    s = AUTHORS_SETTINGS
+    factory = TaskEnvFactory("hopper", {}, s["num_envs"], 0, torch.zeros(11), torch.ones(11),
+                             "lean" if speed else "serial")
+    actor, critic = make_student(11, 3, hidden_sizes=s["hidden"], observation_key=NORM_KEY)
+    loss = FMRegularizedPPOLoss(actor, critic, fm_coeff=0.0, clip_epsilon=0.2, entropy_coeff=1e-3, critic_coeff=0.5,
+                                normalize_advantage=True, loss_critic_type="l2")
+    loss.set_keys(observation=NORM_KEY)
     gae = GAE(gamma=0.99, lmbda=0.95, value_network=critic, average_gae=False)
     opt = torch.optim.Adam(loss.parameters(), lr=3e-4)
-    rb = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
-                      batch_size=frames_per_batch // minibatches)
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=frames,
-                          auto_register_policy_transforms=False)
-    t0, collect_s, n = time.perf_counter(), 0.0, 0
-    t_c = time.perf_counter()
+    total = lambda out, what: guarded_total_loss(out, what, 0, lambda: None)  # noqa: E731
+    fused = None
+    torch.set_flush_denormal(speed)
+    if speed:
+        use_fused_adam(opt)
+        fused = FusedPPOUpdate(loss, opt, max_grad_norm=0.5, total_loss=total, compile=compile)
+    policy = LeanGaussianPolicy(actor) if speed else actor
+    collector = make_collector(factory, policy, frames_per_batch=s["frames_per_batch"], total_frames=frames)
+    rows, n, t_start = [], 0, time.perf_counter()
     for batch in collector:
-        collect_s += time.perf_counter() - t_c
+        t_iter = time.perf_counter()
         n += batch.numel()
         with torch.no_grad():
             gae(batch)
-        rb.empty()
-        rb.extend(batch.reshape(-1))
-        for _ in range(epochs):
-            for mb in rb:
-                out = loss(mb)
-                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                opt.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(loss.parameters(), 0.5)
-                opt.step()
-        t_c = time.perf_counter()
+        ppo_epochs(loss, opt, batch.reshape(-1), epochs=s["epochs"], minibatch=s["frames_per_batch"] // s["minibatches"],
+                   max_grad_norm=0.5, total_loss=total, fused=fused)
+        now = time.perf_counter()
+        rows.append({"frames": n, "time/iteration_s": now - t_iter, "time/elapsed_s": now - t_start})
     collector.shutdown()
-    return {"fps": n / (time.perf_counter() - t0), "collect_fps": n / collect_s}
+    torch.set_flush_denormal(False)  # process-wide: the later sections run as before
+    return steady(rows, skip_first=True)
 
 
+# ---------------------------------------------------------------------------------------------- recipes
 def hopper_demos(tmp: Path) -> str:
     """The shipped hopper set if there is one, else a small random-policy set (speed only)."""
     from torchrl_fmirl.data import available_demonstrations, save_demonstrations
@@ -105,27 +176,116 @@ def hopper_demos(tmp: Path) -> str:
     return str(path)
 
 
-def recipe_fps(frames: int, frames_per_batch: int, num_envs: int, epochs: int, minibatches: int, demos: str,
-               tmp: Path, tag: str) -> dict:
-    run_dir = tmp / f"recipe_{tag}"
-    cmd = [sys.executable, str(ROOT / "recipes" / "fmirl_ppo.py"), "task=hopper", f"demos.name={demos}",
-           f"collector.total_frames={frames}", f"collector.frames_per_batch={frames_per_batch}",
-           f"env.num_envs={num_envs}", f"ppo.epochs={epochs}", f"ppo.num_minibatches={minibatches}",
-           f"eval.interval_frames={10 * frames}", "eval.episodes=1", "eval.final_episodes=1",
-           "task.max_episode_steps=50", "discriminator.pretrain_steps=0", "logger.backend=",
-           "checkpoint.interval_batches=1000", f"hydra.run.dir={run_dir}"]
-    subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT, env={**__import__("os").environ, "WANDB_MODE": "offline"})
+def run_recipe(overrides: list[str], run_dir: Path, recipe_root: Path) -> list[dict]:
+    """recipes/fmirl_ppo.py of ``recipe_root`` (its own package first on the path) on Hopper, no
+    evaluation inside the timed loop; returns the history rows of the training iterations."""
+    cmd = [sys.executable, str(recipe_root / "recipes" / "fmirl_ppo.py"), "task=hopper", "eval.episodes=1",
+           "eval.final_episodes=1", "task.max_episode_steps=50", "discriminator.pretrain_steps=0", "logger.backend=",
+           "checkpoint.interval_batches=1000", *overrides, f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "WANDB_MODE": "offline", "PYTHONPATH": os.pathsep.join(
+        [str(recipe_root), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    before, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=recipe_root, env=env)
+    wall, after = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
     history = json.loads((run_dir / "metrics.json").read_text())["history"]
     rows = [r for r in history if "time/iteration_s" in r]
-    train_s = sum(r["time/iteration_s"] for r in rows)
-    total_s = rows[-1]["time/elapsed_s"] - (history[0].get("time/elapsed_s", 0.0))
-    n = rows[-1]["frames"]
-    # elapsed_s includes the untrained-student evaluation at frame 0 (one short episode) and the
-    # final eval is outside the loop; collection time = elapsed − training time
-    return {"fps": n / total_s, "collect_fps": n / max(1e-9, total_s - train_s)}
+    # the share of a core the run got (CPU time ÷ wall time of the whole process, one torch thread):
+    # what its frames/s would be on an idle machine is about frames/s ÷ share
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    rows[-1]["cpu_share"] = min(1.0, cpu / wall)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------- imitation (peer)
+def ensure_peer_venv(path: Path) -> Path:
+    """The peer virtualenv's python, created with imitation 1.0.1 (+ stable-baselines3, gymnasium
+    0.29, mujoco) on first use; reused when it imports imitation already."""
+    python = path / "bin" / "python"
+    check = [str(python), "-c", "import imitation, stable_baselines3, mujoco, imageio, gymnasium; gymnasium.make('Hopper-v4')"]
+    if python.exists() and subprocess.run(check, capture_output=True).returncode == 0:
+        return python
+    print(f"creating the peer virtualenv {path} (imitation 1.0.1; a few minutes, once)", flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    base = getattr(sys, "_base_executable", sys.executable)
+    subprocess.run([base, "-m", "venv", "--clear", str(path)], check=True)
+    pip = [str(python), "-m", "pip", "install", "-q"]
+    import torch
+
+    # the torch build of this venv when the index has it (a CPU wheel: no CUDA download), else its release
+    if subprocess.run([*pip, f"torch=={torch.__version__}"]).returncode:
+        subprocess.run([*pip, f"torch=={torch.__version__.split('+')[0]}"], check=True)
+    subprocess.run([*pip, "imitation==1.0.1", "mujoco>=2.3.3,<3.3", "imageio"], check=True)
+    subprocess.run(check, check=True)
+    return python
+
+
+def export_demos_npz(demos: str, path: Path) -> Path:
+    """Our demonstrations as the arrays of imitation's ``Transitions`` (obs, acts, next_obs, dones)."""
+    from torchrl_fmirl.data import load_demonstrations
+
+    d = load_demonstrations(demos)
+    np.savez(path, obs=d["observation"].numpy(), acts=d["action"].numpy(), next_obs=d["next", "observation"].numpy(),
+             dones=d["next", "done"].reshape(-1).numpy())
+    return path
+
+
+def peer_imitation_gail(demos_npz: str, frames: int, seed: int) -> dict:
+    """Runs INSIDE the peer venv: imitation's GAIL with IMITATION_GAIL_HOPPER; frames/s of ``train``."""
+    import torch
+    from imitation.algorithms.adversarial.gail import GAIL
+    from imitation.data import types
+    from imitation.data.wrappers import RolloutInfoWrapper
+    from imitation.policies.base import NormalizeFeaturesExtractor
+    from imitation.rewards.reward_nets import BasicRewardNet, NormalizedRewardNet
+    from imitation.util.networks import RunningNorm
+    from imitation.util.util import make_vec_env
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    s = IMITATION_GAIL_HOPPER
+    rng = np.random.default_rng(seed)
+    venv = make_vec_env(s["env"], rng=rng, n_envs=s["n_envs"], post_wrappers=[lambda env, _: RolloutInfoWrapper(env)])
+    d = np.load(demos_npz)
+    demos = types.Transitions(obs=d["obs"], acts=d["acts"], infos=np.array([{}] * len(d["obs"])),
+                              next_obs=d["next_obs"], dones=d["dones"].astype(bool))
+    learner = PPO(env=venv, policy="MlpPolicy", seed=seed, device="cpu", **s["ppo"], policy_kwargs=dict(
+        activation_fn=torch.nn.ReLU, features_extractor_class=NormalizeFeaturesExtractor,
+        features_extractor_kwargs=dict(normalize_class=RunningNorm), net_arch=[dict(pi=[64, 64], vf=[64, 64])]))
+    reward_net = NormalizedRewardNet(BasicRewardNet(venv.observation_space, venv.action_space,
+                                                    normalize_input_layer=RunningNorm), normalize_output_layer=RunningNorm)
+    trainer = GAIL(demonstrations=demos, venv=venv, gen_algo=learner, reward_net=reward_net,
+                   allow_variable_horizon=s["allow_variable_horizon"], **s["algorithm_kwargs"])
+    t = time.perf_counter()
+    trainer.train(frames)
+    dt = time.perf_counter() - t
+    return {"fps": frames / dt, "seconds": dt, "frames": frames}
+
+
+def imitation_fps(python: Path, demos_npz: Path, frames: int, out: Path) -> dict:
+    cmd = [str(python), str(Path(__file__).resolve()), "--peer-imitation-gail", str(demos_npz), "--frames", str(frames),
+           "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if proc.returncode:
+        raise RuntimeError(f"imitation GAIL failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+    return json.loads(out.read_text())
+
+
+def sac_update_ms(repeats: int) -> dict:
+    """benchmarks/sac_update.py's last JSON line (1 thread)."""
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "sac_update.py"), "--threads", "1", "--repeats", str(repeats)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if proc.returncode:
+        raise RuntimeError(f"sac_update.py failed:\n{proc.stderr[-3000:]}")
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    ms = last.get("sac_update_ms", last.get("threads1", {}).get("sac_step_ms"))
+    return {"sac_update_ms": ms, "sac_update": last}
 
 
 def trained_close_regime_discriminator(steps: int):
+    import torch
+
     from torchrl_fmirl import FlowMatchingDiscriminator
 
     torch.manual_seed(0)
@@ -144,8 +304,16 @@ def trained_close_regime_discriminator(steps: int):
     return disc.eval(), expert
 
 
-@torch.no_grad()
 def reward_estimator(disc, data, S: int, crn: bool, repeats: int) -> dict:
+    import torch
+
+    with torch.no_grad():
+        return _reward_estimator(disc, data, S, crn, repeats)
+
+
+def _reward_estimator(disc, data, S: int, crn: bool, repeats: int) -> dict:
+    import torch
+
     obs, act = data[:, :11], data[:, 11:]
     times, estimates = [], []
     for _ in range(repeats):
@@ -157,6 +325,8 @@ def reward_estimator(disc, data, S: int, crn: bool, repeats: int) -> dict:
 
 
 def latency(fn, x, calls: int) -> float:
+    import torch
+
     times = []
     with torch.no_grad():
         for _ in range(10):
@@ -171,6 +341,7 @@ def latency(fn, x, calls: int) -> float:
 def student_vs_fp(calls: int) -> dict:
     """The exported-student module vs the FP baseline actor (torchrl_fmirl.baselines,
     100 Euler steps, deterministic), both on one raw observation."""
+    import torch
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
     from torchrl.modules import MLP
@@ -190,60 +361,128 @@ def student_vs_fp(calls: int) -> dict:
 
 
 def median_dict(runs: list[dict]) -> dict:
-    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], (int, float))}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser()
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--repeats", type=int, default=None)
-    args = p.parse_args()
-    quick = args.quick
+    p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
+    p.add_argument("--peer-venv", type=Path, default=DEFAULT_PEER_VENV)
+    p.add_argument("--plain", action="store_true", help="this project's side with every speed switch off")
+    p.add_argument("--recipe-root", type=Path, default=ROOT, help="checkout whose recipes are timed")
+    p.add_argument("--peer-imitation-gail", metavar="DEMOS_NPZ", help=argparse.SUPPRESS)  # inside the peer venv
+    p.add_argument("--frames", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.peer_imitation_gail:
+        res = peer_imitation_gail(args.peer_imitation_gail, args.frames, 0)
+        args.out.write_text(json.dumps(res))
+        return res
+
+    import torch
+
+    quick, plain = args.quick, args.plain
     reps = args.repeats or (1 if quick else 3)
+    sections = [s for s in args.sections.split(",") if s]
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        raise SystemExit(f"--sections: unknown {sorted(unknown)}; choose from {SECTIONS}")
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    res: dict = {"quick": quick, "repeats": reps}
-
-    frames = 8192 if quick else 32768
-    fpb, envs, epochs, mbs = 2048, 8, (2 if quick else 10), (8 if quick else 32)
+    res: dict = {"quick": quick, "repeats": reps, "plain": plain, "recipe_root": str(args.recipe_root)}
+    # the recipe's speed switches: off with --plain; none at all for a checkout without a speed section
+    has_speed = "\nspeed:" in (args.recipe_root / "recipes" / "config" / "fmirl_ppo.yaml").read_text()
+    speed = (SPEED_OFF if plain else []) if has_speed else []
+    res["recipe_has_speed_section"] = has_speed
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         demos = hopper_demos(tmp)
-        plain, fm = [], []
-        for i in range(reps):  # interleaved so that machine noise hits both alike
-            plain.append(plain_ppo_fps(frames, fpb, envs, epochs, mbs))
-            fm.append(recipe_fps(frames, fpb, envs, epochs, mbs, demos, tmp, str(i)))
-    plain, fm = median_dict(plain), median_dict(fm)
-    raw = statistics.median(raw_gym_steps_per_s(5000 if quick else 20000) for _ in range(reps))
-    res.update(plain_ppo_fps=plain["fps"], fmirl_fps=fm["fps"], overhead_ratio=fm["fps"] / plain["fps"],
-               raw_gym_steps_per_s=raw, recipe_collect_fps=fm["collect_fps"],
-               collection_efficiency=fm["collect_fps"] / raw,
-               minutes_per_million_frames=1e6 / fm["fps"] / 60)
-    print(f"PPO: plain {plain['fps']:.0f} fps, FM-IRL recipe {fm['fps']:.0f} fps -> overhead ratio "
-          f"{res['overhead_ratio']:.2f}; collection {fm['collect_fps']:.0f} fps vs raw gym {raw:.0f} steps/s "
-          f"-> {res['collection_efficiency']:.2f}; {res['minutes_per_million_frames']:.1f} min per 1M frames", flush=True)
 
-    disc, expert = trained_close_regime_discriminator(200 if quick else 1000)
-    data = expert(4096)
-    crn = reward_estimator(disc, data, 100, True, 3 if quick else 6)
-    naive = reward_estimator(disc, data, 100, False, 3 if quick else 6)
-    # naive std at S samples scales as 1/sqrt(S): samples it needs to match the CRN std at S = 100
-    s_needed = 100 * (naive["logit_std"] / crn["logit_std"]) ** 2
-    naive_throughput_at_equal_std = naive["transitions_per_s"] * 100 / s_needed
-    res.update(reward_crn=crn, reward_naive=naive, naive_samples_for_equal_std=s_needed,
-               reward_speedup_at_equal_std=crn["transitions_per_s"] / naive_throughput_at_equal_std,
-               reward_speedup_at_equal_S=crn["transitions_per_s"] / naive["transitions_per_s"])
-    print(f"reward S=100 on 4096: CRN {crn['transitions_per_s']:.0f}/s std {crn['logit_std']:.3g}; naive "
-          f"{naive['transitions_per_s']:.0f}/s std {naive['logit_std']:.3g}; speed-up at equal std "
-          f"{res['reward_speedup_at_equal_std']:.1f}x", flush=True)
+        if "peer" in sections:  # 1. imitation's GAIL vs our GAIL and FM-IRL at imitation's settings
+            frames = 16384 if quick else 49152
+            python = ensure_peer_venv(args.peer_venv)
+            npz = export_demos_npz(demos, tmp / "hopper_demos.npz")
+            print("imitation 1.0.1 GAIL settings: " + json.dumps({**IMITATION_GAIL_HOPPER, "frames": frames}), flush=True)
+            ours = [*OUR_PEER_SETTINGS, f"demos.name={demos}", f"collector.total_frames={frames}",
+                    f"eval.interval_frames={10 * frames}", *speed]
+            print("ours: python recipes/fmirl_ppo.py task=hopper method=gail|fmirl " + " ".join(ours), flush=True)
+            runs = {"imitation_gail": [], "gail": [], "fmirl": []}
+            for i in range(reps):  # one after the other, interleaved over repetitions
+                runs["imitation_gail"].append(imitation_fps(python, npz, frames, tmp / f"imitation_{i}.json"))
+                for method in ("gail", "fmirl"):
+                    rows = run_recipe([f"method={method}", *ours], tmp / f"peer_{method}_{i}", args.recipe_root)
+                    runs[method].append(steady(rows, skip_first=False))
+                print(f"  repetition {i}: imitation {runs['imitation_gail'][-1]['fps']:.0f}, gail "
+                      f"{runs['gail'][-1]['fps']:.0f}, fmirl {runs['fmirl'][-1]['fps']:.0f} frames/s", flush=True)
+            med = {k: median_dict(v) for k, v in runs.items()}
+            res.update(peer_frames=frames, imitation_gail_fps=med["imitation_gail"]["fps"], gail_fps=med["gail"]["fps"],
+                       fmirl_peer_settings_fps=med["fmirl"]["fps"],
+                       gail_vs_imitation_ratio=med["gail"]["fps"] / med["imitation_gail"]["fps"],
+                       fmirl_vs_imitation_ratio=med["fmirl"]["fps"] / med["imitation_gail"]["fps"],
+                       peer_runs={k: [r["fps"] for r in v] for k, v in runs.items()})
+            print(f"imitation's Hopper GAIL settings, {frames} frames: imitation GAIL {res['imitation_gail_fps']:.0f}, "
+                  f"our GAIL {res['gail_fps']:.0f} ({res['gail_vs_imitation_ratio']:.2f}x), FM-IRL "
+                  f"{res['fmirl_peer_settings_fps']:.0f} ({res['fmirl_vs_imitation_ratio']:.2f}x) frames/s", flush=True)
 
-    lat = student_vs_fp(50 if quick else 200)
-    res.update(student_latency_s=lat["student_s"], fp_latency_s=lat["fp_s"], student_vs_fp_latency_ratio=lat["ratio"])
-    print(f"latency batch 1: student {lat['student_s'] * 1e6:.0f} us, FP (100 Euler) {lat['fp_s'] * 1e6:.0f} us "
-          f"-> ratio {lat['ratio']:.4f}", flush=True)
-    keys = ("overhead_ratio", "collection_efficiency", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio",
-            "minutes_per_million_frames")
-    print(json.dumps({**{k: res[k] for k in keys}, "details": {k: v for k, v in res.items() if k not in keys}}))
+        if "authors" in sections:  # 2. FM-IRL vs plain PPO at the authors' settings, + collection
+            frames = 10240 if quick else 32768
+            s = AUTHORS_SETTINGS
+            ours = [f"demos.name={demos}", f"collector.total_frames={frames}",
+                    f"collector.frames_per_batch={s['frames_per_batch']}", f"env.num_envs={s['num_envs']}",
+                    f"ppo.epochs={s['epochs']}", f"ppo.num_minibatches={s['minibatches']}",
+                    f"eval.interval_frames={10 * frames}", *(speed or (["speed.compile_ppo=true"] if has_speed else []))]
+            print("authors' settings: python recipes/fmirl_ppo.py task=hopper " + " ".join(ours), flush=True)
+            plain_runs, fm_runs = [], []
+            for i in range(reps):  # interleaved so that machine noise hits both alike
+                plain_runs.append(plain_ppo_fps(frames, speed=not plain, compile=not plain))
+                fm_runs.append(steady(run_recipe(ours, tmp / f"authors_{i}", args.recipe_root), skip_first=True))
+                print(f"  repetition {i}: plain PPO {plain_runs[-1]['fps']:.0f}, FM-IRL {fm_runs[-1]['fps']:.0f} "
+                      f"frames/s (collector {fm_runs[-1]['collect_fps']:.0f})", flush=True)
+            pl, fm = median_dict(plain_runs), median_dict(fm_runs)
+            raw = statistics.median(raw_gym_steps_per_s(5000 if quick else 20000) for _ in range(reps))
+            res.update(plain_ppo_fps=pl["fps"], fmirl_fps=fm["fps"], overhead_ratio=fm["fps"] / pl["fps"],
+                       raw_gym_steps_per_s=raw, recipe_collect_fps=fm["collect_fps"],
+                       collection_efficiency=fm["collect_fps"] / raw, plain_ppo_train_s_per_batch=pl["train_s_per_batch"],
+                       fmirl_train_s_per_batch=fm["train_s_per_batch"], minutes_per_million_frames=1e6 / fm["fps"] / 60,
+                       fmirl_cpu_share=fm.get("cpu_share"),
+                       minutes_per_million_frames_idle_estimate=1e6 / fm["fps"] / 60 * fm.get("cpu_share", 1.0))
+            print(f"authors' PPO settings: plain PPO {pl['fps']:.0f} fps, FM-IRL recipe {fm['fps']:.0f} fps -> overhead "
+                  f"ratio {res['overhead_ratio']:.2f}; collection {fm['collect_fps']:.0f} fps vs raw gym {raw:.0f} "
+                  f"steps/s -> {res['collection_efficiency']:.2f}; {res['minutes_per_million_frames']:.1f} min per 1M "
+                  f"frames (the run had {fm.get('cpu_share', float('nan')):.2f} of a core: ~"
+                  f"{res['minutes_per_million_frames_idle_estimate']:.1f} min idle)", flush=True)
+
+    if "sac" in sections:  # 3. one SAC update
+        res.update(sac_update_ms(3 if quick else 5))
+        print(f"SAC update (batch 256, 256x256, 1 thread): {res['sac_update_ms']:.2f} ms", flush=True)
+
+    if "reward" in sections:  # 4. the CRN reward estimator
+        disc, expert = trained_close_regime_discriminator(200 if quick else 1000)
+        data = expert(4096)
+        crn = reward_estimator(disc, data, 100, True, 3 if quick else 6)
+        naive = reward_estimator(disc, data, 100, False, 3 if quick else 6)
+        # naive std at S samples scales as 1/sqrt(S): samples it needs to match the CRN std at S = 100
+        s_needed = 100 * (naive["logit_std"] / crn["logit_std"]) ** 2
+        naive_throughput_at_equal_std = naive["transitions_per_s"] * 100 / s_needed
+        res.update(reward_crn=crn, reward_naive=naive, naive_samples_for_equal_std=s_needed,
+                   reward_speedup_at_equal_std=crn["transitions_per_s"] / naive_throughput_at_equal_std,
+                   reward_speedup_at_equal_S=crn["transitions_per_s"] / naive["transitions_per_s"])
+        print(f"reward S=100 on 4096: CRN {crn['transitions_per_s']:.0f}/s std {crn['logit_std']:.3g}; naive "
+              f"{naive['transitions_per_s']:.0f}/s std {naive['logit_std']:.3g}; speed-up at equal std "
+              f"{res['reward_speedup_at_equal_std']:.1f}x", flush=True)
+
+    if "latency" in sections:  # 5. deployed student vs FP actor
+        lat = student_vs_fp(50 if quick else 200)
+        res.update(student_latency_s=lat["student_s"], fp_latency_s=lat["fp_s"], student_vs_fp_latency_ratio=lat["ratio"])
+        print(f"latency batch 1: student {lat['student_s'] * 1e6:.0f} us, FP (100 Euler) {lat['fp_s'] * 1e6:.0f} us "
+              f"-> ratio {lat['ratio']:.4f}", flush=True)
+
+    keys = ("gail_vs_imitation_ratio", "fmirl_vs_imitation_ratio", "overhead_ratio", "collection_efficiency",
+            "sac_update_ms", "minutes_per_million_frames", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio")
+    print(json.dumps({**{k: res.get(k) for k in keys}, "details": {k: v for k, v in res.items() if k not in keys}}))
+    return res
 
 
 if __name__ == "__main__":

@@ -35,15 +35,18 @@ from tqdm import tqdm
 from torchrl_fmirl.baselines import make_bc_loss, make_bc_policy
 from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training import (
     evaluate_policy,
     export_student,
-    load_checkpoint,
     make_logger,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
+from torchrl_fmirl.training.loggers import truncate_csv_logs
+from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries
 
 
 def seed_everything(seed: int) -> None:
@@ -53,6 +56,7 @@ def seed_everything(seed: int) -> None:
 
 
 def validate_config(cfg: DictConfig) -> None:
+    check_config(cfg, "bc")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
     if cfg.policy not in ("fp", "dp"):
         raise ValueError(f"config: policy must be 'fp' or 'dp', got {cfg.policy!r}")
     positive = {
@@ -89,10 +93,11 @@ def train(cfg: DictConfig) -> dict:
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
 
-    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).select("observation", "action")
+    eval_env = make_env(cfg.task.name, seed=cfg.seed + 10_000)
+    # checked against the task's env (dims, dtypes, actions inside the action space) first
+    demos = load_demonstrations(cfg.demos.name, env=eval_env, **subset_options(cfg.demos)).select("observation", "action")
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
-    eval_env = make_env(cfg.task.name, seed=cfg.seed + 10_000)
     space = eval_env.action_spec.space
     low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
 
@@ -109,20 +114,39 @@ def train(cfg: DictConfig) -> dict:
 
     step, history, train_s, eval_s = 0, [], 0.0, 0.0
     ckpt_path = run_dir / "checkpoint.pt"
-    if ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path)
+    try:  # one process per run directory (rerunning the same hydra.run.dir resumes it)
+        acquire_run_lock(run_dir)
+    except RuntimeError as err:
+        raise SystemExit(str(err)) from None
+    if ckpt_path.exists() or backup_path(ckpt_path).exists():
+        # the newest checkpoint, or its backup if the newest is corrupt (a warning names both)
+        ckpt, used = load_checkpoint_with_fallback(
+            ckpt_path, required=("policy", "optimizer", "step", "history", "train_s", "eval_s", "rng"))
+        if ckpt.get("policy_kind", cfg.policy) != cfg.policy:
+            raise SystemExit(f"{used} is a policy={ckpt['policy_kind']} run; rerun it with policy={ckpt['policy_kind']} "
+                             "or choose another hydra.run.dir")
         policy.load_state_dict(ckpt["policy"])
+        hyper = [{k: v for k, v in g.items() if k != "params"} for g in opt.param_groups]
         opt.load_state_dict(ckpt["optimizer"])
+        for group, h in zip(opt.param_groups, hyper):  # the config's lr / weight decay, not the saved ones
+            group.update(h)
         step, history, train_s, eval_s = ckpt["step"], ckpt["history"], ckpt["train_s"], ckpt["eval_s"]
         set_rng_state(ckpt["rng"])
-        print(f"resumed {run_dir} at step {step}")
+        dropped = truncate_csv_logs(run_dir, step)
+        print(f"resumed {run_dir} at step {step} from {used.name}"
+              + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         if step >= total:
             raise SystemExit(f"{run_dir} is already complete ({step} steps)")
 
     def checkpoint() -> None:
-        save_checkpoint({"policy": policy.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                         "history": history, "train_s": train_s, "eval_s": eval_s, "rng": rng_state(),
-                         "policy_kind": cfg.policy}, ckpt_path)
+        state = {"policy": policy.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                 "history": history, "train_s": train_s, "eval_s": eval_s, "rng": rng_state(),
+                 "policy_kind": cfg.policy}
+        bad = non_finite_entries({"policy": state["policy"], "optimizer": state["optimizer"]})
+        if bad:  # never written over the last good checkpoint
+            raise FloatingPointError(f"step {step}: the state holds NaN ({', '.join(bad[:5])}); "
+                                     f"{ckpt_path} (the last good checkpoint) was not written over")
+        save_checkpoint(state, ckpt_path)
 
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
                          OmegaConf.to_container(cfg, resolve=True))
@@ -147,9 +171,10 @@ def train(cfg: DictConfig) -> dict:
         for g in opt.param_groups:
             g["lr"] = lr_at(step)
         loss = loss_fn(batch)["loss_bc"]
-        if not torch.isfinite(loss):
-            checkpoint()
-            raise FloatingPointError(f"loss_bc = {float(loss.detach())} at step {step}; last good state saved")
+        if not torch.isfinite(loss):  # the last good checkpoint is kept as it is
+            where = (f"the last good checkpoint {ckpt_path} was not written over; rerun the same hydra.run.dir "
+                     "to resume from it after fixing the cause") if ckpt_path.exists() else "no checkpoint was written yet"
+            raise FloatingPointError(f"loss_bc = {float(loss.detach())} at step {step}; {where}")
         opt.zero_grad()
         loss.backward()
         if cfg.train.max_grad_norm:

@@ -15,6 +15,7 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training import evaluate_policy, load_student
+from torchrl_fmirl.training.export import UnsafeStudentError
 
 
 def main() -> None:
@@ -28,8 +29,11 @@ def main() -> None:
     args = p.parse_args()
 
     knobs = {} if args.noise_scale is None else {"noise_scale": args.noise_scale}
+    try:  # checked before torch opens it: no pickle, no guard code, ATen operators only
+        student = load_student(args.policy)
+    except (UnsafeStudentError, FileNotFoundError) as err:
+        raise SystemExit(f"evaluate.py --policy: {err}") from None
     env = make_env(args.task, seed=args.seed, **knobs)
-    student = load_student(args.policy)
     policy = TensorDictModule(student, in_keys=["observation"], out_keys=["action"])
     result = evaluate_policy(env, policy, args.episodes, max_steps=args.max_steps)
     result.update(task=args.task, episodes=args.episodes, seed=args.seed, noise_scale=args.noise_scale,

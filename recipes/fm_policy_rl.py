@@ -38,14 +38,16 @@ from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
-from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
+from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
     TrainingRun,
     env_factory,
+    load_task_demonstrations,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -65,6 +67,7 @@ def reward_mode(cfg: DictConfig) -> str:
 
 def validate_config(cfg: DictConfig) -> None:
     """Fail early, naming the key (Hydra itself rejects unknown keys and preset names)."""
+    check_config(cfg, "fm_policy_rl")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
     if cfg.algorithm not in ALGOS:
         raise ValueError(f"config: algorithm must be one of {ALGOS} (set it with algo=...), got {cfg.algorithm!r}")
     mode = reward_mode(cfg)
@@ -151,7 +154,8 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- data, envs, models
     demos, demo_score = None, None
     if learned or cfg.normalization == "demos":
-        demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).select("observation", "action").to(device)
+        # checked against the task's env (dims, action bounds) before any model is built from them
+        demos = load_task_demonstrations(cfg).select("observation", "action").to(device)
         demo_score = load_metadata(cfg.demos.name).get(f"{cfg.task.metric}_mean")
         obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     else:

@@ -33,18 +33,23 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
-from torchrl_fmirl.modules.factory import KINDS
+from torchrl_fmirl.modules.factory import KINDS, check_generator_fitted
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
-from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
+from torchrl_fmirl.data import load_metadata, subset_options
 from torchrl_fmirl.training import DeployedPolicy
-from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
+from torchrl_fmirl.training.collection import collector_policy
+from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
+from torchrl_fmirl.training.steps import (episode_metrics, generator_diagnostics, pretrain_teacher,
+                                         reward_diagnostics, sample_rows, update_discriminator)
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
     env_factory,
+    load_task_demonstrations,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -74,6 +79,7 @@ def minibatches(flat: TensorDict, minibatch: int):
 def validate_config(cfg: DictConfig) -> None:
     """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
     unknown keys and unknown task/profile names)."""
+    check_config(cfg, "fmirl_ppo")
     positive = {
         "collector.total_frames": cfg.collector.total_frames, "collector.frames_per_batch": cfg.collector.frames_per_batch,
         "env.num_envs": cfg.env.num_envs, "discriminator.lr": cfg.discriminator.lr,
@@ -124,6 +130,15 @@ def validate_config(cfg: DictConfig) -> None:
     if cfg.discriminator.kind != "fm" and cfg.fm.coeff > 0:
         raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
                          f"{cfg.discriminator.kind!r}; use method={cfg.discriminator.kind} or set fm.coeff=0")
+    choices = {"update_order": ("authors", "paper"), "discriminator.dim_reduction": ("sum", "mean"),
+               "fm.action": ("mean", "sample"), "reward.logit_normalization": ("none", "rms")}
+    for key, allowed in choices.items():
+        if OmegaConf.select(cfg, key) not in allowed:
+            raise ValueError(f"config: {key} must be one of {allowed}, got {OmegaConf.select(cfg, key)!r}")
+    if cfg.update_order == "paper" and cfg.discriminator.kind == "airl":
+        raise ValueError("config: update_order=paper updates the discriminator after PPO, but AIRL's loss needs the "
+                         "log-probs of the policy that collected the batch; use update_order=authors with method=airl")
+    check_generator_fitted(cfg)
     if cfg.collector.backend not in COLLECTOR_BACKENDS:
         raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, got {cfg.collector.backend!r}")
     if not cfg.collector.num_workers >= 1:
@@ -143,7 +158,7 @@ def train(cfg: DictConfig) -> dict:
     device = select_device(cfg.device)
 
     # ---------------------------------------------------------------- data and models
-    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).to(device)
+    demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env
     demo_meta = load_metadata(cfg.demos.name)
     print(f"demonstrations {cfg.demos.name}: {demos.shape[0]} transitions, "
           f"{torch.unique(demos['episode']).numel()} episodes ({subset_options(cfg.demos) or 'all'})")
@@ -176,7 +191,7 @@ def train(cfg: DictConfig) -> dict:
         generator = GeneratedPairPool(generator, pool_size)
     ppo_loss = FMRegularizedPPOLoss(
         actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=num_generated,
-        fm_reduction=cfg.fm.reduction, clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff,
+        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff,
         critic_coeff=cfg.ppo.critic_coeff, normalize_advantage=True, loss_critic_type="l2",
     ).to(device)
     ppo_loss.set_keys(observation=NORM_KEY)
@@ -196,20 +211,38 @@ def train(cfg: DictConfig) -> dict:
         cfg, run_dir, script="recipes/fmirl_ppo.py", eval_env=eval_env, policy=actor,
         demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
         state={"discriminator": disc, "ppo_loss": ppo_loss, "disc_opt": disc_opt, "ppo_opt": ppo_opt,
-               "reward_norm": reward_norm},
+               "reward_norm": reward_norm, "reward_stats": reward_transform.logit_stats},
     )
-    resumed = run.resume()
-    if resumed:
-        make_train_env.seed = cfg.seed + run.iteration
+    run.resume()  # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step
 
     if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
+    def teacher_update(flat: TensorDict) -> dict:
+        """Discriminator updates: expert minibatches vs agent minibatches of this batch (AIRL also
+        reads log π: the batch's log-probs are the current policy's only before PPO)."""
+        return update_discriminator(
+            disc_loss, disc_opt, demos, functools.partial(sample_rows, flat), steps=d.updates_per_batch,
+            batch_size=d.batch_size, total_loss=run.total_loss, policy=actor, observation_transform=norm,
+        )
+
+    def relabel(batch: TensorDict, row: dict) -> TensorDict:
+        """The learned reward (+ its diagnostics in ``row``), reward normalization, GAE."""
+        with torch.no_grad():
+            batch = reward_transform(batch)
+            row.update(reward_diagnostics(batch["next", "reward"]))
+            if reward_norm is not None:
+                batch = reward_norm(batch)
+            gae(batch)
+        return batch
+
     # ---------------------------------------------------------------- loop (Algorithm 1)
     # a run killed after its last checkpoint but before its final artefacts resumes straight
     # to writing them (no collector)
-    collector = run.make_collector(make_train_env, actor, device=device)
+    collector = run.make_collector(make_train_env, collector_policy(cfg, actor), device=device)
+    apply_speed_settings(cfg)  # cfg.speed's process-wide switches (flush_denormal)
+    fused_ppo = make_ppo_update(cfg, ppo_loss, ppo_opt, run.total_loss)  # cfg.speed's PPO switches (after resume)
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:
@@ -218,54 +251,36 @@ def train(cfg: DictConfig) -> dict:
 
         row.update(episode_metrics(batch))  # the env's own reward/success, before relabelling
 
-        # 1. discriminator updates: expert minibatches vs agent minibatches of this batch (AIRL
-        # also reads log π: the batch's log-probs are the current policy's, this precedes PPO)
+        # the teacher's update and the relabelling, in the order of cfg.update_order:
+        # "authors" (their code): discriminator -> relabel -> PPO; "paper" (Algorithm 1's
+        # listing): relabel with the discriminator of the last iteration -> PPO -> discriminator
         flat = batch.reshape(-1)
-        row.update(update_discriminator(
-            disc_loss, disc_opt, demos, functools.partial(sample_rows, flat), steps=d.updates_per_batch,
-            batch_size=d.batch_size, total_loss=run.total_loss, policy=actor, observation_transform=norm,
-        ))
-
-        # 2. relabel with the updated discriminator (here, in the trainer process), 3. GAE
-        with torch.no_grad():
-            batch = reward_transform(batch)
-            row["train/fm_reward_mean"] = float(batch["next", "reward"].mean())
-            if reward_norm is not None:
-                batch = reward_norm(batch)
-            gae(batch)
+        if cfg.update_order == "authors":
+            row.update(teacher_update(flat))
+        batch = relabel(batch, row)
 
         # 4. PPO epochs with the FM regularizer (fresh generated pairs per minibatch)
         if isinstance(generator, GeneratedPairPool) and float(ppo_loss.fm_coeff) > 0:
-            generator.refresh()
+            row.update(generator_diagnostics(generator.refresh(), demos))
         if cfg.ppo.anneal_lr:
             for g in ppo_opt.param_groups:
                 g["lr"] = cfg.ppo.lr * max(0.0, 1.0 - (run.iteration - 1) / num_batches)
         flat = batch.reshape(-1)
-        if buffer is not None:
-            buffer.empty()
-            buffer.extend(flat)
-        sums: dict = {}
-        n_updates = 0
-        for _ in range(cfg.ppo.epochs):
-            for mb in (buffer if buffer is not None else minibatches(flat, minibatch)):
-                out = ppo_loss(mb)
-                loss = run.total_loss(out, "ppo")
-                ppo_opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(ppo_loss.parameters(), cfg.ppo.max_grad_norm)
-                ppo_opt.step()
-                n_updates += 1
-                for k in ("loss_objective", "loss_critic", "loss_entropy", "loss_fm_regularization", "entropy",
-                          "kl_approx", "clip_fraction"):
-                    sums.setdefault(k, []).append(out[k].detach())
-        row.update({f"train/{k}": float(torch.stack(v).sum()) / max(1, n_updates) for k, v in sums.items()})
+        # the plain path (loss module on tensordict minibatches) or, per cfg.speed, the fused one: the
+        # same losses on plain tensors (torchrl_fmirl/training/ppo_update.py)
+        row.update(ppo_epochs(ppo_loss, ppo_opt, flat, epochs=cfg.ppo.epochs, minibatch=minibatch,
+                              max_grad_norm=cfg.ppo.max_grad_norm, total_loss=run.total_loss, buffer=buffer,
+                              fused=fused_ppo))
         row["train/lr"] = ppo_opt.param_groups[0]["lr"]
+        if cfg.update_order == "paper":  # Algorithm 1: the teacher learns after the student
+            row.update(teacher_update(flat))
         collector.update_policy_weights_()  # workers (process/Ray backends) get the new student
 
         run.end_iteration(row)
         bar.update(batch.numel())
         bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}",
-                         "D_exp": f"{row['disc/d_expert']:.2f}", "D_agent": f"{row['disc/d_agent']:.2f}"})
+                         "D_exp": f"{row.get('disc/d_expert', float('nan')):.2f}",
+                         "D_agent": f"{row.get('disc/d_agent', float('nan')):.2f}"})
     bar.close()
     if collector is not None:
         collector.shutdown()

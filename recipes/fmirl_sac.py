@@ -32,16 +32,19 @@ from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config
-from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
+from torchrl_fmirl.modules.factory import check_generator_fitted
+from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.objectives import FMRegularizedSACLoss
 from torchrl_fmirl.training import DeployedPolicy, load_replay_buffer, save_replay_buffer
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
     env_factory,
+    load_task_demonstrations,
     rewrite_resume_flag,
     seed_everything,
     select_device,
@@ -53,6 +56,7 @@ KEEP = (NORM_KEY, "observation", "action", "action_log_prob", ("next", NORM_KEY)
 
 
 def validate_sac_config(cfg: DictConfig) -> None:
+    check_config(cfg, "fmirl_sac")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
     s = cfg.sac
     for key in ("lr", "batch_size", "buffer_size", "utd", "tau"):
         if not s[key] > 0:
@@ -67,6 +71,7 @@ def validate_sac_config(cfg: DictConfig) -> None:
     if cfg.discriminator.kind not in ("fm",) and cfg.fm.coeff > 0:
         raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
                          f"{cfg.discriminator.kind!r}; use fm.coeff=0")
+    check_generator_fitted(cfg)
 
 
 def train(cfg: DictConfig) -> dict:
@@ -79,7 +84,7 @@ def train(cfg: DictConfig) -> dict:
     s, d = cfg.sac, cfg.discriminator
 
     # ---------------------------------------------------------------- data and models
-    demos = load_demonstrations(cfg.demos.name, **subset_options(cfg.demos)).to(device)
+    demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env: dims, action bounds
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     parts = components_from_config({**cfg, "ppo": {"gamma": s.gamma}}, obs_dim, act_dim)
@@ -100,7 +105,7 @@ def train(cfg: DictConfig) -> dict:
                                       cfg.fm.pool_size or s.batch_size * 16)
     sac_loss = FMRegularizedSACLoss(
         actor, qvalue, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=s.batch_size,
-        fm_reduction=cfg.fm.reduction, num_qvalue_nets=2, loss_function="l2", alpha_init=s.alpha_init,
+        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, num_qvalue_nets=2, loss_function="l2", alpha_init=s.alpha_init,
         delay_actor=False, delay_qvalue=True, action_spec=eval_env.action_spec, deactivate_vmap=True,
     ).to(device)
     sac_loss.set_keys(observation=NORM_KEY)
@@ -116,12 +121,18 @@ def train(cfg: DictConfig) -> dict:
     run = TrainingRun(
         cfg, run_dir, script="recipes/fmirl_sac.py", eval_env=eval_env, policy=actor,
         demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
-        state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt},
+        state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt,
+               "reward_stats": parts.reward_transform.logit_stats},
     )
     buffer_dir = run_dir / "replay_buffer"
-    if run.resume():
-        make_train_env.seed = cfg.seed + run.iteration
-        load_replay_buffer(buffer, buffer_dir)
+    if run.resume():  # run.make_collector restores the train envs and their pending step
+        # pickle-free: a folder holding prefetch.pkl, transform.t or non-tensor leaves is refused
+        buffer_frames = load_replay_buffer(buffer, buffer_dir)
+        if buffer_frames is False:
+            print(f"WARNING: resumed without a replay buffer: {buffer_dir} is missing; the buffer refills from now")
+        elif buffer_frames is not None and buffer_frames != run.frames:
+            print(f"WARNING: the replay buffer in {buffer_dir} was saved at frame {buffer_frames}, the checkpoint at "
+                  f"frame {run.frames} (a kill between the two writes, or the backup checkpoint was used)")
 
     if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
@@ -129,7 +140,7 @@ def train(cfg: DictConfig) -> dict:
 
     # ---------------------------------------------------------------- loop
     collector = run.make_collector(make_train_env, actor, device=device,
-        init_random_frames=s.init_random_frames if run.frames == 0 else 0)
+        init_random_frames=max(0, s.init_random_frames - run.frames))  # the rest of them on resume
     run.start()
     bar = tqdm(total=cfg.collector.total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     warmup = max(s.batch_size, s.init_random_frames)

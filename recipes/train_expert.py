@@ -10,6 +10,10 @@ random actions for the first ``--init-random-frames``), ``TensorDictReplayBuffer
 ``LazyTensorStorage``, ``SACLoss`` (two Q-nets, learned temperature, target entropy
 ``-action_dim``), ``SoftUpdate`` (tau 0.005), one Adam step per collected frame
 (``--utd``), a ``TanhNormal`` actor from :func:`torchrl_fmirl.experts.rl.make_sac_actor`.
+The update runs hand-fused by default (``--fast-update``: :class:`~torchrl_fmirl.experts.rl.FastSACUpdate`,
+the same losses, Adam step and target update as ``SACLoss`` + autograd at about half the cost;
+``--no-fast-update`` for the torchrl path, ``--compile-update`` to also ``torch.compile`` it); the
+switch changes neither the checkpoints nor the exported actors, so ``--resume`` works across it.
 
 Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state, atomic,
 every ``--ckpt-every`` frames; ``--resume`` continues from it), ``replay_buffer/`` (the replay
@@ -69,6 +73,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ckpt-every", type=int, default=50_000)
     p.add_argument("--max-minutes", type=float, default=None, help="wall-time limit")
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    p.add_argument("--fast-update", action=argparse.BooleanOptionalAction, default=True,
+                   help="hand-fused SAC update (same losses and update as torchrl's SACLoss path, about half "
+                        "the cost; benchmarks/sac_update.py); --no-fast-update: SACLoss forward + autograd")
+    p.add_argument("--compile-update", action=argparse.BooleanOptionalAction, default=False,
+                   help="torch.compile the fast update's gradient computation (~20%% faster on CPU, 5-30 s "
+                        "of compilation at the first update); needs --fast-update")
     p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.pt (+ replay_buffer/)")
     p.add_argument("--save-buffer", action=argparse.BooleanOptionalAction, default=True,
                    help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size)")
@@ -114,7 +124,8 @@ def main(argv=None) -> dict:
     actor = make_sac_actor(obs_dim, act_dim, tuple(args.hidden), low, high)
     qvalue = make_sac_qvalue(obs_dim, act_dim, tuple(args.hidden))
     loss, target_updater, optim = make_expert_sac(actor, qvalue, env.action_spec, gamma=args.gamma, tau=args.tau,
-                                                  lr=args.lr)
+                                                  lr=args.lr, fast=args.fast_update,
+                                                  compile=args.fast_update and args.compile_update)
 
     frames_done, updates_done, history, best = 0, 0, [], {"return": -float("inf"), "frames": 0}
     resumed = False
@@ -155,8 +166,9 @@ def main(argv=None) -> dict:
         log(f"replay buffer starts empty (no {buffer_dir})")
     warmup = max(args.batch_size, args.init_random_frames)
     log(f"train_expert: {command}")
+    update = ("fast+compiled" if args.compile_update else "fast") if args.fast_update else "torchrl SACLoss"
     log(f"task={args.task} obs={obs_dim} act={act_dim} threads={torch.get_num_threads()} "
-        f"params actor={sum(p.numel() for p in actor.parameters())}")
+        f"params actor={sum(p.numel() for p in actor.parameters())} update={update}")
 
     def export(tag: str) -> None:
         info = {"task": args.task, "algo": "sac", "architecture": arch, "frames": best["frames"],

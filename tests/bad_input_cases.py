@@ -22,6 +22,7 @@ from torchrl_fmirl import (
     make_student,
 )
 from torchrl_fmirl.data import load_demonstrations, subset_demonstrations, validate_demonstrations
+from torchrl_fmirl.training import load_checkpoint, load_student
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.modules import sample_times
 from torchrl_fmirl.testing import make_discriminator_batch, make_rollout, make_transitions
@@ -83,6 +84,87 @@ def compose(*overrides):
         cfg = hydra_compose(config_name="fmirl_ppo", overrides=list(overrides))
     fmirl_ppo.validate_config(cfg)
     return cfg
+
+
+def compose_cfg(*overrides, recipe="fmirl_ppo"):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
+        return hydra_compose(config_name=recipe, overrides=list(overrides))
+
+
+def schema(*overrides, recipe="fmirl_ppo"):
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.training.config_schema import check_config
+
+    OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)  # fm_policy_rl's
+
+    check_config(compose_cfg(*overrides, recipe=recipe), recipe)
+
+
+@functools.lru_cache(maxsize=None)
+def _scratch() -> Path:
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix="torchrl_fmirl_bad_input_"))
+
+
+def demo_copy(name: str, n: int = 40, edit=None) -> Path:
+    """A fresh copy of the first ``n`` pointmaze transitions at ``<scratch>/name``, ``edit(td)``
+    applied before saving (the returned folder may then be damaged by the caller)."""
+    import shutil
+
+    from torchrl_fmirl.data import save_demonstrations
+
+    path = _scratch() / name
+    shutil.rmtree(path, ignore_errors=True)
+    td = maze_demos()[:n].clone()
+    if edit is not None:
+        td = edit(td)
+    return save_demonstrations(td, path, {"task": "pointmaze"})
+
+
+def truncated_memmap(size_fraction: float) -> Path:
+    path = demo_copy(f"truncated_{size_fraction}")
+    f = path / "tensordict" / "observation.memmap"
+    with open(f, "r+b") as fh:
+        fh.truncate(int(f.stat().st_size * size_fraction))
+    return path
+
+
+def wrong_meta(**changes) -> Path:
+    import json
+
+    path = demo_copy("wrong_meta_" + "_".join(changes))
+    meta = json.loads((path / "metadata.json").read_text())
+    meta.update(changes)
+    (path / "metadata.json").write_text(json.dumps(meta))
+    return path
+
+
+def bad_json_meta() -> Path:
+    path = demo_copy("bad_json")
+    (path / "metadata.json").write_text("{")
+    return path
+
+
+def scaled_actions(td):
+    td["action"] = td["action"] * 3.0
+    return td
+
+
+def task_demos(*overrides):
+    from torchrl_fmirl.training.run import load_task_demonstrations
+
+    return load_task_demonstrations(compose_cfg(*overrides))
+
+
+def bytes_file(name: str, content: bytes) -> Path:
+    path = _scratch() / name
+    path.write_bytes(content)
+    return path
 
 
 def _hydra_errors():
@@ -192,13 +274,13 @@ CASES = [
     ("recipe config", "unknown profile",
      lambda: compose("profile=fastest"), _hydra_errors, "fastest"),
     ("recipe config", "negative learning rate",
-     lambda: compose("ppo.lr=-1e-4"), V, r"config: ppo.lr must be > 0, got -0.0001"),
+     lambda: compose("ppo.lr=-1e-4"), V, r"config: ppo.lr must be a finite number > 0, got -0.0001"),
     ("recipe config", "zero frames per batch",
-     lambda: compose("collector.frames_per_batch=0"), V, "config: collector.frames_per_batch must be > 0"),
+     lambda: compose("collector.frames_per_batch=0"), V, "config: collector.frames_per_batch must be an integer >= 1, got 0"),
     ("recipe config", "negative beta",
-     lambda: compose("fm.coeff=-2"), V, "config: fm.coeff must be >= 0"),
+     lambda: compose("fm.coeff=-2"), V, "config: fm.coeff must be a finite number >= 0, got -2"),
     ("recipe config", "discount outside [0, 1]",
-     lambda: compose("ppo.gamma=1.2"), V, r"config: ppo.gamma must lie in \[0, 1\]"),
+     lambda: compose("ppo.gamma=1.2"), V, r"config: ppo.gamma must be a number in \[0, 1\], got 1.2"),
     ("recipe config", "more minibatches than frames",
      lambda: compose("collector.frames_per_batch=16", "env.num_envs=8", "ppo.num_minibatches=32"), V,
      "num_minibatches must not exceed"),
@@ -209,11 +291,65 @@ CASES = [
      lambda: compose("collector.backend=mpi"), V, "config: collector.backend must be one of"),
     ("recipe config", "zero collector workers",
      lambda: compose("collector.backend=process", "collector.num_workers=0"), V,
-     "config: collector.num_workers must be >= 1"),
+     "config: collector.num_workers must be an integer >= 1, got 0"),
     ("recipe config", "unknown device",
      lambda: compose("device=tpu"), V, "config: device must be cpu, cuda, cuda:N or auto"),
     ("recipe config", "unknown discriminator kind",
      lambda: compose("discriminator.kind=gan"), V, "config: discriminator.kind must be one of"),
+    ("recipe config", "device=cuda:abc",
+     lambda: compose("device=cuda:abc"), V, "config: device must be cpu, cuda, cuda:N or auto, got 'cuda:abc'"),
+    ("recipe config", "threads=-1",
+     lambda: compose("threads=-1"), V, "config: threads must be null or an integer >= 1, got -1"),
+    ("recipe config", "ppo.epochs=1.5 (not an integer)",
+     lambda: compose("ppo.epochs=1.5"), V, "config: ppo.epochs must be an integer >= 1, got 1.5"),
+    ("recipe config", "discriminator.temperature=inf",
+     lambda: compose("discriminator.temperature=inf"), V, "config: discriminator.temperature must be a finite number > 0, got inf"),
+    ("recipe config", "ppo.hidden_sizes=[0]",
+     lambda: compose("ppo.hidden_sizes=[0]"), V, r"config: ppo.hidden_sizes must be a non-empty list of values each an integer >= 1, got \[0\]"),
+    ("recipe config", "a number given as a string",
+     lambda: compose("ppo.lr=abc"), V, "config: ppo.lr must be a finite number > 0, got 'abc'"),
+    ("recipe config", "total_frames below one batch",
+     lambda: compose("collector.total_frames=100"), V, r"config: collector.total_frames \(100\) is below one batch"),
+    ("recipe config", "unknown update_order",
+     lambda: compose("update_order=random"), V, "config: update_order must be one of 'authors', 'paper'"),
+    ("recipe config", "reward.logit_momentum outside (0, 1]",
+     lambda: compose("reward.logit_momentum=0"), V, r"config: reward.logit_momentum must be a number in \(0, 1\]"),
+    ("recipe config", "reward.logit_clip <= 0",
+     lambda: compose("reward.logit_clip=0"), V, "config: reward.logit_clip must be a finite number > 0"),
+    ("recipe config", "unknown fm.action",
+     lambda: compose("fm.action=mode"), V, "config: fm.action must be one of 'mean', 'sample'"),
+    ("recipe config", "a key the schema does not know (added by a preset)",
+     lambda: schema("+discriminator.dropout=0.1"), V, "config: unknown key 'discriminator.dropout'"),
+    ("recipe config", "SAC: sac.tau outside (0, 1]",
+     lambda: schema("sac.tau=2", recipe="fmirl_sac"), V, r"config: sac.tau must be a number in \(0, 1\]"),
+    ("recipe config", "BC: train.steps=0",
+     lambda: schema("train.steps=0", recipe="bc"), V, "config: train.steps must be an integer >= 1"),
+    ("recipe config", "FM policy RL: fpo.clip_epsilon=1",
+     lambda: schema("fpo.clip_epsilon=1", recipe="fm_policy_rl"), V, r"config: fpo.clip_epsilon must be a number in \(0, 1\)"),
+    # ---------------------------------------------------------------- demonstration files
+    ("demonstration files", "truncated .memmap",
+     lambda: load_demonstrations(truncated_memmap(0.5)), V, r"observation.memmap: 480 bytes but .*meta.json describes torch.float32 \[40, 6\] = 960 bytes"),
+    ("demonstration files", "0-byte .memmap",
+     lambda: load_demonstrations(truncated_memmap(0.0)), V, r"observation.memmap: 0 bytes but"),
+    ("demonstration files", "metadata.json claims another action dim",
+     lambda: load_demonstrations(wrong_meta(action_dim=3)), V, r"metadata.json records action_dim = 3 but .* holds 2"),
+    ("demonstration files", "metadata.json claims another size",
+     lambda: load_demonstrations(wrong_meta(num_transitions=1000)), V, r"records num_transitions = 1000 but .* holds 40"),
+    ("demonstration files", "metadata.json is not JSON",
+     lambda: load_demonstrations(bad_json_meta()), V, r"metadata.json: not valid JSON"),
+    ("demonstration files", "actions outside the env's action space",
+     lambda: load_demonstrations(demo_copy("scaled", edit=scaled_actions), env=make_env("pointmaze")), V,
+     r"'action' lies outside the env's action space \[-1, 1\]"),
+    ("demonstration files", "recipe: demonstrations of another task (dims vs the env)",
+     lambda: task_demos("task=hopper", "demos.name=pointmaze"), V,
+     r"demos.name=pointmaze does not fit task=hopper: Demonstration 'observation' has shape \(6,\) per transition but the env expects \(11,\)"),
+    # ---------------------------------------------------------------- checkpoints
+    ("checkpoint", "random bytes",
+     lambda: load_checkpoint(bytes_file("random.pt", bytes(range(256)) * 4)), V, r"random.pt: corrupt or not a torch checkpoint"),
+    ("checkpoint", "empty file",
+     lambda: load_checkpoint(bytes_file("empty.pt", b"")), V, r"empty.pt: empty file \(0 bytes\)"),
+    ("student", "not a .pt2 archive",
+     lambda: load_student(bytes_file("student.pt2", b"not a zip")), V, r"student.pt2: not a torch.export program"),
 ]
 
 
@@ -234,7 +370,7 @@ def markdown_table() -> str:
     lines = ["| boundary | bad input | error | message |", "|---|---|---|---|"]
     for boundary, what, call, exc, _ in CASES:
         err = run_case(call, exc)
-        msg = " ".join(str(err).split()).replace("|", "\\|")
+        msg = " ".join(str(err).split()).replace(str(_scratch()), "<tmp>").replace("|", "\\|")
         if len(msg) > 220:
             msg = msg[:217] + "..."
         lines.append(f"| {boundary} | {what} | `{type(err).__name__}` | {msg} |")

@@ -194,6 +194,7 @@ TINY = [
 ]
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 @pytest.mark.parametrize("kind", KINDS)
 def test_recipe_smoke_pointmaze(kind, tmp_path):
     run_dir = tmp_path / kind

@@ -240,6 +240,7 @@ LEARNED = ["reward=learned", "discriminator.hidden_dim=32", "discriminator.num_l
            "learned_reward.num_samples=4"]
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 @pytest.mark.parametrize("algo,reward", [("fm_ppo", "true"), ("fm_a2c", "true"), ("fpo", "true"), ("fpo", "learned")])
 def test_recipe_smoke_pointmaze(algo, reward, tmp_path):
     run_dir = tmp_path / f"{algo}_{reward}"

@@ -23,7 +23,25 @@ def test_outputs_keys_and_scalars_with_different_batch_sizes():
         assert out[key].shape == () and out[key].requires_grad
     for key in ("d_expert", "d_agent", "accuracy_expert", "dist1_agent", "dist0_expert"):
         assert out[key].shape == () and not out[key].requires_grad
-    assert 0 <= out["d_expert"] <= 1 and 0 <= out["accuracy_agent"] <= 1
+
+
+def test_diagnostics_follow_training_on_a_separable_batch():
+    """d_expert / d_agent / accuracies move the right way when the discriminator learns (a check
+    that can fail, unlike 0 <= mean sigmoid <= 1)."""
+    torch.manual_seed(0)
+    disc, loss = make()
+    batch = make_discriminator_batch(OBS, ACT, 64, 64, seed=0, agent_shift=3.0)
+    before = loss(batch)
+    opt = torch.optim.Adam(disc.parameters(), lr=3e-3)
+    for _ in range(60):
+        out = loss(batch)
+        opt.zero_grad()
+        out["loss_discriminator"].backward()
+        opt.step()
+    after = loss(batch)
+    assert float(after["loss_discriminator"]) < float(before["loss_discriminator"])
+    assert float(after["d_expert"]) > 0.6 > 0.4 > float(after["d_agent"])
+    assert float(after["accuracy_expert"]) > 0.8 and float(after["accuracy_agent"]) > 0.8
 
 
 def test_optional_terms_absent_when_coefficients_are_zero():
@@ -66,19 +84,27 @@ def test_set_keys_reads_custom_nested_keys():
     assert loss.in_keys[0] == ("demo", "obs")
 
 
-def test_gradients_reach_only_the_discriminator():
+def test_gradients_reach_every_discriminator_parameter():
     disc, loss = make(fm_bc_coeff=1.0, gp_coeff=1.0)
-    other = torch.nn.Linear(3, 3)
     batch = make_discriminator_batch(OBS, ACT, 16, 16, seed=0)
-    batch["agent", "observation"].requires_grad_(False)
     out = loss(batch)
     total = sum(v for k, v in out.items() if k.startswith("loss_"))
     total.backward()
-    grads = [p.grad for p in disc.parameters()]
-    assert all(g is not None for g in grads)
-    assert sum(float(g.abs().sum()) for g in grads) > 0
+    for name, p in disc.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_gradients_do_not_reach_the_producer_of_the_batch():
+    disc, loss = make(fm_bc_coeff=1.0, gp_coeff=1.0)
+    other = torch.nn.Linear(OBS, OBS)
+    batch = make_discriminator_batch(OBS, ACT, 16, 16, seed=0)
+    batch["agent", "observation"] = other(batch["agent", "observation"])  # connected to the loss
+    expert_obs = batch["expert", "observation"].clone().requires_grad_(True)
+    batch["expert", "observation"] = expert_obs
+    out = loss(batch)
+    sum(v for k, v in out.items() if k.startswith("loss_")).backward()
     assert all(p.grad is None for p in other.parameters())
-    assert batch["expert", "observation"].grad is None
+    assert expert_obs.grad is None
 
 
 def test_missing_key_and_empty_batch_raise():

@@ -187,14 +187,24 @@ def test_tensordict_module_wrapping():
 
 def test_fm_loss_gradients_reach_only_the_vector_field():
     disc = make_disc()
+    disc.fit_normalization(torch.randn(64, OBS) * 3 + 1, torch.randn(64, ACT))
+    buffers = {k: v.clone() for k, v in disc.named_buffers()}
     obs, act = torch.randn(32, OBS), torch.randn(32, ACT)
     loss = disc.fm_loss(obs, act, 1)
     assert loss.ndim == 0
     loss.backward()
-    grads = [p.grad for p in disc.vector_field.parameters()]
-    assert all(g is not None for g in grads[:2]) and any(g.abs().sum() > 0 for g in grads if g is not None)
+    vf = {id(p) for p in disc.vector_field.parameters()}
+    for name, p in disc.named_parameters():
+        if id(p) in vf:  # every vector-field parameter takes part (none is dead)
+            assert p.grad is not None and p.grad.abs().sum() > 0, name
+        else:
+            assert p.grad is None or p.grad.abs().sum() == 0, name
     assert disc.fm_loss(obs, act, torch.randint(2, (32,)), reduction="none").shape == (32,)
-    assert all(not b.requires_grad for b in disc.buffers())
+    for name, b in disc.named_buffers():  # statistics and bounds are not changed by the loss
+        assert not b.requires_grad, name
+        if name != "expert_fit_steps":  # counts the c = 1 (expert) FM steps taken
+            assert torch.equal(b, buffers[name]), name
+    assert int(disc.expert_fit_steps) == int(buffers["expert_fit_steps"]) + 1
 
 
 @pytest.mark.parametrize(

@@ -4,6 +4,7 @@ import functools
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
 from torchrl_fmirl import FlowMatchingDiscriminator, FMRegularizedPPOLoss, make_student
@@ -103,10 +104,23 @@ def test_regularizer_gradient_reaches_only_the_actor():
     actor_grads = [p.grad for p in reg.actor_network_params.values(True, True)]
     assert any(g is not None and g.abs().sum() > 0 for g in actor_grads)
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in reg.critic_network_params.values(True, True))
-    assert all(p.grad is None for p in disc.parameters())
     # only the mean network: the state-independent log-std gets no regularizer gradient
     log_std = [p for n, p in reg.actor_network_params.items(True, True) if "scale" in str(n)]
     assert log_std and all(p.grad is None or p.grad.abs().sum() == 0 for p in log_std)
+
+
+def test_regularizer_detaches_the_generated_pairs():
+    # disc.sample runs under no_grad, so a generator test built on it cannot fail: use one whose
+    # pairs carry a graph
+    gen_net = torch.nn.Linear(OBS + ACT, OBS + ACT)
+
+    def generator(num):
+        out = gen_net(torch.randn(num, OBS + ACT))
+        return TensorDict({"observation": out[:, :OBS], "action": out[:, OBS:]}, [num])
+
+    _, reg = pair(1.0, generator=generator, num_generated=64)
+    reg(rollout_with_advantage(reg))["loss_fm_regularization"].backward()
+    assert all(p.grad is None for p in gen_net.parameters())
 
 
 def test_fm_coeff_is_schedulable_and_validated():

@@ -64,6 +64,7 @@ def check_run_dir(run_dir: Path, metric: str):
     return metrics
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_pointmaze_success_task_with_csv_logging(tmp_path):
     run_dir = tmp_path / "maze"
     proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256",
@@ -80,6 +81,7 @@ def test_pointmaze_success_task_with_csv_logging(tmp_path):
     assert (scalars / "train" / "loss_objective.csv").exists() and (scalars / "disc" / "d_expert.csv").exists()
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_hopper_return_task_with_wandb_offline(tmp_path, hopper_demos):
     run_dir = tmp_path / "hopper"
     run_recipe([
@@ -90,6 +92,7 @@ def test_hopper_return_task_with_wandb_offline(tmp_path, hopper_demos):
     assert list((run_dir / "wandb").glob("offline-run-*")), "wandb offline run directory missing"
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_reference_code_profile_runs(tmp_path):
     run_recipe(["task=pointmaze", "profile=reference_code", "discriminator.hidden_dim=32",
                 "collector.total_frames=256", "reward.num_samples=1"], tmp_path / "ref")
@@ -97,6 +100,7 @@ def test_reference_code_profile_runs(tmp_path):
     assert "time_sampling: antithetic" in cfg and "fm_bc_coeff: 1.0" in cfg and "normalize: true" in cfg
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_same_seed_same_first_iterations(tmp_path):
     args = ["task=pointmaze", "collector.total_frames=512", "logger.backend=", "seed=3"]
     h1 = json.loads((run_recipe(args, tmp_path / "a") and tmp_path / "a" / "metrics.json").read_text())["history"]
@@ -111,6 +115,7 @@ def test_same_seed_same_first_iterations(tmp_path):
     assert all(h3[1][key] != h1[1][key] for key in keys)  # a different seed gives different runs
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_kill_after_first_checkpoint_and_resume(tmp_path):
     run_dir = tmp_path / "resume"
     args = [*TINY, "task=pointmaze", "collector.total_frames=2048", "checkpoint.interval_batches=1",
@@ -144,6 +149,7 @@ def test_kill_after_first_checkpoint_and_resume(tmp_path):
     assert [r["frames"] for r in json.loads((run_dir / "metrics.json").read_text())["history"]] == frames
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_evaluate_recipe_on_saved_student(tmp_path):
     run_dir = tmp_path / "maze"
     run_recipe(["task=pointmaze", "collector.total_frames=256", "logger.backend="], run_dir)
@@ -154,7 +160,33 @@ def test_evaluate_recipe_on_saved_student(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["episodes"] == 2 and 0.0 <= result["success_mean"] <= 1.0
+    assert result["episodes"] == 2
+    # the script's numbers are those of the saved student on that env and seed (a check that can
+    # fail, unlike 0 <= success <= 1): the same evaluation in this process gives the same result
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_fmirl.envs import make_env
+    from torchrl_fmirl.training import evaluate_policy, load_student
+
+    policy = TensorDictModule(load_student(run_dir / "student.pt2"), in_keys=["observation"], out_keys=["action"])
+    expected = evaluate_policy(make_env("pointmaze", seed=1), policy, 2, max_steps=1000)
+    for key in ("success_mean", "success_std", "return_mean", "return_std"):
+        assert result[key] == pytest.approx(expected[key], abs=1e-6), key
+
+
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
+def test_the_discriminator_learns_to_separate_expert_from_agent(tmp_path):
+    """A recipe smoke test that asserts learning: after a few iterations the discriminator rates
+    the expert's pairs above the agent's (D_expert > D_agent, and its accuracy beats chance)."""
+    run_dir = tmp_path / "learn"
+    run_recipe(["task=pointmaze", "collector.total_frames=1024", "discriminator.updates_per_batch=16",
+                "logger.backend=", "eval.interval_frames=1024"], run_dir)
+    history = json.loads((run_dir / "metrics.json").read_text())["history"]
+    trained = [r for r in history if "disc/d_expert" in r]
+    assert len(trained) == 4
+    last = trained[-1]
+    assert last["disc/d_expert"] > last["disc/d_agent"] + 0.05, last
+    assert (last["disc/accuracy_expert"] + last["disc/accuracy_agent"]) / 2 > 0.6, last
 
 
 def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
@@ -173,6 +205,7 @@ def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
         guarded_total_loss(TensorDict({"entropy": torch.tensor(1.0)}, []), "ppo", 1, lambda: None)
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 @pytest.mark.parametrize("method", ["gail", "drail", "airl", "wail", "vail"])
 def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
     run_dir = tmp_path / method

@@ -54,19 +54,339 @@ class _Exploit:
         return (os.system, ("touch /tmp/torchrl_fmirl_pwned",))
 
 
+class _Touch:
+    """A pickle payload that creates ``path`` when unpickled (the tests assert it never exists)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
 def test_malicious_pickle_checkpoint_is_refused(tmp_path):
-    marker = Path("/tmp/torchrl_fmirl_pwned")
-    marker.unlink(missing_ok=True)
+    from torchrl_fmirl.training import CheckpointLoadError
+
+    marker = tmp_path / "pwned"
     bad = tmp_path / "checkpoint.pt"
-    torch.save({"model": _Exploit()}, bad)  # a real pickle payload inside a torch file
-    with pytest.raises(pickle.UnpicklingError):
+    torch.save({"model": _Touch(marker)}, bad)  # a real pickle payload inside a torch file
+    torch.load(bad, weights_only=False)  # control: the payload is live
+    assert marker.exists()
+    marker.unlink()
+    with pytest.raises(CheckpointLoadError, match=f"{bad}: refused, it holds pickled objects"):
         load_checkpoint(bad)
     assert not marker.exists()
     raw = tmp_path / "raw.pkl"
-    raw.write_bytes(pickle.dumps(_Exploit()))
-    with pytest.raises(pickle.UnpicklingError):
+    raw.write_bytes(pickle.dumps(_Touch(marker)))
+    with pytest.raises(CheckpointLoadError, match=str(raw)) as err:
         load_checkpoint(raw)
     assert not marker.exists()
+    assert "weights_only=False" not in str(err.value).replace("weights_only=True", "")  # no advice to unpickle
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00garbage\xff" * 100, b"PK\x03\x04truncated zip"])
+def test_corrupt_checkpoint_names_the_file(tmp_path, content):
+    from torchrl_fmirl.training import CheckpointLoadError
+
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes(content)
+    with pytest.raises(CheckpointLoadError, match=str(bad)) as err:
+        load_checkpoint(bad)
+    assert "weights_only=False" not in str(err.value)
+
+
+def test_checkpoint_rotation_falls_back_to_the_backup_naming_both(tmp_path):
+    from torchrl_fmirl.training import CheckpointLoadError, load_checkpoint_with_fallback
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"frames": 1}, path)
+    save_checkpoint({"frames": 2}, path)
+    assert load_checkpoint(tmp_path / "checkpoint.prev.pt")["frames"] == 1  # one backup kept
+    save_checkpoint({"frames": 3}, path)
+    assert load_checkpoint(tmp_path / "checkpoint.prev.pt")["frames"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.prev.pt", "checkpoint.pt"]
+    path.write_bytes(path.read_bytes()[:50])  # the newest is truncated
+    with pytest.warns(UserWarning, match=f"checkpoint {path} could not be used .* backup {tmp_path / 'checkpoint.prev.pt'}"):
+        state, used = load_checkpoint_with_fallback(path)
+    assert state["frames"] == 2 and used.name == "checkpoint.prev.pt"
+    (tmp_path / "checkpoint.prev.pt").write_bytes(b"")
+    with pytest.raises(CheckpointLoadError, match="checkpoint.pt: corrupt.*checkpoint.prev.pt: empty"):
+        load_checkpoint_with_fallback(path)
+
+
+def _demo_set(tmp_path, name="demos", n=40):
+    from torchrl_fmirl.data import load_demonstrations, save_demonstrations
+
+    td = load_demonstrations("pointmaze")[:n]
+    return save_demonstrations(td, tmp_path / name, {"task": "pointmaze"})
+
+
+def test_demonstrations_with_a_pickled_leaf_are_refused_and_the_payload_does_not_run(tmp_path):
+    from tensordict import NonTensorData, TensorDict
+
+    from torchrl_fmirl.data import load_demonstrations
+
+    marker = tmp_path / "pwned"
+    path = _demo_set(tmp_path)
+    evil = TensorDict({"evil": NonTensorData(_Touch(marker), batch_size=[40])}, [40])
+    evil.memmap(tmp_path / "evil")
+    os.replace(tmp_path / "evil" / "evil", path / "tensordict" / "evil")
+    meta = json.loads((path / "tensordict" / "meta.json").read_text())
+    meta["evil"] = {"type": "NonTensorData"}
+    (path / "tensordict" / "meta.json").write_text(json.dumps(meta))
+    from tensordict import TensorDict as TD
+
+    TD.load_memmap(path / "tensordict", allow_pickle=True)  # control: tensordict would run it
+    assert marker.exists()
+    marker.unlink()
+    with pytest.raises(ValueError, match=r"tensordict/meta.json: entry 'evil' \('NonTensorData'\) refused"):
+        load_demonstrations(path)
+    assert not marker.exists()
+    # a stray pickle file next to the memmaps is refused by name too
+    meta.pop("evil")
+    (path / "tensordict" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"tensordict/evil: unexpected folder"):
+        load_demonstrations(path)
+    assert not marker.exists()
+
+
+def _tamper_pt2(src, dst, edit):
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = edit(item.filename, zin.read(item.filename))
+            if data is not None:
+                zout.writestr(item, data)
+
+
+@pytest.fixture()
+def exported_student(tmp_path):
+    from torchrl_fmirl.training import DeployedPolicy, export_student
+
+    policy = DeployedPolicy(torch.nn.Linear(3, 2), torch.zeros(3), torch.ones(3), -torch.ones(2), torch.ones(2))
+    return export_student(policy, tmp_path / "student.pt2")
+
+
+@pytest.mark.parametrize("payload", ["weight_use_pickle", "sample_inputs_pickle", "guards_code", "foreign_op"])
+def test_student_with_a_pickle_or_code_is_refused_and_the_payload_does_not_run(tmp_path, exported_student, payload):
+    import io
+
+    from torchrl_fmirl.training import UnsafeStudentError, load_student
+
+    marker = tmp_path / "pwned"
+    buf = io.BytesIO()
+    torch.save(_Touch(marker), buf)
+    evil = buf.getvalue()
+
+    def edit(name, data):
+        if payload == "weight_use_pickle":
+            if name.endswith("model_weights_config.json"):
+                cfg = json.loads(data)
+                first = next(iter(cfg["config"].values()))
+                first["use_pickle"] = True
+                return json.dumps(cfg).encode()
+            if name.endswith("data/weights/weight_0"):
+                return evil
+        if payload == "sample_inputs_pickle" and name.endswith("sample_inputs/model.pt"):
+            return evil
+        if name.endswith("models/model.json") and payload in ("guards_code", "foreign_op"):
+            program = json.loads(data)
+            if payload == "guards_code":
+                program["guards_code"] = [f"open({str(marker)!r}, 'w')"]
+            else:
+                program["graph_module"]["graph"]["nodes"][0]["target"] = "builtins.open"
+            return json.dumps(program).encode()
+        return data
+
+    bad = tmp_path / "bad.pt2"
+    _tamper_pt2(exported_student, bad, edit)
+    if payload in ("weight_use_pickle", "sample_inputs_pickle"):  # control: plain torch runs the payload
+        try:
+            torch.export.load(str(bad))
+        except Exception:
+            pass
+        assert marker.exists()
+        marker.unlink()
+    with pytest.raises(UnsafeStudentError, match=f"{bad}: refused"):
+        load_student(bad)
+    assert not marker.exists()
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "evaluate.py"), "--policy", str(bad), "--task",
+                           "pointmaze", "--episodes", "1"], capture_output=True, text=True, timeout=120, cwd=ROOT) \
+        if payload == "weight_use_pickle" else None
+    if proc is not None:
+        assert proc.returncode != 0 and f"{bad}: refused" in proc.stderr
+    assert not marker.exists()
+    assert load_student(exported_student)(torch.zeros(3)).shape == (2,)  # the genuine one loads
+
+
+def test_replay_buffer_with_prefetch_pickle_is_refused_and_the_payload_does_not_run(tmp_path):
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from torchrl_fmirl.training import load_replay_buffer, save_replay_buffer
+
+    def buffer():
+        return TensorDictReplayBuffer(storage=LazyTensorStorage(8), batch_size=2)
+
+    rb = buffer()
+    rb.extend(TensorDict({"x": torch.arange(3.0)}, [3]))
+    path = save_replay_buffer(rb, tmp_path / "replay_buffer", frames=3)
+    assert not (path / "prefetch.pkl").exists()  # saved pickle-free
+    marker = tmp_path / "pwned"
+    (path / "prefetch.pkl").write_bytes(pickle.dumps(_Touch(marker)))
+    try:
+        buffer().loads(path)  # control: torchrl unpickles it
+    except Exception:
+        pass
+    assert marker.exists()
+    marker.unlink()
+    with pytest.raises(ValueError, match=f"{path / 'prefetch.pkl'}: refused.*pickle"):
+        load_replay_buffer(buffer(), path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("override", [
+    "hydra.callbacks.pwn._target_=builtins.open", "+hydra.job.env_set.X=1", "demos.name=${oc.env:HOME}",
+    "~seed", "no_such.key=1", "!!python/object/apply:builtins.open",
+])
+def test_resume_refuses_a_foreign_overrides_yaml(tmp_path, override):
+    import yaml
+
+    from torchrl_fmirl.training.run import rewrite_resume_flag
+
+    run = tmp_path / "run"
+    (run / "hydra").mkdir(parents=True)
+    save_checkpoint({"frames": 0}, run / "checkpoint.pt")
+    marker = tmp_path / "pwned"
+    if override.startswith("!!"):
+        (run / "hydra" / "overrides.yaml").write_text(f"- !!python/object/apply:builtins.open ['{marker}', 'w']\n")
+    else:
+        (run / "hydra" / "overrides.yaml").write_text(yaml.safe_dump([override]))
+    with pytest.raises(SystemExit, match=f"--resume: {run / 'hydra' / 'overrides.yaml'}"):
+        rewrite_resume_flag(["recipes/fmirl_ppo.py", "--resume", str(run)])
+    assert not marker.exists()
+
+
+def test_resume_applies_or_refuses_overrides(tmp_path):
+    import yaml
+
+    from torchrl_fmirl.training.run import rewrite_resume_flag
+
+    run = tmp_path / "run"
+    (run / "hydra").mkdir(parents=True)
+    save_checkpoint({"frames": 0}, run / "checkpoint.pt")
+    (run / "hydra" / "overrides.yaml").write_text(yaml.safe_dump(["seed=3", f"hydra.run.dir={run}"]))
+    (run / "hydra" / "config.yaml").write_text(yaml.safe_dump({"seed": 3, "ppo": {"lr": 1e-4, "epochs": 10}}))
+    argv = rewrite_resume_flag(["recipes/fmirl_ppo.py", "--resume", str(run), "ppo.lr=3e-4", "seed=3"])
+    assert argv == ["recipes/fmirl_ppo.py", "seed=3", "ppo.lr=3e-4", "seed=3", f"hydra.run.dir={run}"]
+    with pytest.raises(SystemExit, match=r"override 'seed=4' refused: a resumed run takes seed from its checkpoint"):
+        rewrite_resume_flag(["recipes/fmirl_ppo.py", "--resume", str(run), "seed=4"])
+
+
+def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None):
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.training.run import TrainingRun
+
+    cfg = OmegaConf.create({"task": {"metric": "return"}, "logger": {"backend": "csv", "exp_name": "x", "project": "p"},
+                            "eval": {"interval_frames": 10}, "collector": {"total_frames": 100},
+                            "checkpoint": {"interval_batches": 1}, "threads": None})
+    torch.manual_seed(0)
+    net = torch.nn.Linear(2, 2)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    return TrainingRun(cfg, run_dir, script="x.py", state={"net": net, "opt": opt}, eval_env=None, policy=None,
+                       allow_resume=allow_resume), net, opt
+
+
+def test_nan_guard_never_overwrites_the_last_good_checkpoint(tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_fmirl.training.run import NonFiniteLossError
+
+    run, net, opt = _tiny_run(tmp_path / "run", allow_resume=False)
+    run.begin_iteration(10)
+    run.checkpoint()
+    good = {k: v.clone() for k, v in net.state_dict().items()}
+    run.begin_iteration(10)
+    with torch.no_grad():
+        net.weight.fill_(float("nan"))  # a NaN gradient step already went through
+    with pytest.raises(NonFiniteLossError, match=r"ppo: loss_a = nan at iteration 2; the last good checkpoint "
+                       r".*checkpoint.pt \(frame 10, iteration 1\) was not written over.*checkpoint.nonfinite.pt"):
+        run.total_loss(TensorDict({"loss_a": torch.tensor(float("nan"))}, []), "ppo")
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert saved["frames"] == 10 and torch.equal(saved["net"]["weight"], good["weight"])
+    with pytest.raises(NonFiniteLossError, match=r"holds NaN \(net.weight"):
+        run.checkpoint()  # a NaN state is never checkpointed either
+    assert torch.equal(load_checkpoint(tmp_path / "run" / "checkpoint.pt")["net"]["weight"], good["weight"])
+    assert not (tmp_path / "run" / "checkpoint.prev.pt").exists()
+
+
+def test_resume_applies_the_configs_learning_rate_over_the_saved_optimizer(tmp_path):
+    run, net, opt = _tiny_run(tmp_path / "run", lr=1e-3, allow_resume=False)
+    run.begin_iteration(10)
+    run.checkpoint()
+    import torchrl_fmirl.training.run as run_mod
+
+    os.close(run_mod._LOCKS.pop(run_mod._key(tmp_path / "run")))  # as if a new process
+    with pytest.raises(RuntimeError, match="already holds a run .checkpoint.pt.; .*--resume"):
+        _tiny_run(tmp_path / "run", lr=3e-4)  # a fresh run refuses the directory
+    run2, net2, opt2 = _tiny_run(tmp_path / "run", lr=3e-4, allow_resume=True)
+    assert run2.resume() and run2.frames == 10
+    assert opt2.param_groups[0]["lr"] == 3e-4  # the override, not the checkpoint's 1e-3
+
+
+def test_a_second_process_on_one_run_directory_is_refused(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    code = ("import sys, time; from torchrl_fmirl.training.run import acquire_run_lock; "
+            f"acquire_run_lock({str(run)!r}); print('locked', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        from torchrl_fmirl.training.run import rewrite_resume_flag
+
+        save_checkpoint({"frames": 0}, run / "checkpoint.pt")
+        with pytest.raises(SystemExit, match=rf"run directory {run} is in use by another process \(pid {holder.pid}"):
+            rewrite_resume_flag(["recipes/fmirl_ppo.py", "--resume", str(run)])
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_fresh_run_refuses_a_directory_holding_a_run(tmp_path):
+    from torchrl_fmirl.training.run import rewrite_resume_flag
+
+    save_checkpoint({"frames": 0}, tmp_path / "checkpoint.pt")
+    with pytest.raises(SystemExit, match=rf"{tmp_path} already holds a run \(checkpoint.pt\).*--resume"):
+        rewrite_resume_flag(["recipes/fmirl_ppo.py", "seed=1", f"hydra.run.dir={tmp_path}"])
+
+
+def test_truncated_or_empty_memmap_fails_naming_it_and_is_not_grown(tmp_path):
+    from torchrl_fmirl.data import load_demonstrations
+
+    path = _demo_set(tmp_path)
+    action = path / "tensordict" / "action.memmap"
+    for size in (action.stat().st_size // 2, 0):
+        with open(action, "r+b") as f:
+            f.truncate(size)
+        action.chmod(0o444)  # read-only files included
+        before = action.read_bytes()
+        with pytest.raises(ValueError, match=rf"{action}: {size} bytes but .*meta.json describes"):
+            load_demonstrations(path)
+        assert action.read_bytes() == before and action.stat().st_size == size  # never grown or written
+        action.chmod(0o644)
+
+
+def test_metadata_claiming_other_dims_is_refused(tmp_path):
+    from torchrl_fmirl.data import load_demonstrations
+
+    path = _demo_set(tmp_path)
+    meta = json.loads((path / "metadata.json").read_text())
+    meta["action_dim"] = 3
+    (path / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"metadata.json records action_dim = 3 but .* holds 2"):
+        load_demonstrations(path)
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
@@ -112,6 +432,7 @@ def test_replay_buffer_save_swaps_whole_folders_and_survives_a_killed_swap(tmp_p
     assert not (tmp_path / "replay_buffer.old").exists()
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_killed_at_random_moments_then_resumed(tmp_path):
     """kill -9 three times at random moments; each time the checkpoint loads, and the final
     metrics have every iteration exactly once."""

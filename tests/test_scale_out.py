@@ -8,7 +8,7 @@ from test_recipes import check_run_dir, run_recipe  # noqa: E402  (tests/ is on 
 from torchrl_fmirl import make_student
 from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector, select_device
 
-ray = pytest.importorskip("ray")
+# ray is imported by the tests that use it (a module-level importorskip would skip the others too)
 
 TINY = ["task=pointmaze", "collector.total_frames=512", "discriminator.pretrain_steps=5", "logger.backend=csv"]
 # rows carry these only when an episode ended inside the batch
@@ -29,6 +29,7 @@ def _constant_policy_(actor, value: float) -> None:
 
 @pytest.fixture(scope="module")
 def ray_local():
+    ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
@@ -37,6 +38,7 @@ def ray_local():
 @pytest.mark.parametrize("backend", ["process", "ray"])
 def test_workers_receive_the_updated_student_each_iteration(backend, request):
     if backend == "ray":
+        pytest.importorskip("ray")
         request.getfixturevalue("ray_local")
     factory = TaskEnvFactory("pointmaze", {}, 1, 0, torch.zeros(6), torch.ones(6))
     env = factory()
@@ -71,7 +73,9 @@ def _schema(run_dir) -> set:
     return {k for k in rows[-1] if k not in CONDITIONAL}
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 def test_recipe_backends_write_the_same_metrics_schema(tmp_path):
+    pytest.importorskip("ray")
     schemas = {}
     for backend in ("direct", "process", "ray"):
         run_dir = tmp_path / backend
@@ -111,6 +115,7 @@ def test_cuda_components_match_cpu():
     assert cpu.shape == gpu.shape
 
 
+@pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_recipe_on_cuda(tmp_path):
     run_dir = tmp_path / "cuda"

@@ -7,12 +7,16 @@ defaults:
   - profile: fast            # paper | reference_code (the authors' public code) | fast
   - scale: laptop           # laptop (task presets) | paper (the authors' frames, envs, batches)
   - method: fmirl            # fmirl | gail | drail | airl | wail | vail (baselines: same envs, PPO and budget)
+                             # | survival (control: constant reward = reward.offset, no discriminator)
 
 algorithm: fmirl             # set by the method group
 seed: 0
 device: cpu                  # cpu | cuda | cuda:N | auto: student, critic, discriminator and
                              # generator (the FM distance and the ODE run batched there)
-compile: false               # torch.compile the discriminator's vector field
+compile: false               # torch.compile the discriminator's vector field (measured no faster on one CPU thread:
+                             # 16 updates 0.30 vs 0.33 s, the pool 0.30 vs 0.24 s; the PPO's compile: speed.compile_ppo)
+update_order: authors        # authors: discriminator -> relabel -> PPO (their code) | paper: relabel with the
+                             # previous discriminator -> PPO -> discriminator (Algorithm 1's listing)
 threads: 1                   # torch intra-op threads; 1 is as fast for these small networks and
                              # avoids 10x slow-downs when another process shares the cores; null: torch's default
 # run directory: hydra.run.dir (default runs/<algorithm>_ppo/<task>/<date>_<time>_seed<seed>);
@@ -54,8 +58,10 @@ discriminator:
   updates_per_batch: 8       # discriminator steps per collected batch
   num_samples: 1             # S inside the BCE (S = 1 is unbiased and cheap)
   time_sampling: stratified  # stratified | antithetic | uniform
+  time_grid_size: 100        # antithetic: t on a grid of this many steps (the authors' 100; not fm.steps)
   noise_scale: 0.5
-  temperature: 0.1
+  temperature: 0.1           # T of logit = (Dist0 - Dist1) / T (paper 0.1; authors' code: none, i.e. 1)
+  dim_reduction: sum         # squared error over the D inputs of Eq. 27/31: sum (paper's norm) | mean (authors' code)
   common_random_numbers: true
   fm_bc_coeff: 0.0           # + coeff × FM loss on expert data (c = 1); authors' code: 1.0
   fm_agent_coeff: 0.0
@@ -67,8 +73,13 @@ discriminator:
 
 reward:
   type: airl                 # airl | gail | airl_positive | raw | wail (critic value) | airl_f | airl_g (AIRL's f, g)
+                             # | constant (= offset, no discriminator: the survival-bonus control, method=survival)
   num_samples: 100           # S of the reward's Dist estimate
-  offset: 20.0               # airl_positive only
+  offset: 20.0               # airl_positive and constant only
+  logit_normalization: none  # none: the logit as it is | rms: divided by its running root-mean-square
+                             # (scale-free in D and T; the sign is kept), clipped to +-logit_clip
+  logit_clip: 5.0            # rms only; with airl_positive an offset >= logit_clip keeps every reward >= 0
+  logit_momentum: 0.1        # rms only: weight of each new batch in the running mean of logit^2
   normalize: false           # divide by the running std of the discounted return
   clip: null
 
@@ -82,6 +93,10 @@ fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 
   steps: 100                 # Euler steps of the generator ODE
   solver: euler              # euler | midpoint
   reduction: sum             # sum (paper's norm) | mean (authors' MSE)
+  action: mean               # the student's action in the regularizer: mean (authors' code: the Gaussian mean,
+                             # the log-std gets no regularizer gradient) | sample (Eq. 11: a ~ pi(.|s_G), reparameterized)
+  allow_unfitted_generator: false  # coeff > 0 needs a c = 1 branch fitted to the demonstrations
+                             # (discriminator.fm_bc_coeff > 0 or pretrain_steps > 0); true: run anyway
   pool_size: 16384           # >0: minibatches draw from a pool generated once per iteration;
                              # 0: a fresh ODE solve per minibatch (the authors' code, slow on CPU);
                              # `epoch`: num_generated x ppo.num_minibatches, one epoch's draws, so a
@@ -126,3 +141,19 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
+
+speed:                       # throughput switches (benchmarks/speed.py); each computes what its plain path does
+                             # (tests/test_speed_equivalence.py)
+  env_backend: lean          # how the env.num_envs copies are batched, all with the same transitions for the same seed:
+                             # serial (a SerialEnv of GymEnvs + torchrl transforms) | vector (gymnasium's SyncVectorEnv
+                             # under one GymWrapper, ~1.4x serial's frames/s) | lean (one EnvBase doing the transforms'
+                             # work inline, envs/lean.py, ~2x serial)
+  lean_policy: true          # the collector runs the student's Gaussian on tensors (the same actions; no tensordict
+                             # modules or distribution object per step); false: the ProbabilisticActor
+  fused_ppo: true            # PPO epochs on plain tensors (ppo.minibatch_sampler: slice): one actor pass for the minibatch
+                             # and the regularizer's generated states, no tensordict per minibatch; false: the loss module
+  fused_adam: true           # the PPO optimizer as torch's fused Adam kernel (one kernel for all tensors); false: per tensor
+  flush_denormal: true       # torch.set_flush_denormal: float32 below 1.2e-38 counts as 0 (a saturated discriminator's
+                             # backward runs on denormals, ~5x slower per update); false: IEEE denormals
+  compile_ppo: auto          # torch.compile the fused PPO loss and its backward, static minibatch shapes: true | false |
+                             # auto (on from 500k collector frames: the compile takes 10-40 s, each update gains ~0.3 ms)

@@ -22,7 +22,9 @@ import shutil
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
+
+from torchrl_fmirl._safe_files import UnsafeFileError, read_tensordict  # noqa: F401  (re-exported)
 
 REQUIRED_KEYS = (
     "observation",
@@ -115,6 +117,9 @@ def validate_demonstrations(td: TensorDictBase, env=None) -> None:
 
 def _check_against_env(td: TensorDictBase, env) -> None:
     bdims = len(env.batch_size)
+    if "observation" not in env.observation_spec.keys():
+        raise ValueError(f"The env has no 'observation' entry to check the demonstrations against "
+                         f"(observation keys: {list(env.observation_spec.keys())}).")
     pairs = (
         ("observation", env.observation_spec["observation"]),
         ("action", env.action_spec),
@@ -129,6 +134,21 @@ def _check_against_env(td: TensorDictBase, env) -> None:
         if got.dtype != spec.dtype:
             raise ValueError(
                 f"Demonstration {_fmt(key)} has dtype {got.dtype} but the env expects {spec.dtype}."
+            )
+    space = getattr(env.action_spec, "space", None)
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is not None and high is not None:
+        shape = tuple(env.action_spec.shape[bdims:])
+        low, high = low.reshape(-1, *shape)[0].cpu(), high.reshape(-1, *shape)[0].cpu()
+        action = td["action"].cpu()
+        tol = 1e-5 * (1 + torch.maximum(low.abs(), high.abs()))
+        outside = ((action < low - tol) | (action > high + tol)).reshape(action.shape[0], -1).any(-1)
+        if outside.any():
+            first = int(outside.nonzero()[0])
+            raise ValueError(
+                f"Demonstration 'action' lies outside the env's action space [{low.min():.4g}, {high.max():.4g}] "
+                f"at {int(outside.sum())} transition(s), first at transition {first} "
+                f"({action[first].tolist()}); these demonstrations were not recorded in this env."
             )
 
 
@@ -217,7 +237,27 @@ def _resolve(name_or_path) -> Path:
 
 def load_metadata(name_or_path) -> dict:
     """The ``metadata.json`` of a shipped set (by task name) or of a set at a path."""
-    return json.loads((_resolve(name_or_path) / _META_FILE).read_text())
+    file = _resolve(name_or_path) / _META_FILE
+    try:
+        meta = json.loads(file.read_text())
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"{file}: not valid JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{file}: expected a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def _check_against_metadata(td: TensorDictBase, meta: dict, path: Path) -> None:
+    """The counts and dims ``metadata.json`` records must be those of the stored tensors."""
+    actual = {"num_transitions": int(td.shape[0]) if td.batch_dims else None,
+              "obs_dim": int(td["observation"].shape[-1]), "action_dim": int(td["action"].shape[-1]),
+              "num_episodes": int(torch.unique_consecutive(td["episode"]).numel())}
+    for key, value in actual.items():
+        if key in meta and meta[key] != value:
+            raise ValueError(
+                f"{path / _META_FILE} records {key} = {meta[key]!r} but {path / _TD_DIR} holds {value}; "
+                "the set is inconsistent (altered metadata or tensors), refusing to load it."
+            )
 
 
 def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = None,
@@ -257,7 +297,8 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
     Args:
         name_or_path: a shipped set's name (see :func:`available_demonstrations`, e.g.
             ``"pointmaze"``) or a directory written by :func:`save_demonstrations`.
-        env: if given, observation / action shapes and dtypes are checked against its specs.
+        env: if given, observation / action shapes and dtypes are checked against its specs, and
+            every action must lie inside its action space.
         num_transitions: keep only the first ``N`` transitions (after ``num_episodes``).
         num_episodes: keep only the first ``N`` episodes (after ``coverage``).
         coverage: for PointMaze sets (metadata with ``maze_map``), keep only the episodes of
@@ -267,14 +308,23 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
 
     Returns:
         A ``TensorDict`` with batch ``[N]`` and the keys listed in this module's docstring.
+
+    The files are only read (never mapped writable, never grown), nothing is unpickled, each
+    ``.memmap`` must have the size its ``meta.json`` gives, and ``metadata.json``'s counts and
+    dims must be those of the tensors; a folder breaking any of this is refused naming the file.
     """
     path = _resolve(name_or_path)
-    td = TensorDict.load_memmap(path / _TD_DIR).to_tensordict()
+    meta = load_metadata(path)
+    # read-only, no pickle: sizes checked against meta.json before any byte is read; an
+    # UnsafeFileError (a ValueError) names the offending file
+    td = read_tensordict(path / _TD_DIR)
+    keys = set(td.keys(include_nested=True, leaves_only=True))
+    if {"observation", "action", "episode"} <= keys:
+        _check_against_metadata(td, meta, path)
     validate_demonstrations(td, env)
     if coverage is not None:
         from torchrl_fmirl.data.coverage import subset_by_coverage
 
-        meta = load_metadata(path)
         if meta.get("task") != "pointmaze" or "maze_map" not in meta:
             raise ValueError(
                 f"coverage={coverage} needs a pointmaze demonstration set whose metadata.json records "

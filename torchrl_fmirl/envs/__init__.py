@@ -16,10 +16,12 @@ from torchrl_fmirl.envs.factory import (
     make_walker2d,
     parse_knobs,
 )
+from torchrl_fmirl.envs.lean import LeanVectorEnv
 from torchrl_fmirl.envs.point_maze import free_cells
 from torchrl_fmirl.envs.registry import TASKS, TaskSpec, make_gym_env, task_spec
 
 __all__ = [
+    "LeanVectorEnv",
     "TASKS",
     "TaskSpec",
     "free_cells",

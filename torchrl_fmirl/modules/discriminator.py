@@ -3,6 +3,8 @@ generator (Sections 3.2–3.4 and E.1 of the paper)."""
 from __future__ import annotations
 
 import math
+import warnings
+from typing import Literal
 
 import torch
 from tensordict import TensorDict
@@ -26,17 +28,39 @@ MAX_DISTANCE = 1e12
 
 EXPERT, AGENT = 1, 0
 
+DimReduction = Literal["sum", "mean"]
+DIM_REDUCTIONS = ("sum", "mean")
 
-def fm_regression_error(velocity: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
+
+def reduce_over_dims(squared_error: torch.Tensor, reduction: DimReduction = "sum") -> torch.Tensor:
+    """Per-sample reduction of a squared error over its last (input) dimension ``D``:
+    ``"sum"`` is the squared norm ``‖·‖²`` of Eq. 27/31 (the paper), ``"mean"`` is ``‖·‖² / D``
+    (the authors' code, an MSE). The choice scales every distance, and so the logit, by ``D``."""
+    if reduction == "sum":
+        return squared_error.sum(-1)
+    if reduction == "mean":
+        return squared_error.mean(-1)
+    raise ValueError(f"dim_reduction must be one of {DIM_REDUCTIONS}, got {reduction!r}.")
+
+
+def fm_regression_error(velocity: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor,
+                        reduction: DimReduction = "sum") -> torch.Tensor:
     """Per-sample ``‖v_θ(x_t, t | c) − (x1 − x0)‖²`` (the integrand of Eq. 27 and Eq. 31),
-    summed over the last dimension, with NaN/inf mapped to :data:`MAX_DISTANCE`."""
-    err = (velocity - target_velocity(x0, x1)).pow(2).sum(-1)
+    reduced over the last dimension by :func:`reduce_over_dims`, with NaN/inf mapped to
+    :data:`MAX_DISTANCE`."""
+    err = reduce_over_dims((velocity - target_velocity(x0, x1)).pow(2), reduction)
     return torch.nan_to_num(err, nan=MAX_DISTANCE, posinf=MAX_DISTANCE).clamp(max=MAX_DISTANCE)
 
 
 def logit_from_distances(dist_agent: torch.Tensor, dist_expert: torch.Tensor, temperature: float = 1.0):
     """Discriminator logit ``(Dist₀ − Dist₁) / T``; Eq. 10/32: ``D = σ(logit)``, and by Eq. 6/33
-    the AIRL reward ``log D − log(1 − D)`` equals this logit exactly."""
+    the AIRL reward ``log D − log(1 − D)`` equals this logit exactly.
+
+    The temperature ``T`` only rescales the logit: the paper's Table 2 gives ``T = 0.1`` (×10),
+    the authors' code has no temperature (``T = 1``). Together with the reduction over the
+    ``D`` input dimensions (:func:`reduce_over_dims`: ``sum`` multiplies by ``D`` relative to
+    ``mean``) it sets the scale of the AIRL reward, and with it the weight of any constant
+    reward offset."""
     return (dist_agent - dist_expert) / temperature
 
 
@@ -69,10 +93,13 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         jitter: stratum jitter of the stratified scheme, in ``[0, 1]``.
         noise_scale: std of the noise ``x0`` in the distance estimate (paper 0.5, code 1.0).
             The FM training loss always uses the path's prior ``N(0, I)``.
-        temperature: ``T`` dividing the logit (paper 0.1, code 1.0).
+        temperature: ``T`` dividing the logit (paper 0.1, code 1.0), see :func:`logit_from_distances`.
+        dim_reduction: ``"sum"`` (paper: the squared norm of Eq. 27/31) or ``"mean"`` (the
+            authors' code: the MSE over the ``D`` inputs) — for the FM loss and the distance.
         common_random_numbers: share the ``(t, x0)`` draws between ``c = 0`` and ``c = 1``
             when both distances are needed (default ``True``; cuts the variance of the logit).
-        fm_num_steps: ODE steps of :meth:`sample` and the grid of the antithetic scheme.
+        fm_num_steps: the grid of the antithetic scheme (the authors' 100) and the default ODE
+            steps of :meth:`sample` (the recipes pass ``fm.steps`` to ``sample`` explicitly).
         normalize_observations, normalize_actions: which parts use stored statistics
             (paper: ``True`` / ``False``).
         max_chunk_rows: at most this many network rows per forward pass; larger requests are
@@ -94,6 +121,7 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         jitter: float = 1.0,
         noise_scale: float = 1.0,
         temperature: float = 1.0,
+        dim_reduction: DimReduction = "sum",
         common_random_numbers: bool = True,
         fm_num_steps: int = 100,
         normalize_observations: bool = True,
@@ -118,6 +146,14 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         self.fm_num_steps = fm_num_steps
         self.max_chunk_rows = max_chunk_rows
         self._validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps)
+        if dim_reduction not in DIM_REDUCTIONS:
+            raise ValueError(f"dim_reduction must be one of {DIM_REDUCTIONS}, got {dim_reduction!r}.")
+        self.dim_reduction = dim_reduction
+        # FM-loss steps taken on expert-labelled data (c = 1): the BCE alone cannot fit the
+        # c = 1 field to the demonstrations (adding any f(x) to both distances leaves every
+        # logit unchanged), so a generator whose count is 0 is not expert-like.
+        self.register_buffer("expert_fit_steps", torch.zeros((), dtype=torch.long))
+        self._warned_unfitted = False
 
     @staticmethod
     def _validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps):
@@ -140,8 +176,13 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         return interpolate(x0, x1, t)
 
     def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Per-sample ``‖v_θ − (x1 − x0)‖²`` (Eq. 27/31)."""
-        return fm_regression_error(output, x0, x1)
+        """Per-sample ``‖v_θ − (x1 − x0)‖²`` (Eq. 27/31), reduced over dimensions by ``dim_reduction``."""
+        return fm_regression_error(output, x0, x1, self.dim_reduction)
+
+    @property
+    def generator_fitted(self) -> bool:
+        """Whether the ``c = 1`` field has had at least one FM-loss step on expert data."""
+        return bool(self.expert_fit_steps > 0)
 
     # ------------------------------------------------------------------ FM loss (Eq. 27)
     def fm_loss(
@@ -167,6 +208,8 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         x0 = torch.randn(x1.shape, generator=generator, device=x1.device)
         v = self.vector_field(self.noisy_input(x0, x1, t), t, labels)
         err = self.regression_error(v, x0, x1, t).reshape(batch)
+        if torch.is_grad_enabled() and bool((labels == EXPERT).all()):
+            self.expert_fit_steps += 1
         if reduction == "mean":
             return err.mean()
         if reduction == "none":
@@ -288,6 +331,14 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         if num < 1:
             raise ValueError(f"num must be >= 1, got {num}.")
         check_labels(torch.as_tensor(label))
+        if int(label) == EXPERT and not self.generator_fitted and not self._warned_unfitted:
+            self._warned_unfitted = True
+            warnings.warn(
+                f"{type(self).__name__}.sample(label=1): the c = 1 field was never fitted to expert data "
+                "(no fm_loss step on the demonstrations), so the generated pairs are not expert-like. "
+                "Pre-train it (torchrl_fmirl.training.steps.pretrain_teacher) or train with "
+                "FlowMatchingDiscriminatorLoss(fm_bc_coeff > 0).", UserWarning, stacklevel=2,
+            )
         steps = self.fm_num_steps if steps is None else steps
         device = self.observation_loc.device
         x0 = torch.randn((num, self.input_dim), generator=generator, device=device)

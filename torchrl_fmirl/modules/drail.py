@@ -36,7 +36,7 @@ class DRAILDiscriminator(FlowMatchingDiscriminator):
     def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """``‖ε_φ(x_t, t | c) − ε‖²`` per sample (Eq. 46)."""
         # fm_regression_error(v, x0, x1) is ‖v − (x1 − x0)‖²; with x1 = 0 and x0 = −ε it is ‖v − ε‖²
-        return fm_regression_error(output, -x0, torch.zeros_like(x1))
+        return fm_regression_error(output, -x0, torch.zeros_like(x1), self.dim_reduction)
 
     def sample(self, *args, **kwargs):
         raise NotImplementedError(

@@ -177,7 +177,8 @@ def config_options(cfg: Mapping) -> dict[str, Any]:
         disc.update(
             hidden_dim=d["hidden_dim"], num_layers=d["num_layers"], num_samples=r["num_samples"],
             time_sampling=d["time_sampling"], noise_scale=d["noise_scale"], temperature=d["temperature"],
-            common_random_numbers=d["common_random_numbers"], fm_num_steps=cfg["fm"]["steps"],
+            common_random_numbers=d["common_random_numbers"], fm_num_steps=int(d.get("time_grid_size", 100)),
+            dim_reduction=d.get("dim_reduction", "sum"),
         )
         loss.update(num_samples=d["num_samples"], fm_bc_coeff=d["fm_bc_coeff"], fm_agent_coeff=d["fm_agent_coeff"])
     else:
@@ -189,8 +190,27 @@ def config_options(cfg: Mapping) -> dict[str, Any]:
         disc.update(latent_dim=int(d.get("vail_latent_dim", 32)), beta_init=float(d.get("vail_beta_init", 0.0)))
         loss.update(information_constraint=float(d.get("vail_information_constraint", 0.5)),
                     beta_lr=float(d.get("vail_beta_lr", 1e-5)))
-    reward = dict(reward_type=r["type"], num_samples=r["num_samples"], offset=float(r["offset"]))
+    reward = dict(reward_type=r["type"], num_samples=r["num_samples"], offset=float(r["offset"]),
+                  logit_normalization=r.get("logit_normalization", "none"), logit_clip=float(r.get("logit_clip", 5.0)),
+                  logit_momentum=float(r.get("logit_momentum", 0.1)))
     return {"kind": kind, "discriminator": disc, "loss": loss, "reward": reward}
+
+
+def check_generator_fitted(cfg: Mapping) -> None:
+    """Refuse a config whose regularizer (``fm.coeff > 0``) imitates a ``c = 1`` generator that
+    nothing fits to the demonstrations: the BCE alone leaves the ``c = 1`` field arbitrary (adding
+    any ``f(x)`` to both distances leaves every logit unchanged), so ``discriminator.fm_bc_coeff``
+    or ``discriminator.pretrain_steps`` must be > 0, unless ``fm.allow_unfitted_generator`` is set.
+    Raises a ``ValueError`` naming the keys."""
+    d, fm = cfg["discriminator"], cfg["fm"]
+    unfitted = d["kind"] == "fm" and fm["coeff"] > 0 and d["fm_bc_coeff"] == 0 and d["pretrain_steps"] == 0
+    if unfitted and not fm.get("allow_unfitted_generator", False):
+        raise ValueError(
+            "config: fm.coeff > 0 regularizes the student towards the c = 1 generator, but nothing fits that "
+            "generator to the demonstrations (discriminator.fm_bc_coeff = 0 and discriminator.pretrain_steps = 0; "
+            "the BCE alone leaves it arbitrary). Set discriminator.fm_bc_coeff > 0 or discriminator.pretrain_steps > 0, "
+            "or fm.allow_unfitted_generator=true to run anyway."
+        )
 
 
 def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int) -> DiscriminatorComponents:

@@ -122,12 +122,13 @@ class AdversarialDiscriminatorLoss(LossModule):
         pass
 
     def _read_batches(self, tensordict: TensorDictBase):
-        """Expert and agent (observation, action), flattened to ``(N, d)``; non-empty."""
+        """Expert and agent (observation, action), flattened to ``(N, d)``, detached (only the
+        discriminator learns from this loss, never whatever produced the batches); non-empty."""
         k, name = self.tensor_keys, type(self).__name__
         e_obs, e_act = get_key(tensordict, k.expert_observation, name), get_key(tensordict, k.expert_action, name)
         a_obs, a_act = get_key(tensordict, k.agent_observation, name), get_key(tensordict, k.agent_action, name)
-        e_obs, e_act = e_obs.reshape(-1, e_obs.shape[-1]), e_act.reshape(-1, e_act.shape[-1])
-        a_obs, a_act = a_obs.reshape(-1, a_obs.shape[-1]), a_act.reshape(-1, a_act.shape[-1])
+        e_obs, e_act = e_obs.detach().reshape(-1, e_obs.shape[-1]), e_act.detach().reshape(-1, e_act.shape[-1])
+        a_obs, a_act = a_obs.detach().reshape(-1, a_obs.shape[-1]), a_act.detach().reshape(-1, a_act.shape[-1])
         if e_obs.shape[0] == 0 or a_obs.shape[0] == 0:
             raise ValueError(f"Empty batch: {e_obs.shape[0]} expert and {a_obs.shape[0]} agent samples.")
         return e_obs, e_act, a_obs, a_act

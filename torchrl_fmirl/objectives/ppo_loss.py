@@ -41,6 +41,8 @@ class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
         fm_reduction: ``"sum"`` (paper's squared norm) or ``"mean"`` (authors' MSE) over
             action dimensions.
         generator_keys: keys of observation and action in the generator's output.
+        fm_action: the student's action in the regularizer: ``"mean"`` (the authors' code: the
+            Gaussian mean ``μ_π(s_G)``) or ``"sample"`` (Eq. 11: ``a_π ~ π(·|s_G)``, reparameterized).
         **kwargs: forwarded to ``ClipPPOLoss``.
     """
 
@@ -72,7 +74,8 @@ class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
         num_generated: int = 1024,
         fm_reduction: Literal["sum", "mean"] = "sum",
         generator_keys: tuple[NestedKey, NestedKey] = ("observation", "action"),
+        fm_action: Literal["mean", "sample"] = "mean",
         **kwargs,
     ):
         super().__init__(actor_network, critic_network, **kwargs)
-        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys)
+        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys, fm_action)

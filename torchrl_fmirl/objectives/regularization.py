@@ -12,6 +12,8 @@ from tensordict.utils import NestedKey
 from torchrl_fmirl._validation import check_finite
 
 Generator = Callable[[int], TensorDictBase]
+RegularizerAction = Literal["mean", "sample"]
+REGULARIZER_ACTIONS = ("mean", "sample")
 
 
 def deterministic_action(dist: torch.distributions.Distribution) -> torch.Tensor:
@@ -78,19 +80,40 @@ def generated_pairs(
     return obs, act
 
 
+def regularizer_action(dist: torch.distributions.Distribution, action: RegularizerAction = "mean") -> torch.Tensor:
+    """The student's action ``a_π`` in Eq. 11's ``‖a_π − a_G‖²``, differentiable:
+
+    - ``"mean"``: the deterministic action ``μ_π(s_G)`` (:func:`deterministic_action`), as the
+      authors' code does; the policy's log-std gets no gradient from the regularizer.
+    - ``"sample"``: ``a_π ~ π(· | s_G)`` as Eq. 11 writes it, reparameterized (``rsample``), so
+      the regularizer also shrinks the policy's spread towards the generated actions
+      (``E‖a_π − a_G‖² = ‖μ − a_G‖² + tr Σ`` for a Gaussian).
+    """
+    if action == "mean":
+        return deterministic_action(dist)
+    if action == "sample":
+        if not getattr(dist, "has_rsample", False):
+            raise ValueError(f"fm action 'sample' needs a reparameterizable policy distribution; "
+                             f"{type(dist).__name__} has no rsample.")
+        return dist.rsample()
+    raise ValueError(f"fm action must be one of {REGULARIZER_ACTIONS}, got {action!r}.")
+
+
 def policy_deterministic_action(
     actor: TensorDictModuleBase,
     observation: torch.Tensor,
     observation_key: NestedKey,
     params: TensorDictBase | None = None,
+    action: RegularizerAction = "mean",
 ) -> torch.Tensor:
-    """``μ_π(s)`` of a probabilistic actor (``get_dist``) for a batch of observations, using
-    ``params`` (functional losses) when given."""
+    """The regularizer's action (:func:`regularizer_action`; ``"mean"``: ``μ_π(s)``) of a
+    probabilistic actor (``get_dist``) for a batch of observations, using ``params``
+    (functional losses) when given."""
     td = TensorDict({observation_key: observation}, batch_size=observation.shape[:-1])
     ctx = params.to_module(actor) if params is not None else contextlib.nullcontext()
     with ctx:
         dist = actor.get_dist(td)
-    return deterministic_action(dist)
+    return regularizer_action(dist, action)
 
 
 def actor_fm_regularization(
@@ -105,16 +128,17 @@ def actor_fm_regularization(
     generator_keys: tuple[NestedKey, NestedKey] = ("observation", "action"),
     reduction: Literal["sum", "mean"] = "sum",
     params: TensorDictBase | None = None,
+    action: RegularizerAction = "mean",
 ) -> torch.Tensor:
-    """Eq. 11's second term ``E ‖μ_π(s_G) − a_G‖²`` (without β) for any probabilistic actor:
-    the pairs from ``tensordict`` or ``generator`` (:func:`generated_pairs`), ``μ_π`` with
-    ``params`` (:func:`policy_deterministic_action`). The one implementation behind
-    :class:`FMRegularizedPPOLoss` and :class:`FMRegularizedSACLoss`."""
+    """Eq. 11's second term ``E ‖a_π − a_G‖²`` (without β) for any probabilistic actor:
+    the pairs from ``tensordict`` or ``generator`` (:func:`generated_pairs`), ``a_π`` the mean
+    or a reparameterized sample (``action``, :func:`regularizer_action`) with ``params``. The
+    one implementation behind :class:`FMRegularizedPPOLoss` and :class:`FMRegularizedSACLoss`."""
     obs, act = generated_pairs(
         tensordict, generated_observation_key, generated_action_key, generator, num_generated, generator_keys
     )
-    mu = policy_deterministic_action(actor, obs, observation_key, params)
-    return fm_regularization(mu, act, reduction=reduction)
+    a_pi = policy_deterministic_action(actor, obs, observation_key, params, action)
+    return fm_regularization(a_pi, act, reduction=reduction)
 
 
 class FMRegularizerMixin:
@@ -127,14 +151,18 @@ class FMRegularizerMixin:
     _schedulable_buffers = frozenset({"fm_coeff"})
 
     def _init_fm_regularizer(self, fm_coeff: float, generator: Generator | None, num_generated: int,
-                             fm_reduction: str, generator_keys: tuple[NestedKey, NestedKey]) -> None:
+                             fm_reduction: str, generator_keys: tuple[NestedKey, NestedKey],
+                             fm_action: RegularizerAction = "mean") -> None:
         if fm_coeff < 0:
             raise ValueError(f"fm_coeff must be >= 0, got {fm_coeff}.")
         if int(num_generated) < 1:
             raise ValueError(f"num_generated must be >= 1, got {num_generated}.")
         if fm_reduction not in ("sum", "mean"):
             raise ValueError(f"fm_reduction must be 'sum' or 'mean', got {fm_reduction!r}.")
+        if fm_action not in REGULARIZER_ACTIONS:
+            raise ValueError(f"fm_action must be one of {REGULARIZER_ACTIONS}, got {fm_action!r}.")
         self.register_coeff_buffer("fm_coeff", float(fm_coeff))
+        self.fm_action = fm_action
         self.generator = generator
         self.num_generated = int(num_generated)
         self.fm_reduction = fm_reduction
@@ -157,13 +185,14 @@ class FMRegularizerMixin:
         return td_out
 
     def regularization(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``E ‖μ_π(s_G) − a_G‖²`` (Eq. 11's second term, without β)."""
+        """``E ‖a_π − a_G‖²`` (Eq. 11's second term, without β; ``a_π`` per ``fm_action``)."""
         k = self.tensor_keys
         return actor_fm_regularization(
             self.actor_network, tensordict, observation_key=k.observation,
             generated_observation_key=k.generated_observation, generated_action_key=k.generated_action,
             generator=self.generator, num_generated=self.num_generated, generator_keys=self.generator_keys,
             reduction=self.fm_reduction, params=self.actor_network_params if getattr(self, "functional", True) else None,
+            action=self.fm_action,
         )
 
 

@@ -29,6 +29,8 @@ class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
         num_generated: pairs per call of ``generator``.
         fm_reduction: ``"sum"`` (paper) or ``"mean"`` (authors' MSE) over action dimensions.
         generator_keys: observation and action keys of the generator's output.
+        fm_action: ``"mean"`` (the authors' choice: the deterministic action) or ``"sample"``
+            (Eq. 11: a reparameterized ``a_π ~ π(·|s_G)``).
         **kwargs: forwarded to ``SACLoss``.
     """
 
@@ -60,7 +62,8 @@ class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
         num_generated: int = 256,
         fm_reduction: Literal["sum", "mean"] = "sum",
         generator_keys: tuple[NestedKey, NestedKey] = ("observation", "action"),
+        fm_action: Literal["mean", "sample"] = "mean",
         **kwargs,
     ):
         super().__init__(actor_network, qvalue_network, **kwargs)
-        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys)
+        self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys, fm_action)

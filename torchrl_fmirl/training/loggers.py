@@ -12,7 +12,8 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
                 config: dict | None = None) -> Logger | None:
     """``"csv"`` → torchrl ``CSVLogger`` under ``run_dir/logs``; ``"wandb"`` → ``WandbLogger``
     in offline mode unless ``WANDB_MODE=online`` or ``WANDB_API_KEY`` is set (no network is
-    needed); ``""``/``None`` → no logger."""
+    needed), with the run id kept in ``run_dir/wandb_run_id`` so that every process of a
+    resumed run logs to the same wandb run; ``""``/``None`` → no logger."""
     if not backend:
         return None
     run_dir = Path(run_dir)
@@ -22,12 +23,90 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
         from torchrl.record.loggers.wandb import WandbLogger
 
         online = os.environ.get("WANDB_MODE") == "online" or bool(os.environ.get("WANDB_API_KEY"))
-        logger = WandbLogger(exp_name=exp_name, save_dir=str(run_dir), project=project, offline=not online)
+        logger = WandbLogger(exp_name=exp_name, save_dir=str(run_dir), project=project, offline=not online,
+                             id=wandb_run_id(run_dir))  # resume="allow": a resumed run logs to the same run
     else:
         raise ValueError(f"Unknown logger backend {backend!r}; expected 'csv', 'wandb' or ''.")
     if config is not None:
         logger.log_hparams(config)
     return logger
+
+
+def wandb_run_id(run_dir: str | os.PathLike) -> str:
+    """The wandb run id of ``run_dir`` (``run_dir/wandb_run_id``), created on first use
+    (atomically: a kill leaves either no file or a complete one)."""
+    import uuid
+
+    path = Path(run_dir) / "wandb_run_id"
+    if path.is_file():
+        text = path.read_text().strip()
+        if text.isalnum():
+            return text
+    run_id = uuid.uuid4().hex[:16]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(run_id + "\n")
+    os.replace(tmp, path)
+    return run_id
+
+
+class SentLedger:
+    """The ``(step, key)`` scalars already sent to a logger that cannot take rows back (wandb),
+    kept in an append-only file (one ``step<TAB>key`` line per scalar, flushed before the scalar
+    is sent). A resumed run redoes the iterations after its checkpoint with identical values
+    and skips the scalars its killed predecessor sent: each is sent at most once (a kill
+    between the ledger line and the send loses that one scalar instead of duplicating it)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._sent: set[tuple[int, str]] = set()
+        if self.path.is_file():
+            for line in self.path.read_text().splitlines(keepends=True):
+                step, sep, key = line.rstrip("\n").partition("\t")
+                if sep and line.endswith("\n"):  # a torn last line was never sent
+                    try:
+                        self._sent.add((int(step), key))
+                    except ValueError:
+                        continue
+        self._file = None
+
+    def __contains__(self, item) -> bool:
+        step, key = item
+        return (int(step), str(key)) in self._sent
+
+    def add(self, step: int, key: str) -> None:
+        if self._file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "a")  # noqa: SIM115 - kept open for the run
+        self._file.write(f"{int(step)}\t{key}\n")
+        self._file.flush()
+        self._sent.add((int(step), str(key)))
+
+
+def truncate_csv_logs(run_dir: str | os.PathLike, max_step: int) -> int:
+    """Drop the rows of the run's CSV scalars (``run_dir/logs/*/scalars/**.csv``, ``step,value``
+    lines) logged after ``max_step``: a run resumed from the checkpoint of frame ``max_step``
+    logs those iterations again, and each must appear once. Files are rewritten atomically;
+    returns the number of rows dropped."""
+    dropped = 0
+    for csv in Path(run_dir, "logs").glob("*/scalars/**/*.csv"):
+        lines = csv.read_text().splitlines(keepends=True)
+        keep = []
+        for line in lines:
+            head = line.split(",", 1)[0]
+            try:
+                step = float(head)
+            except ValueError:
+                keep.append(line)
+                continue
+            if step <= max_step and line.endswith("\n"):  # a torn last line is dropped too
+                keep.append(line)
+        if len(keep) != len(lines):
+            dropped += len(lines) - len(keep)
+            tmp = csv.with_name(csv.name + ".tmp")
+            tmp.write_text("".join(keep))
+            os.replace(tmp, csv)
+    return dropped
 
 
 def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: str, title: str = "") -> Path | None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import random
 import sys
 import time
@@ -21,9 +22,17 @@ from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, ObservationNorm
 
 from torchrl_fmirl.envs import make_env
-from torchrl_fmirl.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from torchrl_fmirl.training.checkpoint import (
+    backup_path,
+    load_checkpoint_with_fallback,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_fmirl.training.env_state import (collector_state, env_state, set_collector_state, set_env_state,
+                                              set_transient_state, transient_state)
 from torchrl_fmirl.training.evaluation import evaluate_policy
-from torchrl_fmirl.training.loggers import make_logger, plot_learning_curve
+from torchrl_fmirl.training.loggers import SentLedger, make_logger, plot_learning_curve, truncate_csv_logs
 
 NORM_KEY = "observation_norm"  # what the student sees: (obs - loc) / scale, expert statistics
 COLLECTOR_BACKENDS = ("direct", "process", "ray")
@@ -49,7 +58,9 @@ def select_device(name: str) -> torch.device:
 class TaskEnvFactory:
     """A picklable env constructor (for process and Ray collector workers): the task's env,
     then a torchrl ``ObservationNorm`` writing :data:`NORM_KEY` with the expert statistics
-    ``loc``/``scale``, then clipping of the executed action to the env's bounds."""
+    ``loc``/``scale``, then clipping of the executed action to the env's bounds. ``backend``:
+    how ``num_envs > 1`` copies are batched (:func:`~torchrl_fmirl.envs.make_env`: ``"serial"``
+    or ``"vector"``, the same transitions)."""
 
     task: str
     knobs: Mapping[str, Any]
@@ -57,9 +68,20 @@ class TaskEnvFactory:
     seed: int
     loc: torch.Tensor
     scale: torch.Tensor
+    backend: str = "serial"
 
     def __call__(self):
-        env = make_env(self.task, num_envs=self.num_envs, seed=self.seed, **dict(self.knobs))
+        if self.backend == "lean" and self.num_envs > 1:  # ObservationNorm and the clip inline too
+            from torchrl_fmirl.envs.lean import LeanVectorEnv
+
+            env = LeanVectorEnv(self.task, self.num_envs, dict(self.knobs),
+                                observation_norm=(self.loc, self.scale, NORM_KEY))
+            low, high = env.action_spec.space.low, env.action_spec.space.high
+            if (low == low.min()).all() and (high == high.max()).all():
+                env.action_clip = (float(low.min()), float(high.max()))
+            env.set_seed(self.seed)
+            return env
+        env = make_env(self.task, num_envs=self.num_envs, seed=self.seed, backend=self.backend, **dict(self.knobs))
         env.append_transform(ObservationNorm(loc=self.loc.clone(), scale=self.scale.clone(),
                                              in_keys=["observation"], out_keys=[NORM_KEY], standard_normal=True))
         low, high = env.action_spec.space.low, env.action_spec.space.high
@@ -70,9 +92,34 @@ class TaskEnvFactory:
 
 def env_factory(cfg: DictConfig, normalization: ObservationNorm, num_envs: int, seed: int) -> TaskEnvFactory:
     """:class:`TaskEnvFactory` of ``cfg.task.name`` with ``cfg.env.knobs`` and the statistics of
-    ``normalization`` (e.g. ``discriminator.observation_norm()``)."""
+    ``normalization`` (e.g. ``discriminator.observation_norm()``); ``speed.env_backend`` (where the
+    config has it) picks how the copies are batched (serial | vector | lean, the same transitions)."""
+    backend = OmegaConf.select(cfg, "speed.env_backend", default="serial")
+    if backend not in ("serial", "vector", "lean"):
+        raise ValueError(f"config: speed.env_backend must be serial, vector or lean, got {backend!r}")
     return TaskEnvFactory(cfg.task.name, OmegaConf.to_container(cfg.env.knobs), num_envs, seed,
-                          normalization.loc.detach().cpu(), normalization.scale.detach().cpu())
+                          normalization.loc.detach().cpu(), normalization.scale.detach().cpu(), backend)
+
+
+def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
+    """``load_demonstrations(cfg.demos.name, env=<the task's env>, **subset_options(cfg.demos))``:
+    the demonstrations checked against the env of ``cfg.task.name`` (with ``cfg.env.knobs``)
+    before any model is built from them: observation/action shapes and dtypes, and actions
+    inside the action space, each failing with a message naming the set (instead of a shape
+    error deep inside torch). ``kwargs`` override the subset options."""
+    from torchrl_fmirl.data import load_demonstrations, subset_options
+
+    knobs = OmegaConf.to_container(cfg.env.knobs) if "env" in cfg and "knobs" in cfg.env else {}
+    probe = make_env(cfg.task.name, **knobs)
+    try:
+        try:
+            return load_demonstrations(cfg.demos.name, env=probe, **{**subset_options(cfg.demos), **kwargs})
+        except ValueError as err:
+            if str(cfg.demos.name) in str(err):
+                raise
+            raise ValueError(f"demos.name={cfg.demos.name} does not fit task={cfg.task.name}: {err}") from None
+    finally:
+        probe.close()
 
 
 def make_collector(
@@ -152,23 +199,84 @@ def _object_store_weight_updater():
 
 
 class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN/inf; raised before the optimizer step, so the models are still good."""
+    """A loss (or a state about to be checkpointed) became NaN/inf. The last good checkpoint is
+    never written over: it stays as it was, and the message says where it is."""
 
 
-def guarded_total_loss(losses: TensorDictBase, what: str, iteration: int, on_error: Callable[[], None]):
-    """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which saves the
-    last good state) and stop the run naming the quantity and the iteration."""
+def guarded_total_loss(losses: TensorDictBase, what: str, iteration: int, on_error: Callable[[], Any]):
+    """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which must not write
+    over the last good checkpoint; it may return a sentence saying where the last good state
+    is) and stop the run naming the quantity and the iteration."""
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     if not terms:
         raise ValueError(f"{what}: the loss module returned no loss_* entries (keys: {list(losses.keys())})")
     for key, value in terms.items():
         if not torch.isfinite(value).all():
-            on_error()
+            where = on_error()
             raise NonFiniteLossError(
-                f"{what}: {key} = {float(value.detach())} at iteration {iteration}; the last good state "
-                "was saved to checkpoint.pt (resume with --resume after fixing the cause)"
+                f"{what}: {key} = {float(value.detach())} at iteration {iteration}; "
+                + (where if isinstance(where, str) else "no checkpoint was written over")
             )
     return sum(terms.values())
+
+
+def non_finite_entries(state: Any, prefix: str = "") -> list[str]:
+    """Names of the floating-point tensors of a (nested) state that hold NaN."""
+    bad = []
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() and torch.isnan(state).any():  # +-inf is legit (unbounded action spaces)
+            bad.append(prefix or "<tensor>")
+    elif isinstance(state, dict):
+        for k, v in state.items():
+            bad += non_finite_entries(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(state, (list, tuple)):
+        for i, v in enumerate(state):
+            bad += non_finite_entries(v, f"{prefix}[{i}]")
+    return bad
+
+
+# ---------------------------------------------------------------- run-directory ownership
+_RESUME_REQUESTED: set[str] = set()  # run directories named by --resume in this process
+_LOCKS: dict[str, int] = {}  # run directory -> fd holding its lock (kept for the process' life)
+RUN_MARKERS = ("checkpoint.pt", "checkpoint.prev.pt", "metrics.json")
+
+
+def _key(run_dir) -> str:
+    return str(Path(run_dir).resolve())
+
+
+def acquire_run_lock(run_dir) -> Path:
+    """Hold ``run_dir/.lock`` (``fcntl.flock``, released when the process exits, even by
+    ``kill -9``) for this process; a second process on the same run directory fails naming it
+    and the holder's pid."""
+    import fcntl
+
+    run_dir = Path(run_dir)
+    key = _key(run_dir)
+    lock = run_dir / ".lock"
+    if key in _LOCKS:
+        return lock
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        try:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+        finally:
+            os.close(fd)
+        raise RuntimeError(
+            f"run directory {run_dir} is in use by another process (pid {holder} holds {lock}); "
+            "two processes on one run directory would interleave its checkpoints and logs") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    _LOCKS[key] = fd
+    return lock
+
+
+def holds_a_run(run_dir) -> str | None:
+    """The file showing ``run_dir`` already holds a run (a checkpoint or final metrics), if any."""
+    return next((m for m in RUN_MARKERS if (Path(run_dir) / m).exists()), None)
 
 
 class TrainingRun:
@@ -185,14 +293,29 @@ class TrainingRun:
 
     Attributes ``frames``, ``iteration``, ``history`` (list of logged rows) are restored by
     :meth:`resume`.
+
+    Exact resume (direct collector backend): each checkpoint also holds the state of the
+    collector's envs and its pending step (:func:`~torchrl_fmirl.training.env_state.collector_state`)
+    and the eval env's state; :meth:`resume` restores the eval env, :meth:`make_collector` puts
+    the saved envs and pending step into the new collector and :meth:`start` the global RNGs, so
+    a resumed run continues bit for bit as the uninterrupted one would have.
     """
 
     def __init__(self, cfg: DictConfig, run_dir: Path, *, script: str, state: dict[str, Any], eval_env,
-                 policy, demo_score: float | None = None):
-        reserved = {"frames", "iteration", "history", "rng"} & set(state)
+                 policy, demo_score: float | None = None, allow_resume: bool | None = None):
+        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
         self.cfg, self.run_dir, self.script, self.state = cfg, Path(run_dir), script, state
+        # None: as the command line asked (--resume RUN_DIR, see rewrite_resume_flag)
+        self.allow_resume = _key(run_dir) in _RESUME_REQUESTED if allow_resume is None else allow_resume
+        acquire_run_lock(self.run_dir)
+        marker = holds_a_run(self.run_dir)
+        if marker and not self.allow_resume:
+            raise RuntimeError(
+                f"run directory {self.run_dir} already holds a run ({marker}); a fresh run would take over its "
+                f"history under a new config. Continue it with --resume {self.run_dir}, or choose another "
+                "hydra.run.dir")
         self.eval_env, self.policy = eval_env, policy
         self.metric = cfg.task.metric
         self.demo_score = demo_score
@@ -200,31 +323,117 @@ class TrainingRun:
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
                                   OmegaConf.to_container(cfg, resolve=True))
+        # wandb cannot take rows back: (step, key) pairs already sent by this run's processes
+        self._sent = SentLedger(self.run_dir / "logs" / "wandb_sent.tsv") if cfg.logger.backend == "wandb" else None
         self._last_good = (0, 0)
+        self._collector = None  # the direct backend's collector, whose state goes into checkpoints
+        self._resumed_rng = None  # the checkpoint's RNG states, put back again right before the loop
+        self._resumed_collector = None  # the checkpoint's collector state, for make_collector
+        self.resumed = False
         self.next_eval = cfg.eval.interval_frames
         self._t_start, self._start_frames, self._elapsed_before = time.time(), 0, 0.0
 
     # ------------------------------------------------------------------ checkpoints
     def resume(self) -> bool:
-        """Load ``checkpoint.pt`` if the run directory has one; returns whether it did."""
-        if not self.ckpt_path.exists():
+        """Load the run's checkpoint (``checkpoint.pt``, or its backup ``checkpoint.prev.pt`` when
+        the newest is corrupt: a warning names both) if the run directory has one; returns
+        whether it did. Optimizer hyperparameters (``lr``, ``eps``, ``betas``, ...) are those of
+        the current config, not of the saved optimizer state: ``--resume DIR ppo.lr=3e-4`` is
+        applied. CSV rows logged after the checkpoint are dropped (they are logged again).
+
+        A run directory named by ``--resume`` that holds no checkpoint yet (its run was killed
+        before the first one) restarts from scratch: its CSV rows are dropped and ``False`` is
+        returned (the recipe then runs as a fresh run with the same config and seed)."""
+        if not (self.ckpt_path.exists() or backup_path(self.ckpt_path).exists()):
+            if self.allow_resume:
+                dropped = truncate_csv_logs(self.run_dir, -1)
+                print(f"resume: {self.run_dir} holds no checkpoint yet (killed before the first one); restarting "
+                      "the run from scratch" + (f", dropped {dropped} CSV row(s)" if dropped else ""))
             return False
-        ckpt = load_checkpoint(self.ckpt_path)
+        if not self.allow_resume:
+            raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
+                               f"--resume {self.run_dir}")
+        ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"))
         for name, obj in self.state.items():
-            if obj is not None and ckpt.get(name):
+            if obj is None or not ckpt.get(name):
+                continue
+            if isinstance(obj, torch.optim.Optimizer):
+                wanted = [{k: v for k, v in g.items() if k != "params"} for g in obj.param_groups]
+                obj.load_state_dict(ckpt[name])
+                for group, hyper in zip(obj.param_groups, wanted):
+                    changed = {k: (group.get(k), v) for k, v in hyper.items() if group.get(k) != v}
+                    group.update(hyper)
+                    if "lr" in changed:
+                        print(f"resume: {name} lr {changed['lr'][0]:g} -> {changed['lr'][1]:g} (from the config)")
+            else:
                 obj.load_state_dict(ckpt[name])
         self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
         set_rng_state(ckpt["rng"])
-        print(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration})")
+        for name, obj in self.state.items():
+            if obj is not None and "transient" in ckpt:
+                set_transient_state(obj, ckpt["transient"].get(name, {}))
+        if ckpt.get("eval_env") and self.eval_env is not None:
+            set_env_state(self.eval_env, ckpt["eval_env"])
+        self._resumed_rng, self._resumed_collector = ckpt["rng"], ckpt.get("collector") or None
+        self.resumed = True
+        dropped = truncate_csv_logs(self.run_dir, self.frames)
+        print(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
+              + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         return True
 
-    def checkpoint(self, frames: int | None = None, iteration: int | None = None) -> None:
-        save_checkpoint({
+    def _state(self, frames: int | None = None, iteration: int | None = None) -> dict:
+        state = {
             **{name: obj.state_dict() if obj is not None else {} for name, obj in self.state.items()},
             "frames": self.frames if frames is None else frames,
             "iteration": self.iteration if iteration is None else iteration,
             "history": self.history, "rng": rng_state(),
-        }, self.ckpt_path)
+        }
+        # what the next batch depends on besides the weights and RNGs (exact resume): the
+        # simulators and pending step of the direct backend's collector, the eval env
+        if self._collector is not None and not self.done:
+            state["collector"] = collector_state(self._collector)
+        transient = {name: transient_state(obj) for name, obj in self.state.items() if obj is not None}
+        state["transient"] = {name: t for name, t in transient.items() if t}
+        if self.eval_env is not None:
+            try:
+                state["eval_env"] = env_state(self.eval_env)
+            except NotImplementedError:
+                pass
+        return state
+
+    def checkpoint(self, frames: int | None = None, iteration: int | None = None) -> None:
+        """Write ``checkpoint.pt`` (the previous one kept as ``checkpoint.prev.pt``). A state
+        holding NaN/inf is never written over them: :class:`NonFiniteLossError` instead."""
+        state = self._state(frames, iteration)
+        bad = [n for name in self.state for n in non_finite_entries(state[name], name)]
+        if bad:
+            raise NonFiniteLossError(
+                f"the state at iteration {self.iteration} holds NaN ({', '.join(bad[:5])}"
+                f"{', ...' if len(bad) > 5 else ''}); {self._keep_last_good(state)}")
+        save_checkpoint(state, self.ckpt_path)
+
+    def _keep_last_good(self, state: dict | None = None) -> str:
+        """On a non-finite loss: the live state goes to ``checkpoint.nonfinite.pt`` (for
+        inspection; never loaded by --resume), the good checkpoints stay untouched. Returns the
+        sentence saying where the last good state is."""
+        bad_path = self.run_dir / "checkpoint.nonfinite.pt"
+        try:
+            save_checkpoint(state if state is not None else self._state(), bad_path, keep_backup=False)
+            dumped = f"the non-finite state was written to {bad_path.name} for inspection"
+        except Exception as err:  # noqa: BLE001 - the message matters more than the dump
+            dumped = f"the non-finite state could not be dumped ({err})"
+        if self.ckpt_path.exists():
+            try:
+                ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames",))
+                good = (f"the last good checkpoint {used} (frame {ckpt['frames']}, iteration "
+                        f"{ckpt.get('iteration')}) was not written over; resume from it with --resume "
+                        f"{self.run_dir} after fixing the cause (e.g. a lower learning rate: "
+                        f"--resume {self.run_dir} ppo.lr=...)")
+            except Exception as err:  # noqa: BLE001
+                good = f"no usable checkpoint to fall back on ({err})"
+        else:
+            good = "no checkpoint had been written yet (restart the run after fixing the cause)"
+        return f"{good}; {dumped}"
 
     # ------------------------------------------------------------------ the loop
     def make_collector(self, create_env_fn: Callable, policy, *, device="cpu", **kwargs):
@@ -234,9 +443,24 @@ class TrainingRun:
         c = self.cfg.collector
         if self.done:
             return None
-        return make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
-                              total_frames=c.total_frames - self.frames, backend=c.backend,
-                              num_workers=c.num_workers, device=device, **kwargs)
+        exact = c.backend == "direct" and self._resumed_collector is not None
+        if self.resumed and not exact and hasattr(create_env_fn, "seed"):
+            # no saved env state (process/ray workers, or a checkpoint from an older version):
+            # fresh envs, seeded apart from the ones of the run's start; the resume is not exact
+            create_env_fn.seed = int(self.cfg.seed) + self.iteration
+            print(f"resume: the {c.backend} backend's envs restart from new episodes (seed {create_env_fn.seed}); "
+                  "only collector.backend=direct resumes exactly")
+        collector = make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
+                                   total_frames=c.total_frames - self.frames, backend=c.backend,
+                                   num_workers=c.num_workers, device=device, **kwargs)
+        if c.backend == "direct":
+            self._collector = collector
+            if exact:
+                set_collector_state(collector, self._resumed_collector)
+            self._resumed_collector = None
+        if self._resumed_rng is not None:  # building the collector drew from the RNGs
+            set_rng_state(self._resumed_rng)
+        return collector
 
     def start(self) -> None:
         """Call once before the loop: logs the untrained policy's score on a fresh run and
@@ -248,6 +472,9 @@ class TrainingRun:
             self._log(self.history[0], 0)
         interval = self.cfg.eval.interval_frames
         self.next_eval = (self.frames // interval + 1) * interval
+        if self._resumed_rng is not None:  # the RNGs as the checkpoint left them, right before the loop
+            set_rng_state(self._resumed_rng)
+            self._resumed_rng = None
         self._t_start, self._start_frames = time.time(), self.frames
         self._elapsed_before = self.history[-1].get("time/elapsed_s", 0.0) if self.history else 0.0
 
@@ -272,7 +499,7 @@ class TrainingRun:
         return {"frames": self.frames, "iteration": self.iteration}
 
     def total_loss(self, losses: TensorDictBase, what: str):
-        return guarded_total_loss(losses, what, self.iteration, lambda: self.checkpoint(*self._last_good))
+        return guarded_total_loss(losses, what, self.iteration, self._keep_last_good)
 
     def end_iteration(self, row: dict) -> dict:
         """Add timing, evaluate when due, log, checkpoint when due; returns ``row``."""
@@ -303,8 +530,15 @@ class TrainingRun:
         return out
 
     def _log(self, values: dict, step: int) -> None:
+        """Log a row. CSV rows after the checkpoint are dropped on resume and logged again; wandb
+        cannot drop rows, so a (step, key) already sent by an earlier process of this run (the
+        iterations a resumed run redoes, with identical values) is not sent again."""
         if self.logger is not None:
             for k, v in values.items():
+                if self._sent is not None:
+                    if (step, k) in self._sent:
+                        continue
+                    self._sent.add(step, k)  # before sending: a kill in between loses it, never duplicates it
                 self.logger.log_scalar(k, float(v), step=step)
 
     # ------------------------------------------------------------------ the end
@@ -341,18 +575,119 @@ class TrainingRun:
         return summary
 
 
+# overrides a resumed run applies (read from the config after the checkpoint is loaded, or put
+# back over the loaded optimizer state); any other key given with --resume is refused, because
+# the checkpoint (weights, loss-module buffers, RNG) would silently win over it
+RESUME_MUTABLE = (
+    "ppo.lr", "discriminator.lr", "sac.lr", "optim.lr", "ppo.epochs", "optim.epochs", "ppo.max_grad_norm",
+    "optim.max_grad_norm", "collector.total_frames", "eval.interval_frames", "eval.episodes", "eval.final_episodes",
+    "checkpoint.interval_batches", "threads", "device", "compile", "logger.backend",
+)
+_OVERRIDE = __import__("re").compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*)=(.*)$", __import__("re").S)
+
+
+def _parse_override(override, recipe: str, where: str) -> tuple[str, str]:
+    """``(key, value)`` of a ``key=value`` override the recipe's schema knows; anything else
+    (``+``/``~`` additions and deletions, ``hydra.*`` keys such as callbacks, ``${...}``
+    interpolations and resolvers, ``_target_``) raises ``SystemExit`` naming ``where``."""
+    from torchrl_fmirl.training.config_schema import is_known_key
+
+    if not isinstance(override, str):
+        raise SystemExit(f"--resume: {where}: entry {override!r} is not a key=value string; refused")
+    m = _OVERRIDE.match(override)
+    if not m:
+        raise SystemExit(f"--resume: {where}: override {override!r} refused: only plain key=value overrides of "
+                         "known keys are replayed (no +/~ additions or deletions)")
+    key, value = m.groups()
+    if key.split(".")[0] == "hydra" or "_target_" in override or "${" in value:
+        raise SystemExit(f"--resume: {where}: override {override!r} refused: hydra.* keys, _target_ and ${{...}} "
+                         "interpolations are never replayed from a run directory (they can run code)")
+    if recipe in __import__("torchrl_fmirl.training.config_schema", fromlist=["SCHEMAS"]).SCHEMAS \
+            and not is_known_key(recipe, key):
+        raise SystemExit(f"--resume: {where}: override {override!r} refused: {key!r} is not a key of "
+                         f"recipes/{recipe}.py's config schema")
+    return key, value
+
+
 def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
-    """``--resume RUN_DIR`` → Hydra overrides that reuse the run's directory and config."""
+    """``--resume RUN_DIR`` → Hydra overrides that reuse the run's directory and config.
+
+    - The run's ``hydra/overrides.yaml`` is read as YAML data (no tags) and each entry must be a
+      plain ``key=value`` of a key in the recipe's schema (:mod:`config_schema`); the composed
+      config is then validated by the recipe like any other. Nothing is instantiated from it.
+    - Overrides given with ``--resume`` are applied if their key is in :data:`RESUME_MUTABLE`
+      (learning rates included: the optimizers take them over their loaded state), accepted
+      if they repeat the run's value, and refused with a message otherwise.
+    - The run directory is locked (``.lock``) before Hydra writes in it.
+    - A run directory with a config (``hydra/overrides.yaml``) but no checkpoint yet (a run
+      killed before its first one) restarts from scratch with that config.
+
+    Without ``--resume``, an explicit ``hydra.run.dir`` that already holds a run is refused.
+    """
+    import yaml
+
     argv = list(argv)
+    recipe = Path(argv[0]).stem if argv else ""
     if "--resume" not in argv:
+        run_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.startswith("hydra.run.dir=")), None)
+        if run_dir:
+            marker = holds_a_run(run_dir)
+            if marker:
+                raise SystemExit(f"{run_dir} already holds a run ({marker}); a fresh run would take over its "
+                                 f"history. Continue it with --resume {run_dir}, or choose another hydra.run.dir")
+            if Path(run_dir).exists():
+                try:
+                    acquire_run_lock(run_dir)
+                except RuntimeError as err:
+                    raise SystemExit(str(err)) from None
         return argv
     i = argv.index("--resume")
     if i + 1 >= len(argv):
         raise SystemExit("--resume needs a run directory")
     run_dir = Path(argv[i + 1])
-    if not (run_dir / "checkpoint.pt").exists():
-        raise SystemExit(f"--resume: no checkpoint.pt in {run_dir}")
+    if not ((run_dir / "checkpoint.pt").exists() or backup_path(run_dir / "checkpoint.pt").exists()):
+        # a run killed before its first checkpoint has its config but nothing to load: it
+        # restarts from scratch (the same config and seed, so the same history); TrainingRun.resume
+        # drops its CSV rows
+        if not (run_dir / "hydra" / "overrides.yaml").is_file():
+            raise SystemExit(f"--resume: no checkpoint.pt in {run_dir}, nor the config of a run that started there "
+                             "(hydra/overrides.yaml): a run killed before it wrote its config left nothing to resume; "
+                             "start it again with its original command")
+    try:
+        acquire_run_lock(run_dir)
+    except RuntimeError as err:
+        raise SystemExit(f"--resume: {err}") from None
     rest = argv[:i] + argv[i + 2:]
     saved = run_dir / "hydra" / "overrides.yaml"
-    previous = [o for o in OmegaConf.load(saved) if not o.startswith("hydra.run.dir=")] if saved.exists() else []
+    previous: list[str] = []
+    if saved.exists():
+        try:
+            data = yaml.safe_load(saved.read_text())
+        except yaml.YAMLError as err:
+            raise SystemExit(f"--resume: {saved}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
+        if not isinstance(data, list):
+            raise SystemExit(f"--resume: {saved}: expected a list of overrides, got {type(data).__name__}; refused")
+        for o in data:
+            if isinstance(o, str) and o.startswith("hydra.run.dir="):
+                continue
+            _parse_override(o, recipe, str(saved))
+            previous.append(o)
+    saved_values = dict(o.split("=", 1) for o in previous)
+    saved_cfg = None
+    for o in rest[1:]:
+        key, value = _parse_override(o, recipe, "the command line")
+        if key in RESUME_MUTABLE or saved_values.get(key) == value:
+            continue
+        if saved_cfg is None and (run_dir / "hydra" / "config.yaml").exists():
+            saved_cfg = yaml.safe_load((run_dir / "hydra" / "config.yaml").read_text()) or {}
+        current = saved_cfg
+        for part in key.split("."):
+            current = current.get(part, {}) if isinstance(current, dict) else None
+        if current is not None and current != {} and yaml.safe_load(value or "null") == current:
+            continue  # repeats the run's value
+        raise SystemExit(
+            f"--resume: override {o!r} refused: a resumed run takes {key} from its checkpoint and config, so it "
+            f"would be recorded but not applied. Keys that can change on resume: {', '.join(RESUME_MUTABLE)}; "
+            "start a new run for anything else")
+    _RESUME_REQUESTED.add(_key(run_dir))
     return [argv[0], *previous, *rest[1:], f"hydra.run.dir={run_dir}"]

@@ -65,6 +65,28 @@ def update_discriminator(
     return {} if out is None else {f"disc/{k}": float(v.detach()) for k, v in out.items()}
 
 
+@torch.no_grad()
+def generator_diagnostics(generated: TensorDictBase, demos: TensorDictBase) -> dict:
+    """How expert-like the generator's pairs are, per input dimension of the joint ``(s, a)`` in
+    the data space: ``fm/generator_mean_error`` = max |E_G[x] − E_demo[x]| / std_demo[x] and
+    ``fm/generator_std_ratio`` = mean of std_G[x] / std_demo[x]. ``generated`` is the output
+    of ``FlowMatchingDiscriminator.sample`` (its ``("denormalized", ...)`` keys)."""
+    g = torch.cat([generated["denormalized", "observation"], generated["denormalized", "action"]], -1).float()
+    e = torch.cat([demos["observation"], demos["action"]], -1).float()
+    std = e.std(0).clamp_min(1e-6)
+    return {"fm/generator_mean_error": float(((g.mean(0) - e.mean(0)).abs() / std).max()),
+            "fm/generator_std_ratio": float((g.std(0) / std).mean())}
+
+
+def reward_diagnostics(reward: torch.Tensor) -> dict:
+    """The learned reward of a relabelled batch: ``train/fm_reward_mean``, ``train/fm_reward_std``
+    and ``train/reward_negative_fraction`` (on tasks that end when the robot falls, a negative
+    per-step reward pays the student to end the episode early: this fraction should be 0)."""
+    reward = reward.detach().float()
+    return {"train/fm_reward_mean": float(reward.mean()), "train/fm_reward_std": float(reward.std(correction=0)),
+            "train/reward_negative_fraction": float((reward < 0).float().mean())}
+
+
 def episode_metrics(batch: TensorDictBase) -> dict:
     """The env's own scores in a collected batch, before any relabelling:
     ``train/episode_return`` and ``train/success`` over the episodes that ended in it (absent

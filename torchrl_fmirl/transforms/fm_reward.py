@@ -15,12 +15,49 @@ from torchrl_fmirl._validation import get_key
 from torchrl_fmirl.modules.base import StateActionDiscriminator
 from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator  # noqa: F401
 
-RewardType = Literal["airl", "gail", "airl_positive", "raw", "wail", "airl_f", "airl_g"]
+RewardType = Literal["airl", "gail", "airl_positive", "raw", "wail", "airl_f", "airl_g", "constant"]
+LogitNormalization = Literal["none", "rms"]
+LOGIT_NORMALIZATIONS = ("none", "rms")
 
 
 def airl_reward(logit: torch.Tensor) -> torch.Tensor:
     """Eq. 6/33: ``log D − log(1 − D)`` with ``D = σ(logit)`` is exactly the logit."""
     return logit
+
+
+def rms_normalized_logit(logit: torch.Tensor, mean_square: torch.Tensor | float, clip: float) -> torch.Tensor:
+    """``clip(logit / sqrt(E[logit²]), −clip, clip)``: the logit in units of its root-mean-square.
+
+    Dividing by the RMS (not the std: the logit is not centred) keeps its sign, so ``> 0`` still
+    means "more expert-like than agent-like", while the result no longer depends on the
+    temperature or on how many input dimensions the distances sum over. Bounded to
+    ``[−clip, clip]``, an offset ``>= clip`` makes every reward non-negative."""
+    rms = torch.as_tensor(mean_square, dtype=logit.dtype, device=logit.device).clamp_min(1e-12).sqrt()
+    return (logit / rms).clamp(-clip, clip)
+
+
+class RunningMeanSquare(torch.nn.Module):
+    """Running mean of ``x²`` over batches (an exponential moving average with weight
+    ``momentum`` per batch; the first batch sets it), as buffers ``mean_square`` and ``batches``
+    so that a checkpoint of this module alone restores it."""
+
+    def __init__(self, momentum: float = 0.1):
+        super().__init__()
+        if not 0 < momentum <= 1:
+            raise ValueError(f"momentum must lie in (0, 1], got {momentum}.")
+        self.momentum = float(momentum)
+        self.register_buffer("mean_square", torch.zeros(()))
+        self.register_buffer("batches", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> torch.Tensor:
+        batch_ms = x.detach().float().pow(2).mean()
+        if int(self.batches) == 0:
+            self.mean_square.copy_(batch_ms)
+        else:
+            self.mean_square.lerp_(batch_ms, self.momentum)
+        self.batches += 1
+        return self.mean_square
 
 
 def gail_reward(logit: torch.Tensor) -> torch.Tensor:
@@ -80,7 +117,16 @@ class FMRewardTransform(Transform):
     ``_step``, keys under ``"next"`` are read from the step's output (without the prefix) and
     the log-prob from the step's input, where a ``ProbabilisticActor(return_log_prob=True)``
     writes it; when it is missing a ``ValueError`` says so (``"airl_f"``/``"airl_g"`` need no
-    log-prob).
+    log-prob). ``"constant"`` = ``offset`` for every transition, without the discriminator (a
+    control: what a survival bonus alone teaches on tasks that end when the robot falls).
+
+    Logit normalization (``logit_normalization="rms"``, the logit-based rewards only): the logit
+    is divided by its running root-mean-square and clipped to ``±logit_clip``
+    (:func:`rms_normalized_logit`) before the reward function and the offset apply, so
+    ``"airl_positive"`` with ``offset >= logit_clip`` never pays the student to end an episode.
+    The running mean of ``logit²`` lives in ``logit_stats`` (a :class:`RunningMeanSquare`:
+    checkpoint ``transform.logit_stats.state_dict()``), updated with weight ``logit_momentum`` by every batch the
+    transform scores in training mode (call ``.eval()`` to freeze it); the first batch sets it.
 
     Args:
         discriminator: the shared discriminator.
@@ -88,7 +134,9 @@ class FMRewardTransform(Transform):
         num_samples: Monte Carlo samples ``S`` (paper 100); ``None`` passes nothing (for
             discriminators without a Monte Carlo estimate, e.g. GAIL's MLP).
         temperature: overrides the discriminator's ``T`` if given.
-        offset: constant added by ``"airl_positive"``.
+        offset: constant added by ``"airl_positive"``, the whole reward of ``"constant"``.
+        logit_normalization: ``"none"`` (the logit as it is) or ``"rms"`` (see above).
+        logit_clip, logit_momentum: the ``"rms"`` bound and the running mean's update weight.
         observation_key, action_key: input keys (at time ``t``).
         reward_key: output key, written under ``"next"`` in batches (default ``"reward"``:
             the env reward is overwritten, so value estimators need no key change).
@@ -107,6 +155,9 @@ class FMRewardTransform(Transform):
         num_samples: int | None = 100,
         temperature: float | None = None,
         offset: float = 20.0,
+        logit_normalization: LogitNormalization = "none",
+        logit_clip: float = 5.0,
+        logit_momentum: float = 0.1,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         reward_key: NestedKey = "reward",
@@ -115,7 +166,7 @@ class FMRewardTransform(Transform):
         log_prob_key: NestedKey = "action_log_prob",
         **distance_kwargs,
     ):
-        known = (*REWARD_FUNCTIONS, "airl_positive", *COMPONENT_REWARDS)
+        known = (*REWARD_FUNCTIONS, "airl_positive", "constant", *COMPONENT_REWARDS)
         if reward_type not in known:
             raise ValueError(f"Unknown reward_type {reward_type!r}; expected one of {known}.")
         if reward_type in PROBABILITY_REWARDS and not discriminator.logit_is_probability:
@@ -129,6 +180,12 @@ class FMRewardTransform(Transform):
             raise ValueError(f"num_samples must be >= 1, got {num_samples}.")
         if temperature is not None and not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}.")
+        if logit_normalization not in LOGIT_NORMALIZATIONS:
+            raise ValueError(f"logit_normalization must be one of {LOGIT_NORMALIZATIONS}, got {logit_normalization!r}.")
+        if not (0 < logit_clip < float("inf")):
+            raise ValueError(f"logit_clip must be a finite number > 0, got {logit_clip}.")
+        if not abs(float(offset)) < float("inf"):
+            raise ValueError(f"offset must be finite, got {offset}.")
         unknown = set(distance_kwargs) - {"time_sampling", "noise_scale", "common_random_numbers"}
         if unknown:
             raise ValueError(f"Unknown FMRewardTransform arguments: {sorted(unknown)}.")
@@ -138,8 +195,16 @@ class FMRewardTransform(Transform):
         self.num_samples = None if num_samples is None else int(num_samples)
         self.temperature = temperature
         self.offset = float(offset)
+        self.logit_normalization = logit_normalization
+        self.logit_clip = float(logit_clip)
+        self.logit_stats = RunningMeanSquare(logit_momentum)
         self.distance_kwargs = distance_kwargs
-        names = COMPONENT_REWARDS[reward_type][1] if reward_type in COMPONENT_REWARDS else discriminator.transition_inputs
+        if reward_type == "constant":
+            names = ()
+        elif reward_type in COMPONENT_REWARDS:
+            names = COMPONENT_REWARDS[reward_type][1]
+        else:
+            names = discriminator.transition_inputs
         keys = {"next_observation": next_observation_key, "done": done_key, "log_prob": log_prob_key}
         self.transition_keys: dict[str, NestedKey] = {name: keys[name] for name in names}
 
@@ -152,6 +217,8 @@ class FMRewardTransform(Transform):
         """``r(s, a)`` of shape ``(*batch,)`` for raw observations/actions ``(*batch, d)``;
         ``transition``: the inputs named in ``transition_keys`` (AIRL: ``next_observation``
         ``(*batch, ds)``, ``done`` and ``log_prob`` ``(*batch[, 1])``)."""
+        if self.reward_type == "constant":
+            return torch.full(observation.shape[:-1], self.offset, dtype=torch.float32, device=observation.device)
         if self.reward_type in COMPONENT_REWARDS:
             return getattr(self.discriminator, COMPONENT_REWARDS[self.reward_type][0])(observation, action, **transition)
         options = dict(self.distance_kwargs, **transition)
@@ -159,10 +226,22 @@ class FMRewardTransform(Transform):
             options["num_samples"] = self.num_samples
         if self.temperature is not None:
             options["temperature"] = self.temperature
-        logit = self.discriminator.logit(observation, action, **options)
+        logit = self.normalize_logit(self.discriminator.logit(observation, action, **options))
         if self.reward_type == "airl_positive":
             return airl_reward(logit) + self.offset
         return REWARD_FUNCTIONS[self.reward_type](logit)
+
+    @torch.no_grad()
+    def normalize_logit(self, logit: torch.Tensor) -> torch.Tensor:
+        """The logit per ``logit_normalization``; in training mode ``"rms"`` first folds this
+        batch's mean of ``logit²`` into the running mean (the first batch sets it)."""
+        if self.logit_normalization == "none" or logit.numel() == 0:
+            return logit
+        stats = self.logit_stats
+        if self.training:
+            stats.update(logit)
+        mean_square = stats.mean_square if int(stats.batches) > 0 else logit.float().pow(2).mean()
+        return rms_normalized_logit(logit, mean_square, self.logit_clip)
 
     def _reward_from(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase | None = None) -> torch.Tensor:
         """Reward ``(*batch, 1)``. ``next_tensordict`` (env steps): keys under ``"next"`` are
@@ -215,5 +294,6 @@ class FMRewardTransform(Transform):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(reward_type={self.reward_type!r}, num_samples={self.num_samples}, "
+            f"logit_normalization={self.logit_normalization!r}, "
             f"keys={self.in_keys} -> {self.reward_key!r})"
         )

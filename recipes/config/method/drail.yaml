@@ -1,9 +1,16 @@
 # @package _global_
 # DRAIL baseline (Lai et al. 2024): class-conditional DDPM discriminator,
 # D = σ(L(c=0) − L(c=1)), reward log D − log(1 − D) (Eq. 49); no regularizer.
+# Its diffusion settings are its own, whatever the FM profile says: DDPM's unit-variance noise
+# ε ~ N(0, I), the denoising MSE averaged over the input dimensions, no temperature. The
+# reward's post-processing (type, offset, logit normalization) is the profile's, as for every
+# adversarial method.
 algorithm: drail
 discriminator:
   kind: drail
+  noise_scale: 1.0
+  temperature: 1.0
+  dim_reduction: mean
   fm_bc_coeff: 0.0
   fm_agent_coeff: 0.0
   pretrain_steps: 0

@@ -1,38 +1,51 @@
 # @package _global_
-# The embedded default: the paper's settings adapted to a 2-core CPU budget (a few hundred
-# thousand frames instead of millions). Differences from `paper`, and why:
+# The embedded default: the paper's method adapted to a 2-core CPU budget (a few hundred
+# thousand frames instead of millions). Differences from `paper`, and why (measurements in
+# docs/results.md, "Reward scale"):
+#  - the logit on the authors' scale: squared errors averaged over the D inputs and no
+#    temperature (T = 1). At the paper's sum and T = 0.1 the logit is 10 D times larger, the
+#    BCE saturates and outweighs the FM term tenfold, and the c = 1 generator drifts away from
+#    the demonstrations (tests/test_reward_scale.py);
+#  - the reward is the logit divided by its running root-mean-square, clipped to +-5
+#    (reward.logit_normalization=rms): the same for any D and T, sign kept; on Hopper/Walker2d
+#    (airl_positive) the offset equals the clip, so no step is ever paid below 0 (a negative
+#    reward pays the student to fall) and the discriminator's part is as large as the offset;
+#  - t on the authors' antithetic 100-step grid (with stratified t the BCE moved the generator's
+#    mean 0.3-0.4 expert std off on the toy, with antithetic t 0.13);
 #  - the teacher is pre-trained on the demonstrations (FM loss, c = 1) and keeps the authors'
 #    expert FM term, so the generator of the regularizer is expert-like from the first update;
 #  - discriminator lr 1e-3 (the authors' value for maze/pick/hand/ant) and 16 updates per batch;
-#  - S = 10 for the reward (S = 100 costs ~3.5 s per 4096-frame batch on one thread, `benchmarks/speed.py`'s reward_crn; with common
-#    random numbers the S = 10 estimate is far less noisy than independent draws);
+#  - S = 10 for the reward (S = 100 costs ~3.5 s per 4096-frame batch on one thread); with
+#    common random numbers the S = 10 estimate is far less noisy than independent draws;
 #  - 40 generator ODE steps (the authors' value) and student lr 3e-4;
-#  - the regularizer draws as many generated pairs per PPO minibatch as the minibatch has
-#    transitions (64 on Hopper; the paper profile and the authors' code: 1024) from a pool of
-#    one epoch's draws (num_generated x num_minibatches = 2048 on Hopper instead of 16384):
-#    same objective, a noisier regularizer gradient per step, ~4x less time per iteration
-#    (`fm.num_generated=1024 fm.pool_size=16384` restores the previous fast profile);
-#  - the reward type is the task's, as in the authors' code: `airl_positive` (logit + 20) on
-#    Hopper/Walker2d, whose episodes end when the robot falls: the plain logit is negative while
-#    D < 1/2, so it pays the student to fall early (measured: Hopper did not learn with `airl`).
+#  - the regularizer on the Gaussian mean (the authors') and as many generated pairs per PPO
+#    minibatch as the minibatch has transitions, from a pool of one epoch's draws;
+#  - the teacher updates before the relabelling (the authors' order).
+update_order: authors
 discriminator:
   hidden_dim: 128
   lr: 1e-3
   updates_per_batch: 16
   num_samples: 1
-  time_sampling: stratified
+  time_sampling: antithetic
   noise_scale: 0.5
-  temperature: 0.1
+  temperature: 1.0
+  dim_reduction: mean
+  common_random_numbers: true
   fm_bc_coeff: 1.0
   pretrain_steps: 1000
 reward:
   type: ${task.reference_code.reward_type}
   num_samples: 10
   normalize: false
+  logit_normalization: rms
+  logit_clip: 5.0
+  offset: 5.0
 fm:
   coeff: 2.0
   steps: 40
   reduction: sum
+  action: mean
   num_generated: minibatch
   pool_size: epoch
 ppo:

@@ -1,5 +1,16 @@
 # @package _global_
-# The paper's Table 2.
+# The paper's Table 2 and text: squared norms summed over the D inputs, T = 0.1, S = 100 for the
+# reward, noise scale 0.5, the AIRL reward log D - log(1 - D) (= the logit), beta = 2, the
+# regularizer on a ~ pi(.|s_G) (Eq. 11), Algorithm 1's order (relabel -> PPO -> teacher).
+# Two additions of this library, not in the paper, without which Eq. 11's generator is not
+# expert-like (docs/equations.md): the BCE of Eq. 5 cannot fit the c = 1 field to the
+# demonstrations (adding any f(x) to both distances leaves every logit unchanged), so the
+# teacher is pre-trained on them with the FM loss (Eq. 27, c = 1) and keeps that term in every
+# update with weight 1 / T = 10, which balances the BCE's 1 / T gain on the same errors (weight 1
+# leaves the generator's mean 0.6 expert std off on the 5-D toy of tests/test_reward_scale.py,
+# weight 10 0.17). The BCE-only reading: discriminator.fm_bc_coeff=0
+# discriminator.pretrain_steps=0 fm.allow_unfitted_generator=true.
+update_order: paper
 discriminator:
   hidden_dim: 128
   lr: 1e-4
@@ -7,15 +18,20 @@ discriminator:
   time_sampling: stratified
   noise_scale: 0.5
   temperature: 0.1
-  fm_bc_coeff: 0.0
+  dim_reduction: sum
+  common_random_numbers: true
+  fm_bc_coeff: 10.0
+  pretrain_steps: 1000
 reward:
   type: airl
   num_samples: 100
   normalize: false
+  logit_normalization: none
 fm:
   coeff: 2.0
   steps: 100
   reduction: sum
+  action: sample
   num_generated: 1024
 ppo:
   lr: 1e-4
