@@ -15,7 +15,9 @@
      ``collector.frames_per_batch=4096 ppo.epochs=20 ppo.num_minibatches=8 'ppo.hidden_sizes=[64,64]'``,
      8 envs, their ``speed`` defaults.
    ``gail_vs_imitation_ratio`` and ``fmirl_vs_imitation_ratio``: frames/s ÷ imitation's frames/s
-   (each over its whole training loop: collection and updates, no evaluation).
+   (each over its whole training loop: collection and updates, no evaluation), the median over the
+   repetitions of each repetition's ratio; the details' ``*_cpu`` ratios divide each frames/s by
+   the share of a core its process got (CPU time ÷ wall time), which other load disturbs less.
 2. The authors' PPO settings (Hopper-v5, 8 envs, 2,048-frame batches, 10 epochs × 32 minibatches,
    256×256 networks; 32,768 frames, quick 10,240): the FM-IRL recipe (fast profile) and plain
    torchrl PPO (true reward, no discriminator, the recipe's env pipeline and PPO loss), both with the
@@ -146,7 +148,7 @@ def plain_ppo_fps(frames: int, *, speed: bool, compile: bool) -> dict:
         fused = FusedPPOUpdate(loss, opt, max_grad_norm=0.5, total_loss=total, compile=compile)
     policy = LeanGaussianPolicy(actor) if speed else actor
     collector = make_collector(factory, policy, frames_per_batch=s["frames_per_batch"], total_frames=frames)
-    rows, n, t_start = [], 0, time.perf_counter()
+    rows, n, t_start, cpu0 = [], 0, time.perf_counter(), time.process_time()
     for batch in collector:
         t_iter = time.perf_counter()
         n += batch.numel()
@@ -158,7 +160,9 @@ def plain_ppo_fps(frames: int, *, speed: bool, compile: bool) -> dict:
         rows.append({"frames": n, "time/iteration_s": now - t_iter, "time/elapsed_s": now - t_start})
     collector.shutdown()
     torch.set_flush_denormal(False)  # process-wide: the later sections run as before
-    return steady(rows, skip_first=True)
+    out = steady(rows, skip_first=True)
+    out["cpu_share"] = min(1.0, (time.process_time() - cpu0) / (time.perf_counter() - t_start))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- recipes
@@ -257,10 +261,10 @@ def peer_imitation_gail(demos_npz: str, frames: int, seed: int) -> dict:
                                                     normalize_input_layer=RunningNorm), normalize_output_layer=RunningNorm)
     trainer = GAIL(demonstrations=demos, venv=venv, gen_algo=learner, reward_net=reward_net,
                    allow_variable_horizon=s["allow_variable_horizon"], **s["algorithm_kwargs"])
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     trainer.train(frames)
-    dt = time.perf_counter() - t
-    return {"fps": frames / dt, "seconds": dt, "frames": frames}
+    dt, cpu = time.perf_counter() - t, time.process_time() - cpu
+    return {"fps": frames / dt, "seconds": dt, "frames": frames, "cpu_share": min(1.0, cpu / dt)}
 
 
 def imitation_fps(python: Path, demos_npz: Path, frames: int, out: Path) -> dict:
@@ -417,11 +421,18 @@ def main(argv=None) -> dict:
                 print(f"  repetition {i}: imitation {runs['imitation_gail'][-1]['fps']:.0f}, gail "
                       f"{runs['gail'][-1]['fps']:.0f}, fmirl {runs['fmirl'][-1]['fps']:.0f} frames/s", flush=True)
             med = {k: median_dict(v) for k, v in runs.items()}
+            imit = runs["imitation_gail"]
+            # each repetition's ratio (its runs are minutes apart), median over the repetitions; the
+            # *_cpu ratios divide each frames/s by the share of a core its process got (load-robust)
+            ratio = {m: statistics.median(r["fps"] / i["fps"] for r, i in zip(runs[m], imit)) for m in ("gail", "fmirl")}
+            ratio_cpu = {m: statistics.median((r["fps"] / r["cpu_share"]) / (i["fps"] / i["cpu_share"])
+                                              for r, i in zip(runs[m], imit)) for m in ("gail", "fmirl")}
             res.update(peer_frames=frames, imitation_gail_fps=med["imitation_gail"]["fps"], gail_fps=med["gail"]["fps"],
-                       fmirl_peer_settings_fps=med["fmirl"]["fps"],
-                       gail_vs_imitation_ratio=med["gail"]["fps"] / med["imitation_gail"]["fps"],
-                       fmirl_vs_imitation_ratio=med["fmirl"]["fps"] / med["imitation_gail"]["fps"],
-                       peer_runs={k: [r["fps"] for r in v] for k, v in runs.items()})
+                       fmirl_peer_settings_fps=med["fmirl"]["fps"], gail_vs_imitation_ratio=ratio["gail"],
+                       fmirl_vs_imitation_ratio=ratio["fmirl"], gail_vs_imitation_ratio_cpu=ratio_cpu["gail"],
+                       fmirl_vs_imitation_ratio_cpu=ratio_cpu["fmirl"],
+                       peer_runs={k: [{"fps": r["fps"], "cpu_share": r.get("cpu_share")} for r in v]
+                                  for k, v in runs.items()})
             print(f"imitation's Hopper GAIL settings, {frames} frames: imitation GAIL {res['imitation_gail_fps']:.0f}, "
                   f"our GAIL {res['gail_fps']:.0f} ({res['gail_vs_imitation_ratio']:.2f}x), FM-IRL "
                   f"{res['fmirl_peer_settings_fps']:.0f} ({res['fmirl_vs_imitation_ratio']:.2f}x) frames/s", flush=True)
@@ -441,8 +452,9 @@ def main(argv=None) -> dict:
                 print(f"  repetition {i}: plain PPO {plain_runs[-1]['fps']:.0f}, FM-IRL {fm_runs[-1]['fps']:.0f} "
                       f"frames/s (collector {fm_runs[-1]['collect_fps']:.0f})", flush=True)
             pl, fm = median_dict(plain_runs), median_dict(fm_runs)
+            overhead = statistics.median(f["fps"] / q["fps"] for f, q in zip(fm_runs, plain_runs))
             raw = statistics.median(raw_gym_steps_per_s(5000 if quick else 20000) for _ in range(reps))
-            res.update(plain_ppo_fps=pl["fps"], fmirl_fps=fm["fps"], overhead_ratio=fm["fps"] / pl["fps"],
+            res.update(plain_ppo_fps=pl["fps"], fmirl_fps=fm["fps"], overhead_ratio=overhead,
                        raw_gym_steps_per_s=raw, recipe_collect_fps=fm["collect_fps"],
                        collection_efficiency=fm["collect_fps"] / raw, plain_ppo_train_s_per_batch=pl["train_s_per_batch"],
                        fmirl_train_s_per_batch=fm["train_s_per_batch"], minutes_per_million_frames=1e6 / fm["fps"] / 60,

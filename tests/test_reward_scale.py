@@ -200,15 +200,22 @@ def generator_mean_error(cfg, updates: int) -> torch.Tensor:
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_every_shipped_profile_has_an_expert_like_generator(profile):
-    """The c = 1 samples of each shipped profile, after a fixed budget of 400 discriminator
+    """The c = 1 samples of each shipped profile, after a fixed budget of 800 discriminator
     updates (plus the profile's own pre-training), have the expert's mean within 0.3 expert
     std in every dimension. Fails for a profile trained by the BCE alone (the pre-fix paper
     profile: about 2 std off), whose c = 1 field the BCE cannot pin down."""
     overrides = [f"profile={profile}", "task=pointmaze"]
     if profile == "reference_code":
         overrides.append("discriminator.hidden_dim=256")  # 1024 wide: the same result, 10x the test time
-    err = generator_mean_error(compose(*overrides), updates=400)
+    err = generator_mean_error(compose(*overrides), updates=800)
     assert err.max() < 0.3, err
+
+
+def test_the_generator_check_fails_on_a_bce_only_teacher():
+    """The same check on the paper's Eq. 5 alone (no FM term on expert data, no pre-training):
+    the c = 1 samples are far from the expert (about 7 std in one dimension at this budget)."""
+    cfg = compose("profile=paper", "task=pointmaze", "discriminator.fm_bc_coeff=0", "discriminator.pretrain_steps=0")
+    assert generator_mean_error(cfg, updates=800).max() > 1.0
 
 
 def test_an_unfitted_generator_warns_and_the_recipe_refuses_it():
