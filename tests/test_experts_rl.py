@@ -71,6 +71,7 @@ def test_load_sac_expert_missing(tmp_path):
         load_sac_expert("hopper", path=tmp_path / "nope.pt")
 
 
+@pytest.mark.slow  # subprocess smoke
 def test_train_expert_smoke(tmp_path):
     """~500 frames of the real trainer (tiny nets) in a subprocess; the export loads back."""
     out = tmp_path / "run"

@@ -30,6 +30,7 @@ def grid(*args, timeout=240):
                           timeout=timeout)
 
 
+@pytest.mark.slow  # subprocess smoke
 def test_grid_runs_aggregates_and_resumes(tmp_path):
     out, docs = tmp_path / "grid", tmp_path / "docs"
     run_args = ["run", "--tasks", "pointmaze", "--methods", "fmirl", "gail", "--seeds", "0", "1",

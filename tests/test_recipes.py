@@ -226,9 +226,9 @@ def test_every_task_profile_method_combination_composes_and_validates():
     assert {"pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal"} <= set(tasks)
     for task in tasks:
         for profile in ("paper", "reference_code", "fast"):
-            for method in ("fmirl", "gail", "drail", "airl", "wail", "vail"):
+            for method in ("fmirl", "gail", "drail", "airl", "wail", "vail", "survival"):
                 cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
-                assert cfg.task.name == task and cfg.discriminator.kind == {"fmirl": "fm"}.get(method, method)
+                assert cfg.task.name == task and cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
                 if method != "fmirl":
                     assert cfg.fm.coeff == 0
     paper = compose("profile=paper")

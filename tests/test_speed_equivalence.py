@@ -117,6 +117,20 @@ def test_compiled_ppo_matches_plain():
     _assert_same(_run(False), _run(True, fused_adam=True, compile=True), atol=1e-4)
 
 
+def test_compile_failure_falls_back_to_eager(monkeypatch):
+    """speed.compile_ppo where inductor cannot compile (e.g. no C++ compiler): a warning, then the
+    same updates eagerly."""
+    def broken_compile(fn, **kwargs):
+        def run(*args, **kw):
+            raise RuntimeError("no C++ compiler")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    with pytest.warns(RuntimeWarning, match="runs eagerly"):
+        fast = _run(True, fused_adam=False, compile=True)
+    _assert_same(_run(False), fast, atol=1e-5)
+
+
 def test_fused_ppo_guard_stops_before_the_step():
     loss, opt, flat = _setup()
     flat["advantage"][3] = float("nan")
@@ -141,8 +155,9 @@ TINY_FLOAT = torch.finfo(torch.float32).tiny  # the smallest normal float32
 
 
 def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
-    """4 FM-discriminator updates (the recipe's Hopper config) on agent data far from the expert,
-    where the sigmoid saturates and the backward runs through denormal numbers."""
+    """4 FM-discriminator updates (the recipe's Hopper config at the paper's logit scale) on agent
+    data far from the expert, where the sigmoid saturates and the backward runs through denormal
+    numbers."""
     import functools
 
     from hydra import compose, initialize_config_dir
@@ -152,7 +167,9 @@ def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
     from torchrl_fmirl.training.steps import sample_rows, update_discriminator
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        cfg = compose("fmirl_ppo", overrides=["task=hopper"])
+        # the paper's logit scale (T = 0.1, summed squared errors): the separated batches saturate the sigmoid
+        cfg = compose("fmirl_ppo", overrides=["task=hopper", "discriminator.temperature=0.1",
+                                              "discriminator.dim_reduction=sum", "discriminator.time_sampling=stratified"])
     demos = load_demonstrations("hopper")[:4096]
     previous = torch.set_flush_denormal(flush)
     try:

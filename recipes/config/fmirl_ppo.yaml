@@ -154,6 +154,6 @@ speed:                       # throughput switches (benchmarks/speed.py); each c
                              # and the regularizer's generated states, no tensordict per minibatch; false: the loss module
   fused_adam: true           # the PPO optimizer as torch's fused Adam kernel (one kernel for all tensors); false: per tensor
   flush_denormal: true       # torch.set_flush_denormal: float32 below 1.2e-38 counts as 0 (a saturated discriminator's
-                             # backward runs on denormals, ~5x slower per update); false: IEEE denormals
+                             # backward runs on denormals: ~4x slower updates at T = 0.1); false: IEEE denormals
   compile_ppo: auto          # torch.compile the fused PPO loss and its backward, static minibatch shapes: true | false |
                              # auto (on from 500k collector frames: the compile takes 10-40 s, each update gains ~0.3 ms)

@@ -27,6 +27,7 @@ batch takes the plain path).
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Callable
 
 import torch
@@ -245,9 +246,17 @@ class FusedPPOUpdate:
     def update(self, data: dict, idx: torch.Tensor) -> torch.Tensor:
         """One minibatch update on rows ``idx`` of ``data`` (:meth:`tensors`); returns the 7 logged values."""
         gen_obs, gen_act, noise = self.generated(self.loss.num_generated)
-        total, losses, logged = self._loss_fn(
-            data["observation"][idx], data["action"][idx], data["log_prob"][idx], data["advantage"][idx],
-            data["value_target"][idx], gen_obs, gen_act, noise, self.loss.fm_coeff)
+        args = (data["observation"][idx], data["action"][idx], data["log_prob"][idx], data["advantage"][idx],
+                data["value_target"][idx], gen_obs, gen_act, noise, self.loss.fm_coeff)
+        try:
+            total, losses, logged = self._loss_fn(*args)
+        except Exception as err:  # noqa: BLE001 - e.g. no C++ compiler for inductor: run eagerly from now on
+            if not self.compiled:
+                raise
+            warnings.warn(f"speed.compile_ppo: torch.compile of the PPO loss failed ({type(err).__name__}: {err}); "
+                          "the PPO loss runs eagerly", RuntimeWarning, stacklevel=2)
+            self.compiled, self._loss_fn = False, self._losses
+            total, losses, logged = self._losses(*args)
         if not torch.isfinite(total):
             if self.total_loss is None:
                 raise FloatingPointError(f"PPO loss is not finite: {float(total)}")
@@ -312,9 +321,10 @@ def apply_speed_settings(cfg) -> dict:
 
     ``speed.flush_denormal``: ``torch.set_flush_denormal(True)``, i.e. the CPU treats float32 values
     below 1.2e-38 as 0. A discriminator that separates expert from agent data saturates its sigmoid,
-    and the backward through it then runs on denormal numbers, which the CPU handles ~100x slower
-    than normal ones: measured here, 16 FM-discriminator updates took 1.5 s instead of 0.33 s. The
-    losses and parameters agree to float rounding (``tests/test_speed_equivalence.py``)."""
+    and the backward through it then runs on denormal numbers, which the CPU handles far slower
+    than normal ones: measured here at the paper's logit scale (T = 0.1), 16 FM-discriminator
+    updates took 1.1-1.4 s instead of 0.25-0.38 s. The losses and parameters agree to float rounding
+    (``tests/test_speed_equivalence.py``)."""
     from omegaconf import OmegaConf
 
     flush = bool(OmegaConf.select(cfg, "speed.flush_denormal", default=False))

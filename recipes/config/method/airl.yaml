@@ -3,6 +3,9 @@
 # D = exp f / (exp f + π(a|s)), BCE on the logit f − log π; reward log D − log(1 − D) = f − log π
 # (reward.type=airl_f: f alone, airl_g: g alone); same envs, PPO and budget, no regularizer.
 algorithm: airl
+# AIRL's loss reads log pi of the policy that collected the batch: the teacher must learn before
+# PPO changes the policy, whatever the profile's order
+update_order: authors
 discriminator:
   kind: airl
   fm_bc_coeff: 0.0
