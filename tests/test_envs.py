@@ -9,10 +9,13 @@ from torchrl_fmirl.envs import factory as env_factory
 from torchrl_fmirl.experts import FetchPickExpert, PointMazeExpert, make_expert
 
 
+@pytest.mark.parametrize("seed", [0, None], ids=["seeded", "unseeded"])
 @pytest.mark.parametrize("task", sorted(TASKS))
-def test_task_builds_and_steps(task):
+def test_task_builds_and_steps(task, seed):
+    """Every task builds, resets and steps with and without a seed (an unseeded hand_rotate
+    used to fail at reset: its noise proxy wrapped gymnasium's not-yet-created generator)."""
     spec = TASKS[task]
-    env = make_env(task, seed=0)
+    env = make_env(task, seed=seed)
     td = env.rollout(20, break_when_any_done=False)
     assert td["observation"].shape[-1] == spec.obs_dim
     assert td["observation"].dtype == torch.float32

@@ -198,7 +198,12 @@ def generator_mean_error(cfg, updates: int) -> torch.Tensor:
     return (x.mean(0) - MEAN).abs() / STD
 
 
-@pytest.mark.parametrize("profile", PROFILES)
+@pytest.mark.parametrize("profile", [
+    pytest.param("fast"),
+    # 1000 pre-training steps + 800 updates at lr 1e-4, and a 256-wide field: ~20 s each on an idle core
+    pytest.param("paper", marks=pytest.mark.slow),
+    pytest.param("reference_code", marks=pytest.mark.slow),
+])
 def test_every_shipped_profile_has_an_expert_like_generator(profile):
     """The c = 1 samples of each shipped profile, after a fixed budget of 800 discriminator
     updates (plus the profile's own pre-training), have the expert's mean within 0.3 expert

@@ -64,7 +64,7 @@ def _hand_block_cls():
             super().__init__(**kwargs)
 
         def _reset_sim(self):
-            rng = self._np_random
+            rng = self.np_random  # the property: creates the generator when the env was never seeded
             self._np_random = _ScaledNormal(rng, self.noise_scale)
             try:
                 return super()._reset_sim()
