@@ -105,6 +105,21 @@ class Str(Spec):
             _fail(key, self.describe(), value)
 
 
+_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+class Label(Spec):
+    """A name that ends up in paths and logger names (``algorithm``: ``fmirl``, ``fmirl_beta0``,
+    ...): letters, digits, ``_``, ``.``, ``-``, no path separators."""
+
+    def describe(self):
+        return "a name of letters, digits, '_', '.' or '-'"
+
+    def check(self, key, value):
+        if not isinstance(value, str) or not _LABEL.match(value):
+            _fail(key, self.describe(), value)
+
+
 @dataclass(frozen=True)
 class Choice(Spec):
     values: tuple
@@ -250,7 +265,7 @@ DISCRIMINATOR = {
 }
 FMIRL_PPO = {
     **COMMON, **COLLECTOR, **DISCRIMINATOR,
-    "algorithm": Choice(("fmirl", "gail", "drail", "airl", "wail", "vail", "survival")),  # survival: method=survival
+    "algorithm": Label(),  # set by the method group; the grid labels ablations (fmirl_beta0)
     "compile": Bool(),
     "update_order": Choice(("authors", "paper")),
     "discriminator.kind": Choice(("fm", "gail", "drail", "airl", "wail", "vail")),
