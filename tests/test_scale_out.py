@@ -35,7 +35,11 @@ def ray_local():
     ray.shutdown()
 
 
-@pytest.mark.parametrize("backend", ["process", "ray"])
+@pytest.mark.parametrize("backend", [
+    "process",
+    # Ray on loopback (a local cluster and two workers): 8-150 s depending on the machine's load
+    pytest.param("ray", marks=pytest.mark.slow),
+])
 def test_workers_receive_the_updated_student_each_iteration(backend, request):
     if backend == "ray":
         pytest.importorskip("ray")

@@ -16,6 +16,7 @@
   action clip too; the lean collector policy (``speed.lean_policy``) collects the actor's batches;
 - the whole recipe with the speed switches on and off logs the same losses.
 """
+import contextlib
 import json
 import os
 import subprocess
@@ -154,10 +155,37 @@ def test_fused_ppo_rejects_what_it_does_not_compute():
 TINY_FLOAT = torch.finfo(torch.float32).tiny  # the smallest normal float32
 
 
+def _flushes_denormals() -> bool:
+    """Whether float32 arithmetic on the calling thread flushes denormal results to 0."""
+    return bool((torch.tensor([TINY_FLOAT]) / 4) == 0)
+
+
+@contextlib.contextmanager
+def _float_mode(flush: bool):
+    """The process-wide state the denormal regime depends on, set here and restored after, so that
+    no earlier test's leftovers change it: ``torch.set_flush_denormal`` switches only the calling
+    thread, and intra-op worker threads keep the mode of the thread that started them, hence one
+    thread (everything runs where the mode was set); float32 (``TINY_FLOAT`` is float32's);
+    autograd on."""
+    threads, dtype, was_flushing = torch.get_num_threads(), torch.get_default_dtype(), _flushes_denormals()
+    torch.set_num_threads(1)
+    torch.set_default_dtype(torch.float32)
+    try:
+        supported = torch.set_flush_denormal(flush)  # False where the CPU has no such mode
+        assert _flushes_denormals() == (flush and supported), "the flush-denormal mode did not take effect"
+        with torch.enable_grad():
+            yield
+    finally:
+        torch.set_flush_denormal(was_flushing)
+        torch.set_default_dtype(dtype)
+        torch.set_num_threads(threads)
+
+
 def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
     """4 FM-discriminator updates (the recipe's Hopper config at the paper's logit scale) on agent
     data far from the expert, where the sigmoid saturates and the backward runs through denormal
-    numbers."""
+    numbers. Returns the logged rows, the parameters after, and (``count_denormals``) the number of
+    nonzero denormal entries and of gradients seen in the backward through the modules' outputs."""
     import functools
 
     from hydra import compose, initialize_config_dir
@@ -171,8 +199,7 @@ def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
         cfg = compose("fmirl_ppo", overrides=["task=hopper", "discriminator.temperature=0.1",
                                               "discriminator.dim_reduction=sum", "discriminator.time_sampling=stratified"])
     demos = load_demonstrations("hopper")[:4096]
-    previous = torch.set_flush_denormal(flush)
-    try:
+    with _float_mode(flush):
         torch.manual_seed(0)
         parts = components_from_config(cfg, OBS, ACT)
         disc = parts.discriminator
@@ -181,28 +208,29 @@ def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
         n = 1024
         agent = TensorDict({"observation": demos["observation"][:n] + 3 * torch.randn(n, OBS),
                             "action": demos["action"][:n]}, [n])
-        denormals = [0]
+        counts = {"denormals": 0, "gradients": 0}
+
+        def tally(g):
+            counts["gradients"] += 1
+            counts["denormals"] += int(((g != 0) & (g.abs() < TINY_FLOAT)).sum())
 
         def count(module, inputs, output):
             if isinstance(output, torch.Tensor) and output.requires_grad:
-                output.register_hook(lambda g: denormals.__setitem__(
-                    0, denormals[0] + int(((g != 0) & (g.abs() < TINY_FLOAT)).sum())))
+                output.register_hook(tally)
 
         if count_denormals:
             for module in disc.modules():
                 module.register_forward_hook(count)
         rows = [update_discriminator(parts.loss, opt, demos, functools.partial(sample_rows, agent), steps=1,
                                      batch_size=256, total_loss=_total) for _ in range(4)]
-        return rows, [q.detach().clone() for q in disc.parameters()], denormals[0]
-    finally:
-        torch.set_flush_denormal(False)
+        return rows, [q.detach().clone() for q in disc.parameters()], counts
 
 
 def test_flush_denormal_keeps_the_discriminator_updates():
     """speed.flush_denormal: the same discriminator losses and parameters on data whose backward
     produces denormals (the regime it speeds up: the first run counts them)."""
-    plain_rows, plain_params, denormals = _saturated_discriminator_updates(False, True)
-    assert denormals > 1000
+    plain_rows, plain_params, counts = _saturated_discriminator_updates(False, True)
+    assert counts["denormals"] > 1000, counts  # {"gradients": 0}: the hooks saw no backward at all
     flushed_rows, flushed_params, _ = _saturated_discriminator_updates(True, False)
     for a, b in zip(plain_rows, flushed_rows):
         for key in a:
