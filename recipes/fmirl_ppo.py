@@ -242,6 +242,7 @@ def train(cfg: DictConfig) -> dict:
     # to writing them (no collector)
     collector = run.make_collector(make_train_env, collector_policy(cfg, actor), device=device)
     apply_speed_settings(cfg)  # cfg.speed's process-wide switches (flush_denormal)
+    if hasattr(disc, "configure_speed"): disc.configure_speed(cfg.get("speed"), disc_opt)  # cfg.speed's fm_* switches
     fused_ppo = make_ppo_update(cfg, ppo_loss, ppo_opt, run.total_loss)  # cfg.speed's PPO switches (after resume)
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)

@@ -157,3 +157,12 @@ speed:                       # throughput switches (benchmarks/speed.py); each c
                              # backward runs on denormals: ~4x slower updates at T = 0.1); false: IEEE denormals
   compile_ppo: auto          # torch.compile the fused PPO loss and its backward, static minibatch shapes: true | false |
                              # auto (on from 500k collector frames: the compile takes 10-40 s, each update gains ~0.3 ms)
+  # the FM discriminator's passes (FastPath in torchrl_fmirl/modules/discriminator.py; tests/test_fm_fast_path.py;
+  # benchmarks/fm_passes.py, Hopper, one thread, 4,096 frames: reward 2.1x, generator pool 1.15x, updates 1.15x)
+  fm_time_grid: true         # antithetic t: embed the fm_num_steps-point time grid once and gather, not one MLP pass per row
+  fm_shared_first_linear: true  # common random numbers: the first block's Linear once for both labels (W e_c per label)
+  fm_inference_kernels: true # reward and generator (no autograd): residual stream updated in place; the ODE's input bias,
+                             # time and label embedding of every step precomputed in one batch
+  fm_chunk_rows: 4096        # reward: network rows per pass inside a chunk of draws (the draws stay per
+                             # discriminator.max_chunk_rows, so values do not change); 0: one pass per chunk of draws
+  fused_adam_discriminator: true  # the discriminator's Adam as torch's fused kernel (16 updates: Adam 31 -> 8 ms)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Literal
+from dataclasses import dataclass, fields
+from typing import Literal, Mapping
 
 import torch
 from tensordict import TensorDict
@@ -19,7 +20,7 @@ from torchrl_fmirl.modules.flow_path import (
     sample_times,
     target_velocity,
 )
-from torchrl_fmirl.modules.ode import Solver, integrate
+from torchrl_fmirl.modules.ode import Solver, evaluation_times, integrate, integrate_indexed
 from torchrl_fmirl.modules.vector_field import ConditionalVectorField
 
 #: A per-sample squared error above this (or NaN) is treated as "infinitely far"; it keeps
@@ -62,6 +63,33 @@ def logit_from_distances(dist_agent: torch.Tensor, dist_expert: torch.Tensor, te
     ``mean``) it sets the scale of the AIRL reward, and with it the weight of any constant
     reward offset."""
     return (dist_agent - dist_expert) / temperature
+
+
+@dataclass
+class FastPath:
+    """How :class:`FlowMatchingDiscriminator` evaluates its network: each switch computes the same
+    distances, logits and samples as the plain path (all off) up to float rounding
+    (``tests/test_fm_fast_path.py``); the recipes set them from their ``speed:`` section
+    (:meth:`FlowMatchingDiscriminator.configure_speed`, keys ``fm_<name>``).
+
+    - ``time_grid``: with antithetic times (at most ``fm_num_steps`` distinct ``t``) the time
+      embedding is computed for the grid once and gathered per row, instead of one MLP pass per
+      row (a quarter of the field's work at width 128).
+    - ``shared_first_linear``: with common random numbers the first block's ``Linear`` runs once
+      for both labels (it is affine; the label's part is one ``W e_c`` per label).
+    - ``inference_kernels``: without autograd (reward, generator) the residual stream is updated
+      in place, and the generator's ODE folds the input bias, the time and the label embedding of
+      each step into one precomputed bias row of its input product.
+    - ``chunk_rows``: on the CPU without autograd, at most this many network rows per pass inside a
+      chunk of draws (``max_chunk_rows`` still decides how the random numbers are drawn, so the
+      values do not depend on it): activations of 4096 × 128 floats stay in a core's 2 MB cache,
+      the S = 10 reward's 40,960 rows of one pass do not. 0: one pass per chunk of draws.
+    """
+
+    time_grid: bool = False
+    shared_first_linear: bool = False
+    inference_kernels: bool = False
+    chunk_rows: int = 0
 
 
 class FlowMatchingDiscriminator(StateActionDiscriminator):
@@ -154,6 +182,30 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         # logit unchanged), so a generator whose count is 0 is not expert-like.
         self.register_buffer("expert_fit_steps", torch.zeros((), dtype=torch.long))
         self._warned_unfitted = False
+        self.fast_path = FastPath()
+
+    def configure_speed(self, speed: Mapping | None, optimizer: torch.optim.Optimizer | None = None) -> dict:
+        """Set :attr:`fast_path` from a recipe's ``speed:`` section (keys ``fm_time_grid``,
+        ``fm_shared_first_linear``, ``fm_inference_kernels``, ``fm_chunk_rows``; missing keys are
+        off) and, with ``speed.fused_adam_discriminator``, switch ``optimizer`` (this
+        discriminator's Adam) to torch's fused kernel (one kernel for all tensors instead of ~10
+        ops per tensor; the same update up to float rounding). Returns what was set."""
+        speed = dict(speed or {})
+        values = {}
+        for f in fields(FastPath):
+            value = speed.get(f"fm_{f.name}", f.default)
+            if f.type in (bool, "bool") and not isinstance(value, bool):
+                raise ValueError(f"config: speed.fm_{f.name} must be true or false, got {value!r}")
+            if f.name == "chunk_rows" and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise ValueError(f"config: speed.fm_chunk_rows must be an integer >= 0, got {value!r}")
+            values[f.name] = value
+        self.fast_path = FastPath(**values)
+        fused = bool(speed.get("fused_adam_discriminator", False))
+        if fused and isinstance(optimizer, (torch.optim.Adam, torch.optim.AdamW)):
+            for group in optimizer.param_groups:
+                group["fused"], group["foreach"] = True, None
+        values["fused_adam_discriminator"] = fused and optimizer is not None
+        return values
 
     @staticmethod
     def _validate_settings(num_samples, time_sampling, noise_scale, temperature, fm_num_steps):
@@ -292,13 +344,60 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         x1s = x1.unsqueeze(1)  # (n, 1, D)
         if crn:
             t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device)
-            v = self.vector_field.forward_labels(self.noisy_input(x0, x1s, t), t, labels)  # (2, n, S, D)
-            err = self.regression_error(v, x0.unsqueeze(0), x1s.unsqueeze(0), t)  # (2, n, S)
         else:
             t, x0 = self._draw(x1.shape[0], S, scheme, scale, generator, x1.device, lead=(2,))
-            v = self.vector_field(self.noisy_input(x0, x1s, t), t, labels.view(2, 1, 1))
-            err = self.regression_error(v, x0, x1s, t)
-        return err.mean(-1).transpose(0, 1)  # (n, 2)
+        if self._plain():
+            return self._errors_both(x1s, t, x0, labels, scheme, crn).mean(-1).transpose(0, 1)  # (n, 2)
+        # the draws are made; the network may now run over any split of the points
+        step = self._points_per_pass(2 * S, x1.device)
+        dim = 0 if crn else 1  # the point dimension of t and x0
+        outs = [self._errors_both(x1s[i:i + step], t.narrow(dim, i, min(step, t.shape[dim] - i)),
+                                  x0.narrow(dim, i, min(step, x0.shape[dim] - i)), labels, scheme, crn)
+                for i in range(0, x1.shape[0], step)]
+        return torch.cat(outs, 1).mean(-1).transpose(0, 1)
+
+    def _errors_both(self, x1s, t, x0, labels, scheme, crn):
+        """Per-draw regression errors under both labels, ``(2, n, S)``: common random numbers
+        share ``(t, x0)`` (``(n, S)``, ``(n, S, D)``) between the labels, independent draws carry
+        a leading 2 (one set per label). The plain path is this with :attr:`fast_path` all off."""
+        fp, field, kw = self.fast_path, self.vector_field, {}
+        if not self._plain():
+            kw = {"time_emb": self._time_embedding(t, scheme),
+                  "inplace": fp.inference_kernels and not torch.is_grad_enabled()}
+        if crn:
+            if fp.shared_first_linear and kw:
+                kw["share_first_linear"] = True
+            v = field.forward_labels(self.noisy_input(x0, x1s, t), t, labels, **kw)  # (2, n, S, D)
+            return self.regression_error(v, x0.unsqueeze(0), x1s.unsqueeze(0), t)
+        v = field(self.noisy_input(x0, x1s, t), t, labels.view(2, 1, 1), **kw)
+        return self.regression_error(v, x0, x1s, t)
+
+    def _plain(self) -> bool:
+        """Whether every :attr:`fast_path` switch is off (or the field is not a
+        :class:`ConditionalVectorField`, whose methods the fast path calls)."""
+        fp = self.fast_path
+        on = fp.time_grid or fp.shared_first_linear or fp.inference_kernels or fp.chunk_rows > 0
+        return not on or not hasattr(self.vector_field, "embed_time_grid")
+
+    def _time_embedding(self, t: torch.Tensor, scheme) -> torch.Tensor | None:
+        """With ``fast_path.time_grid`` and antithetic times, the field's time embedding of ``t``
+        gathered from the embedded grid (:meth:`ConditionalVectorField.embed_time_grid`); else
+        ``None`` (the field embeds each row). ``t = (k + 0.5) / G``, so ``floor(t G) = k``: the
+        float error of ``t G`` is below 1e-4, far from the half-step margin."""
+        if not self.fast_path.time_grid or scheme != "antithetic" or self._plain():
+            return None
+        G = int(self.fm_num_steps)
+        index = (t * G).floor().long().clamp_(0, G - 1)
+        return self.vector_field.embed_time_grid(index, G)
+
+    def _points_per_pass(self, rows_per_point: int, device: torch.device) -> int:
+        """Points per network pass under ``fast_path.chunk_rows``: on the CPU (whose caches it is
+        sized for; a GPU runs one large pass faster) and without autograd (a training batch is
+        small, and one pass keeps a single graph)."""
+        rows = self.fast_path.chunk_rows
+        if rows <= 0 or torch.is_grad_enabled() or torch.device(device).type != "cpu":
+            return 1 << 62
+        return max(1, rows // rows_per_point)
 
     # ------------------------------------------------------------------ classifier (Eq. 10)
     def logit(self, observation: torch.Tensor, action: torch.Tensor, *, temperature: float | None = None, **kwargs):
@@ -343,10 +442,13 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         device = self.observation_loc.device
         x0 = torch.randn((num, self.input_dim), generator=generator, device=device)
         c = torch.full((1,), int(label), device=device, dtype=torch.long)
-        # every row shares the step's time and the label: embed them once per step
         field = self.vector_field
-        velocity = field.forward_shared if hasattr(field, "forward_shared") else lambda x, t, c: field(x, t, c.expand(x.shape[0]))
-        x1 = integrate(lambda x, t: velocity(x, t, c), x0, steps=steps, solver=solver)
+        if self.fast_path.inference_kernels and hasattr(field, "input_bias"):
+            x1 = self._integrate_biased(x0, int(label), steps, solver)
+        else:
+            # every row shares the step's time and the label: embed them once per step
+            velocity = field.forward_shared if hasattr(field, "forward_shared") else lambda x, t, c: field(x, t, c.expand(x.shape[0]))
+            x1 = integrate(lambda x, t: velocity(x, t, c), x0, steps=steps, solver=solver)
         obs, act = self.split(x1)
         raw_obs, raw_act = self.denormalize(x1)
         return TensorDict(
@@ -354,6 +456,17 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
              "denormalized": {"observation": raw_obs, "action": raw_act}},
             batch_size=[num], device=device,
         )
+
+    def _integrate_biased(self, x0: torch.Tensor, label: int, steps: int, solver: Solver) -> torch.Tensor:
+        """The generator's ODE (:func:`integrate` of :meth:`ConditionalVectorField.forward_shared`)
+        with every evaluation's input bias, time and label embedding computed in one batch
+        before the solve (:meth:`ConditionalVectorField.input_bias`; the times are
+        :func:`evaluation_times`, bit for bit the solver's), so each step is one input product
+        and the in-place blocks."""
+        field = self.vector_field
+        bias = field.input_bias(evaluation_times(steps, solver, device=x0.device), label)  # (evaluations, hidden)
+        return integrate_indexed(lambda x, k: field.forward_biased(x, bias[k], inplace=True), x0,
+                                 steps=steps, solver=solver)
 
     # ------------------------------------------------------------------ helpers
     @staticmethod

@@ -81,17 +81,19 @@ class ConditionalVectorField(nn.Module):
         self.blocks = nn.Sequential(*(ResidualBlock(hidden_dim) for _ in range(num_layers)))
         self.head = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, input_dim))
 
-    def _unconditioned(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        return self.input_proj(x) + self.time_embedding(t)
+    def _unconditioned(self, x: torch.Tensor, t: torch.Tensor, time_emb: torch.Tensor | None = None) -> torch.Tensor:
+        return self.input_proj(x) + (self.time_embedding(t) if time_emb is None else time_emb)
 
     def _finish(self, h: torch.Tensor) -> torch.Tensor:
         return self.head(self.blocks(h))
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor, *,
+                time_emb: torch.Tensor | None = None, inplace: bool = False) -> torch.Tensor:
         """Velocity at ``x`` (``(*batch, D)``), time ``t`` (``(*batch,)``), label ``c``
-        (integer, broadcastable to ``(*batch,)``). Returns ``(*batch, D)``."""
-        h = self._unconditioned(x, t) + self.label_embedding(c.long())
-        return self._finish(h)
+        (integer, broadcastable to ``(*batch,)``). Returns ``(*batch, D)``. ``time_emb`` and
+        ``inplace`` as in :meth:`forward_labels`."""
+        h = self._unconditioned(x, t, time_emb) + self.label_embedding(c.long())
+        return self._finish_from(h, 0, inplace)
 
     def forward_shared(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` for a batch that shares one time and one label (an ODE step of the
@@ -104,13 +106,79 @@ class ConditionalVectorField(nn.Module):
         h = self.input_proj(x) + self.time_embedding(t1) + self.label_embedding(c1.long())
         return self._finish(h)
 
-    def forward_labels(self, x: torch.Tensor, t: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    def forward_labels(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        labels: torch.Tensor,
+        *,
+        time_emb: torch.Tensor | None = None,
+        share_first_linear: bool = False,
+        inplace: bool = False,
+    ) -> torch.Tensor:
         """Velocities at the same ``(x, t)`` under each of ``K`` labels: ``(K, *batch, D)``.
 
         The label-free part (input projection and time embedding) is computed once and shared
         by all labels, which is what makes common random numbers cheap.
+
+        Args:
+            time_emb: the time embedding of ``t`` if already known (:meth:`embed_time_grid`),
+                ``(*batch, hidden)``; ``t`` is then not read.
+            share_first_linear: the first block's ``Linear`` is affine, so on ``base + e_c`` it
+                is ``Linear(base) + W e_c``: computed once for the batch and shifted per label,
+                one ``hidden × hidden`` product per row instead of ``K`` (the same value up to
+                float rounding).
+            inplace: update the residual stream in place (:meth:`_finish_from`; no autograd).
         """
-        base = self._unconditioned(x, t)
+        base = self._unconditioned(x, t, time_emb)
         emb = self.label_embedding(labels.long())  # (K, hidden)
-        h = base.unsqueeze(0) + emb.view(emb.shape[0], *([1] * (base.ndim - 1)), emb.shape[-1])
-        return self._finish(h)
+        emb = emb.view(emb.shape[0], *([1] * (base.ndim - 1)), emb.shape[-1])
+        h = base.unsqueeze(0) + emb
+        if not share_first_linear:
+            return self._finish_from(h, 0, inplace)
+        first = self.blocks[0]
+        z = first.linear(base).unsqueeze(0) + F.linear(emb, first.linear.weight)
+        h = h.add_(F.silu(first.norm(z), inplace=True)) if inplace else h + F.silu(first.norm(z))
+        return self._finish_from(h, 1, inplace)
+
+    def _finish_from(self, h: torch.Tensor, start: int, inplace: bool = False) -> torch.Tensor:
+        """Blocks ``start, start + 1, ...`` and the head (``start = 0``, ``inplace = False``:
+        :meth:`_finish`). ``inplace`` (only without autograd, and ``h`` must be the caller's own
+        fresh tensor) adds each block's output into ``h`` instead of writing a new residual
+        stream: one new tensor per block instead of three, which matters once the rows outgrow
+        the cache."""
+        if not inplace:
+            for block in self.blocks[start:]:
+                h = block(h)
+            return self.head(h)
+        if torch.is_grad_enabled():
+            raise RuntimeError("ConditionalVectorField: in-place blocks need torch.no_grad() (autograd would lose "
+                               "the residual stream)")
+        for block in self.blocks[start:]:
+            h = h.add_(F.silu(block.norm(block.linear(h)), inplace=True))
+        return self.head(h)
+
+    # ------------------------------------------------------------------ shared embeddings
+    def embed_time_grid(self, index: torch.Tensor, grid_size: int) -> torch.Tensor:
+        """The time embedding of ``t = (index + 0.5) / grid_size`` (the midpoint grid of the
+        antithetic scheme, :func:`~torchrl_fmirl.modules.flow_path.sample_times`), ``(*index.shape,
+        hidden)``: the ``grid_size`` grid points are embedded once and gathered, instead of one
+        MLP pass per row (at most ``grid_size`` distinct times, however many rows).
+
+        The grid is built with the same float operations as the sampler, so each gathered row is
+        the embedding of exactly the sampled ``t``."""
+        grid = (torch.arange(grid_size, device=index.device).float() + 0.5) / grid_size
+        return self.time_embedding(grid)[index]
+
+    def input_bias(self, t: torch.Tensor, c: int | torch.Tensor) -> torch.Tensor:
+        """``input_proj.bias + time_embedding(t) + label_embedding(c)`` for times ``t`` of shape
+        ``(K,)`` and one label: ``(K, hidden)``. Row ``k`` folded into the input projection,
+        ``addmm(bias[k], x, W_inᵀ)``, gives :meth:`forward_shared` at ``t[k]`` in one product
+        instead of a product and two full-size additions (the generator's ODE: one row per step)."""
+        c = torch.as_tensor(c, device=t.device).reshape(1).long()
+        return self.input_proj.bias + self.time_embedding(t) + self.label_embedding(c)
+
+    def forward_biased(self, x: torch.Tensor, bias: torch.Tensor, *, inplace: bool = False) -> torch.Tensor:
+        """The field on ``x`` (``(N, D)``) for a batch sharing one row of :meth:`input_bias`
+        (``(hidden,)``); ``inplace`` as in :meth:`_finish_from`."""
+        return self._finish_from(torch.addmm(bias, x, self.input_proj.weight.t()), 0, inplace)
