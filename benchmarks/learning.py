@@ -1,4 +1,4 @@
-"""Learning benchmark (issue #6): a grid of method × task × seed at a frame budget, run one cell
+"""Learning benchmark: a grid of method × task × seed at a frame budget, run one cell
 after another as recipe subprocesses, resumable, then aggregated into the Table 3 layout of the
 paper, learning curves and a JSON record.
 
@@ -106,7 +106,7 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
 }
 
 # The paper's numbers (mean ± std over 4 seeds, or a bare mean), transcribed from
-# shared/reference/fmirl-reference.md section 4: Table 3 for the IL methods, Table 5 (Maze2d,
+# the paper's Table 3 for the IL methods, Table 5 (Maze2d,
 # learned reward) for the online-updated FM policies. Missing entries print as "—".
 PAPER_TASK_LABELS = {"antgoal": "Ant-goal", "pointmaze": "Maze2d", "hand_rotate": "Hand-rotate",
                      "fetch_pick": "Fetch-pick", "hopper": "Hopper", "walker2d": "Walker2d"}

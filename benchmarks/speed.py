@@ -76,7 +76,7 @@ IMITATION_GAIL_HOPPER = {
     "policy": "MlpPolicy, ReLU, NormalizeFeaturesExtractor(RunningNorm), net_arch pi [64, 64], vf [64, 64]",
     "torch_threads": 1,
 }
-#: this project's recipes at imitation's PPO settings (the issue's command line)
+#: this project's recipes at imitation's PPO settings (the command line of the comparison)
 OUR_PEER_SETTINGS = ["collector.frames_per_batch=4096", "ppo.epochs=20", "ppo.num_minibatches=8",
                      "ppo.hidden_sizes=[64,64]", "env.num_envs=8"]
 #: the authors' PPO settings on Hopper (the recipe's hopper task with the fast profile)

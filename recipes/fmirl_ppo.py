@@ -66,16 +66,6 @@ def fm_sizes(cfg: DictConfig, minibatch: int) -> tuple[int, int]:
     return num, pool
 
 
-def minibatches(flat: TensorDict, minibatch: int):
-    """The minibatches of one PPO epoch over ``flat`` (1-D): a random permutation cut into
-    consecutive slices of ``minibatch`` rows (the last one shorter if it does not divide), the
-    same draws as a ``ReplayBuffer`` with ``SamplerWithoutReplacement`` without its storage
-    writes and per-sample bookkeeping."""
-    perm = torch.randperm(flat.shape[0], device=flat.device)
-    for start in range(0, flat.shape[0], minibatch):
-        yield flat[perm[start:start + minibatch]]
-
-
 def validate_config(cfg: DictConfig) -> None:
     """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
     unknown keys and unknown task/profile names)."""
