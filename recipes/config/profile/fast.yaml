@@ -10,8 +10,9 @@
 #    (reward.logit_normalization=rms): the same for any D and T, sign kept; on Hopper/Walker2d
 #    (airl_positive) the offset equals the clip, so no step is ever paid below 0 (a negative
 #    reward pays the student to fall) and the discriminator's part is as large as the offset;
-#  - t on the authors' antithetic 100-step grid (with stratified t the BCE moved the generator's
-#    mean 0.3-0.4 expert std off on the toy, with antithetic t 0.13);
+#  - t on the authors' antithetic 100-step grid (tests/test_reward_scale.py's
+#    `generator_mean_error(cfg, updates=400)`: with stratified t the generator's mean ended
+#    0.30-0.37 expert std off, with antithetic t 0.13);
 #  - the teacher is pre-trained on the demonstrations (FM loss, c = 1) and keeps the authors'
 #    expert FM term, so the generator of the regularizer is expert-like from the first update;
 #  - discriminator lr 1e-3 (the authors' value for maze/pick/hand/ant) and 16 updates per batch;
