@@ -35,7 +35,14 @@ paper, learning curves and a JSON record.
   same OUT). Progress goes to ``OUT/grid.log``, each recipe's stdout/stderr to
   ``<cell>/recipe.log``; every invocation is appended to ``OUT/grid.json``.
 
-``aggregate``: final score of a run = ``summary.final["eval/<metric>_mean"]`` of its metrics.json
+``aggregate``: pools the finished runs under ``--out`` with the runs recorded in results.json by
+earlier aggregates (run directories do not outlive a machine; each ``final`` row keeps every seed's
+score, eval curve, command and commit), a fresh run replacing a recorded one of the same cell.
+Runs are pooled only within one *settings* fingerprint (a hash of the run's composed config without
+seed, logging, checkpointing, device and speed switches: ``run_settings``); per task and method the
+table shows the newest settings, and every other entry (older profiles, other budgets, rows recorded
+before per-run records) is listed under it, labelled. ``--only-out`` ignores the record.
+Final score of a run = ``summary.final["eval/<metric>_mean"]`` of its metrics.json
 (the last evaluation, ``eval.final_episodes`` episodes); a results.json row's ``frames`` is the
 runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to ``train_steps``
 and ``budget``); a table entry is mean ± std over seeds
@@ -56,6 +63,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime as _dt
+import hashlib
 import json
 import os
 import shlex
@@ -291,8 +299,33 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 
 # ---------------------------------------------------------------------------------- aggregate
+# config paths that do not change what a run learns: where it runs, how fast, what it logs
+NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
+                "collector.backend", "collector.num_workers")
+
+
+def run_settings(run_dir: Path) -> str | None:
+    """A short fingerprint of the run's composed config (``hydra/config.yaml``) without
+    :data:`NOT_SETTINGS`: two runs with the same fingerprint differ only in seed and plumbing,
+    so their scores may be pooled. ``None`` when the run directory has no config."""
+    import yaml
+
+    path = run_dir / "hydra" / "config.yaml"
+    if not path.is_file():
+        return None
+    cfg = yaml.safe_load(path.read_text()) or {}
+    for dotted in NOT_SETTINGS:
+        *parents, leaf = dotted.split(".")
+        node = cfg
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return hashlib.sha1(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
 def load_runs(out: Path) -> list[dict]:
-    """Every finished cell under ``out``: its coordinates, final score and eval curve."""
+    """Every finished cell under ``out``: its coordinates, settings, final score and eval curve."""
     runs = []
     for metrics_path in sorted(out.glob("*/*/*/seed*/metrics.json")):
         run_dir = metrics_path.parent
@@ -314,12 +347,42 @@ def load_runs(out: Path) -> list[dict]:
             frames = summary.get("frames")
             curve = [(r["frames"], r[key]) for r in metrics["history"] if key in r]
         runs.append({
-            "task": task, "method": method, "budget": budget, "seed": summary.get("seed"), "metric": metric,
+            "task": task, "method": method, "budget": budget, "settings": run_settings(run_dir),
+            "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
             "run_commit": run_commit(cell), "run_date": ((cell.get("attempts") or [{}])[-1].get("date") or "")[:10],
         })
     return runs
+
+
+RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date")
+
+
+def stored_runs(rows: list[dict]) -> list[dict]:
+    """The runs recorded in results.json rows (``final`` rows carry each seed's score and eval
+    curve), so that a later aggregate pools them with new runs although their run directories
+    are gone. Rows written before runs were recorded carry none."""
+    runs = []
+    for row in rows:
+        if row.get("kind", "final") != "final" or "runs" not in row:
+            continue
+        for r in row["runs"]:
+            runs.append({"task": row["task"], "method": row["method"], "budget": row["budget_name"],
+                         "settings": row.get("settings"), "metric": row["metric"], "run_dir": None,
+                         **{k: r.get(k) for k in RUN_FIELDS},
+                         "curve": [tuple(p) for p in r.get("curve") or []]})
+    return runs
+
+
+def pool_runs(stored: list[dict], fresh: list[dict]) -> list[dict]:
+    """``stored`` runs plus ``fresh`` ones; a fresh run replaces a stored run of the same task,
+    method, budget, settings and seed (it is the same cell, aggregated again or re-run)."""
+    def key(r: dict) -> tuple:
+        return r["task"], r["method"], r["budget"], r["settings"], r["seed"]
+
+    fresh_keys = {key(r) for r in fresh}
+    return [r for r in stored if key(r) not in fresh_keys] + fresh
 
 
 def run_commit(cell: dict) -> str | None:
@@ -332,10 +395,13 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
 
 
-def group_runs(runs: list[dict]) -> dict[tuple[str, str, str], list[dict]]:
-    groups: dict[tuple[str, str, str], list[dict]] = {}
+def group_runs(runs: list[dict]) -> dict[tuple[str, str, str, str | None], list[dict]]:
+    """Runs by (task, method, budget, settings): the seeds of one entry."""
+    groups: dict[tuple[str, str, str, str | None], list[dict]] = {}
     for r in runs:
-        groups.setdefault((r["task"], r["method"], r["budget"]), []).append(r)
+        groups.setdefault((r["task"], r["method"], r["budget"], r["settings"]), []).append(r)
+    for runs_ in groups.values():
+        runs_.sort(key=lambda r: r["seed"])
     return groups
 
 
@@ -352,15 +418,21 @@ def git_commit() -> str:
 
 
 def make_rows(groups, commit: str, date: str) -> list[dict]:
+    """One ``final`` row per entry (task, method, budget, settings), with each seed's run (score,
+    curve, command, commit) so a later aggregate can pool new seeds with it; ``current``: the
+    entry shown in the table for its (task, method), see :func:`pick_for_table`."""
+    picked = {id(runs) for _, runs in pick_for_table(groups).values()}
     rows = []
-    for (task, method, budget), runs in sorted(groups.items()):
+    for (task, method, budget, settings), runs in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
         mean, std = mean_std([r["score"] for r in runs])
         m = METHODS[method]
         frames = runs[0]["frames"]
-        row = {"task": task, "method": method, "seeds": sorted(r["seed"] for r in runs), "frames": frames,
+        row = {"task": task, "method": method, "seeds": [r["seed"] for r in runs], "frames": frames,
+               "budget_name": budget, "settings": settings, "current": id(runs) in picked,
                "metric": runs[0]["metric"], "mean": mean, "std": std, "commit": commit,
-               "command": [r["command"] for r in sorted(runs, key=lambda r: r["seed"])], "date": date,
-               "run_commits": sorted({r["run_commit"] for r in runs if r["run_commit"]})}
+               "command": [r["command"] for r in runs], "date": date,
+               "run_commits": sorted({r["run_commit"] for r in runs if r["run_commit"]}),
+               "runs": [{k: r.get(k) for k in RUN_FIELDS} for r in runs]}
         if m.budget == "steps":
             row["train_steps"] = runs[0]["train_steps"]
             row["budget"] = f"train.steps={runs[0]['train_steps']} (demonstrations only, no env frames)"
@@ -369,17 +441,45 @@ def make_rows(groups, commit: str, date: str) -> list[dict]:
 
 
 def pick_for_table(groups) -> dict[tuple[str, str], tuple[str, list[dict]]]:
-    """Per (task, method), the budget with the most frames (then steps) among those run."""
+    """Per (task, method), the entry of the newest settings (the latest run date), then the
+    largest budget (frames, then BC steps), then the most seeds. Older settings stay in
+    results.json and in the list under the table, labelled."""
+    def rank(runs: list[dict]) -> tuple:
+        return (max(r["run_date"] or "" for r in runs), runs[0]["frames"] or 0, runs[0]["train_steps"] or 0,
+                len(runs))
+
     best: dict[tuple[str, str], tuple[str, list[dict]]] = {}
-    for (task, method, budget), runs in groups.items():
-        size = (runs[0]["frames"] or 0, runs[0]["train_steps"] or 0)
+    for (task, method, budget, _), runs in groups.items():
         cur = best.get((task, method))
-        if cur is None or size > (cur[1][0]["frames"] or 0, cur[1][0]["train_steps"] or 0):
+        if cur is None or rank(runs) > rank(cur[1]):
             best[(task, method)] = (budget, runs)
     return best
 
 
-def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: str) -> str:
+def entry_text(runs: list[dict]) -> str:
+    mean, std = mean_std([r["score"] for r in runs])
+    return f"{fmt(mean, runs[0]['metric'])} ± {fmt(std, runs[0]['metric'])} (n={len(runs)})"
+
+
+def budget_text(runs: list[dict]) -> str:
+    r = runs[0]
+    if METHODS[r["method"]].budget == "steps":
+        return f"{r['train_steps']:,} BC gradient steps on the demonstrations"
+    return f"{r['frames']:,} frames"
+
+
+def provenance(runs: list[dict]) -> str:
+    commits = sorted({x["run_commit"] for x in runs if x["run_commit"]})
+    dates = sorted({x["run_date"] for x in runs if x["run_date"]})
+    settings = runs[0]["settings"]
+    return (f"runs at {', '.join(f'`{c}`' for c in commits) or 'unknown commit'}, "
+            f"{', '.join(dates) or 'unknown date'}" + (f", settings `{settings}`" if settings else ""))
+
+
+def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: str,
+                     legacy: list[dict] = ()) -> str:
+    """The learning table of the entries :func:`pick_for_table` picks, their budgets and
+    provenance, and every other entry (``legacy``: results.json rows without per-run records)."""
     best = pick_for_table(groups)
     tasks = [t for t in _T3_COLUMNS if any(k[0] == t for k in best)] + sorted(
         {k[0] for k in best} - set(_T3_COLUMNS))
@@ -404,30 +504,30 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
         cells = [METHODS[method].label]
         for task in tasks:
             entry = best.get((task, method))
-            if entry is None:
-                ours = "—"
-            else:
-                runs = entry[1]
-                mean, std = mean_std([r["score"] for r in runs])
-                ours = f"{fmt(mean, runs[0]['metric'])} ± {fmt(std, runs[0]['metric'])} (n={len(runs)})"
-            cells += [ours, PAPER.get((method, task), "—")]
+            cells += [entry_text(entry[1]) if entry else "—", PAPER.get((method, task), "—")]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Budgets of our entries:", ""]
     for task in tasks:
-        parts = []
-        for method in methods:
-            entry = best.get((task, method))
-            if entry is None:
-                continue
-            r = entry[1][0]
-            commits = sorted({x["run_commit"] for x in entry[1] if x["run_commit"]})
-            dates = sorted({x["run_date"] for x in entry[1] if x["run_date"]})
-            where = f" (runs at {', '.join(f'`{c}`' for c in commits) or 'unknown commit'}, {', '.join(dates) or 'unknown date'})"
-            if METHODS[method].budget == "steps":
-                parts.append(f"{METHODS[method].label}: {r['train_steps']:,} BC gradient steps on the demonstrations{where}")
-            else:
-                parts.append(f"{METHODS[method].label}: {r['frames']:,} frames{where}")
+        parts = [f"{METHODS[method].label}: {budget_text(best[(task, method)][1])} "
+                 f"({provenance(best[(task, method)][1])})" for method in methods if (task, method) in best]
         lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}: " + "; ".join(parts) + ".")
+    shown = {id(runs) for _, runs in best.values()}
+    others = [(k, runs) for k, runs in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0])))
+              if id(runs) not in shown]
+    if others or legacy:
+        lines += ["", "Other entries (older settings or other budgets; not in the table above):", ""]
+        for (task, method, _, _), runs in others:
+            lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}, {METHODS[method].label}: {entry_text(runs)}, "
+                         f"{budget_text(runs)} ({provenance(runs)})")
+        for row in legacy:
+            n = len(row.get("seeds") or []) or "?"
+            budget = row.get("budget") or (f"{row['frames']:,} frames" if row.get("frames") else "—")
+            metric = row.get("metric", "return")
+            lines.append(f"- {PAPER_TASK_LABELS.get(row['task'], row['task'])}, "
+                         f"{METHODS[row['method']].label if row['method'] in METHODS else row['method']}: "
+                         f"{fmt(row['mean'], metric)} ± {fmt(row.get('std', 0.0), metric)} (n={n}), {budget} "
+                         f"(aggregated at `{row.get('commit')}`, {row.get('date')}; recorded before per-run "
+                         "settings were: earlier profiles, see the sections below)")
     lines += [""] + [f"![learning curves {t}]({img_rel}/learning_{t}.png)" for t in tasks] + [END]
     return "\n".join(lines)
 
@@ -489,20 +589,25 @@ def plot_task(task: str, groups, path: Path) -> Path:
     return path
 
 
+def row_key(r: dict) -> tuple:
+    """What makes two results.json rows the same entry (a new aggregate replaces it)."""
+    return (r.get("task"), r.get("method"), r.get("kind", "final"), r.get("frames"), r.get("budget_name"),
+            r.get("settings"))
+
+
 def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
-    """Existing rows of ``path`` with those of the same (task, method, frames, kind) replaced
-    (kind: ``final``, a run's last evaluation, the default; ``at_frames``, its evaluation at
-    ``frames`` of a longer run)."""
+    """Existing rows of ``path`` with those of the same entry (:func:`row_key`: task, method,
+    kind, frames, budget, settings) replaced. kind: ``final``, a run's last evaluation, the
+    default; ``at_frames``, its evaluation at ``frames`` of a longer run. Rows of other settings
+    (older profiles) are kept: they are labelled by their ``settings`` and ``current`` fields."""
     existing = json.loads(path.read_text()) if path.exists() else []
-
-    def key(r: dict) -> tuple:
-        return r.get("task"), r.get("method"), r.get("frames"), r.get("kind", "final")
-
-    fresh = {key(r) for r in rows}
-    merged = [r for r in existing if key(r) not in fresh] + rows
-    merged.sort(key=lambda r: (r["task"], r["method"], r["frames"] or 0))
+    fresh = {row_key(r) for r in rows}
+    merged = [r for r in existing if row_key(r) not in fresh] + rows
+    merged.sort(key=lambda r: (r["task"], r["method"], r["frames"] or 0, str(r.get("settings"))))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(merged, indent=1, ensure_ascii=False) + "\n")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(merged, indent=1, ensure_ascii=False) + "\n")
+    os.replace(tmp, path)
     return merged
 
 
@@ -511,15 +616,19 @@ def aggregate(args: argparse.Namespace) -> int:
     missing = [str(o) for o in outs if not o.is_dir()]
     if missing:
         raise SystemExit(f"aggregate: no grid folder {', '.join(missing)}")
-    runs = [r for out in outs for r in load_runs(out)]
+    md_path, img_dir, json_path = Path(args.results_md), Path(args.img_dir), Path(args.results_json)
+    existing = json.loads(json_path.read_text()) if json_path.exists() else []
+    fresh = [r for out in outs for r in load_runs(out)]
+    runs = fresh if args.only_out else pool_runs(stored_runs(existing), fresh)
     if not runs:
         raise SystemExit(f"aggregate: no finished run (metrics.json) under {', '.join(map(str, outs))}"
                          "/<task>/<method>/<budget>/seed*/")
+    # rows from before per-run records: listed under the table, never pooled
+    legacy = [] if args.only_out else [r for r in existing if r.get("kind", "final") == "final" and "runs" not in r]
     groups = group_runs(runs)
     commit, date = git_commit(), _dt.date.today().isoformat()
-    md_path, img_dir, json_path = Path(args.results_md), Path(args.img_dir), Path(args.results_json)
     img_rel = os.path.relpath(img_dir, md_path.parent)
-    write_section(md_path, markdown_section(groups, outs, commit, date, img_rel))
+    write_section(md_path, markdown_section(groups, outs, commit, date, img_rel, legacy))
     for task in sorted({k[0] for k in groups}):
         print(f"curves: {plot_task(task, groups, img_dir / f'learning_{task}.png')}")
     rows = make_rows(groups, commit, date)
@@ -529,7 +638,9 @@ def aggregate(args: argparse.Namespace) -> int:
         write_section(md_path, at_frames_section(at_rows, outs, commit, date, args.reach), AT_START, AT_END)
         rows += at_rows
     merged = merge_rows(json_path, rows)
-    print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {', '.join(map(str, outs))})")
+    print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {len(fresh)} run(s) under "
+          f"{', '.join(map(str, outs))}" + ("" if args.only_out else f" and {len(runs) - len(fresh)} recorded in "
+                                             f"{json_path.name}") + ")")
     return 0
 
 
@@ -561,7 +672,8 @@ def at_frames_rows(groups, frames_list: list[int], reach: float | None, commit: 
             mean, std = mean_std([v for _, v in scored])
             row = {"task": task, "method": method, "kind": "at_frames", "frames": frames,
                    "seeds": sorted(r["seed"] for r, _ in scored), "metric": runs[0]["metric"], "mean": mean,
-                   "std": std, "run_frames": runs[0]["frames"], "budget": budget, "commit": commit, "date": date,
+                   "std": std, "run_frames": runs[0]["frames"], "budget": budget, "budget_name": budget,
+                   "settings": runs[0]["settings"], "commit": commit, "date": date,
                    "command": [r["command"] for r, _ in sorted(scored, key=lambda x: x[0]["seed"])],
                    "run_commits": sorted({r["run_commit"] for r, _ in scored if r["run_commit"]})}
             if reach is not None:
@@ -631,6 +743,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--at-tasks", nargs="*", default=[], metavar="TASK", help="with --at-frames: only these tasks")
     a.add_argument("--reach", type=float, default=None,
                    help="with --at-frames: each seed's first evaluated frame count scoring >= this")
+    a.add_argument("--only-out", action="store_true",
+                   help="use only the runs under --out, not those recorded in --results-json")
     a.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
     a.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
     a.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))

@@ -243,30 +243,8 @@ FM_PLAIN = ["speed.fm_time_grid=false", "speed.fm_shared_first_linear=false", "s
 def test_recipe_logs_the_same_losses_with_and_without_the_fm_switches(tmp_path):
     """recipes/fmirl_ppo.py end to end (pointmaze, 2 iterations, antithetic t, S = 4 with rows chunked
     by 8): the fm_* switches and the fused discriminator Adam on (the yaml's defaults) vs off."""
-    import json
-    import os
-    import subprocess
-    import sys
+    from recipe_compare import assert_same_logs
 
-    root = Path(__file__).resolve().parents[1]
-    tiny = ["collector.total_frames=512", "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2",
-            "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32",
-            "discriminator.num_layers=2", "discriminator.updates_per_batch=3", "discriminator.batch_size=64",
-            "discriminator.pretrain_steps=5", "reward.num_samples=4", "fm.steps=4", "eval.episodes=1",
-            "eval.final_episodes=1", "task.max_episode_steps=20", "logger.backend=", "speed.fm_chunk_rows=8"]
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    rows = []
-    for name, extra in (("fast", []), ("plain", FM_PLAIN)):
-        run_dir = tmp_path / name
-        proc = subprocess.run([sys.executable, str(root / "recipes" / "fmirl_ppo.py"), *tiny, *extra,
-                               f"hydra.run.dir={run_dir}"], capture_output=True, text=True, timeout=600, env=env,
-                              cwd=root)
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-        history = json.loads((run_dir / "metrics.json").read_text())["history"]
-        rows.append([r for r in history if "train/loss_objective" in r])
-    fast, plain = rows
-    assert len(fast) == len(plain) == 2
-    for rf, rp in zip(fast, plain):
-        for key in ("disc/loss_discriminator", "disc/loss_fm_bc", "train/fm_reward_mean", "train/fm_reward_std",
-                    "fm/generator_mean_error", "train/loss_objective", "train/loss_fm_regularization"):
-            assert rf[key] == pytest.approx(rp[key], rel=1e-4, abs=1e-5), key
+    assert_same_logs(tmp_path, ["discriminator.updates_per_batch=3", "speed.fm_chunk_rows=8"], FM_PLAIN,
+                     ("disc/loss_discriminator", "disc/loss_fm_bc", "train/fm_reward_mean", "train/fm_reward_std",
+                      "fm/generator_mean_error", "train/loss_objective", "train/loss_fm_regularization"))

@@ -152,3 +152,57 @@ def test_equal_frames_table_lists_seeds_in_numeric_order():
            "seeds": [2, 10], "run_frames": 1000, "first_frames_reaching": {"10": 500, "2": None}}
     section = learning.at_frames_section([row], [Path("runs/grid")], "abc1234", "2026-12-15", reach=1.0)
     assert "s2: not within 1,000, s10: 500" in section
+
+
+def fake_cell(out: Path, method: str, seed: int, score: float, *, date: str, temperature: float = 1.0,
+              frames: int = 1000) -> Path:
+    """A finished grid cell as the runner leaves it: metrics.json, cell.json, hydra/config.yaml."""
+    run_dir = out / "hopper" / method / f"frames{frames}" / f"seed{seed}"
+    (run_dir / "hydra").mkdir(parents=True)
+    (run_dir / "hydra" / "config.yaml").write_text(
+        f"seed: {seed}\nthreads: 1\nlogger:\n  exp_name: x_s{seed}\ndiscriminator:\n  temperature: {temperature}\n")
+    history = [{"frames": 0, "eval/return_mean": 0.0}, {"frames": frames, "eval/return_mean": score}]
+    summary = {"metric": "return", "seed": seed, "frames": frames, "final": {"eval/return_mean": score},
+               "command": f"python recipes/fmirl_ppo.py seed={seed}"}
+    (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}))
+    (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": date, "commit": "abc1234", "dirty": False}]}))
+    return run_dir
+
+
+def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
+    """Run directories do not outlive a session: seeds recorded in results.json must be pooled with
+    new ones (not dropped from the table), and runs of other settings must not be pooled."""
+    import shutil
+
+    docs = tmp_path / "docs"
+    agg = lambda out: ["aggregate", "--out", str(out), "--results-md", str(docs / "results.md"),  # noqa: E731
+                       "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]
+    legacy = {"task": "hopper", "method": "gail", "frames": 301056, "metric": "return", "mean": 1933.2, "std": 712.5,
+              "seeds": [0, 1, 2], "commit": "0b001ec", "date": "2026-12-15"}
+    docs.mkdir()
+    (docs / "results.json").write_text(json.dumps([legacy]))
+    first = tmp_path / "session1"
+    fake_cell(first, "fmirl", 0, 100.0, date="2026-12-16")
+    fake_cell(first, "fmirl", 3, 160.0, date="2026-12-16")  # only in the record after this session
+    fake_cell(first, "fmirl", 1, 300.0, date="2026-12-16", temperature=0.1)  # another profile: not pooled
+    assert learning.main(agg(first)) == 0
+    shutil.rmtree(first)  # the next session has only the record
+
+    second = tmp_path / "session2"
+    fake_cell(second, "fmirl", 2, 200.0, date="2026-12-17")
+    fake_cell(second, "fmirl", 0, 120.0, date="2026-12-17")  # the same cell re-run replaces the recorded one
+    assert learning.main(agg(second)) == 0
+    rows = json.loads((docs / "results.json").read_text())
+    final = [r for r in rows if r["method"] == "fmirl"]
+    assert len(final) == 2  # one per settings
+    pooled = next(r for r in final if r["current"])
+    assert pooled["seeds"] == [0, 2, 3] and pooled["mean"] == 160.0
+    assert [run["score"] for run in pooled["runs"]] == [120.0, 200.0, 160.0] and len(pooled["runs"][0]["curve"]) == 2
+    other = next(r for r in final if not r["current"])
+    assert other["seeds"] == [1] and other["mean"] == 300.0 and other["settings"] != pooled["settings"]
+    assert legacy in rows  # kept as recorded
+    section = (docs / "results.md").read_text().split("<!-- learning-table:start -->")[1]
+    assert "160.0 ± 32.7 (n=3)" in section.split("Other entries")[0]
+    others = section.split("Other entries")[1]
+    assert "300.0 ± 0.0 (n=1)" in others and "1933.2 ± 712.5 (n=3)" in others and f"`{other['settings']}`" in others
+    assert (docs / "img" / "learning_hopper.png").exists()

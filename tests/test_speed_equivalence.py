@@ -17,10 +17,6 @@
 - the whole recipe with the speed switches on and off logs the same losses.
 """
 import contextlib
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -345,24 +341,8 @@ def test_recipe_logs_the_same_losses_with_and_without_the_speed_switches(tmp_pat
     default switches (lean env and policy, fused PPO, fused Adam, flush-denormal; no compile below
     500k frames) vs all off: the same env rewards, the same discriminator and PPO losses per
     iteration."""
-    tiny = ["collector.total_frames=512", "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2",
-            "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32",
-            "discriminator.num_layers=2", "discriminator.updates_per_batch=2", "discriminator.batch_size=64",
-            "discriminator.pretrain_steps=5", "reward.num_samples=4", "fm.steps=4", "eval.episodes=1",
-            "eval.final_episodes=1", "task.max_episode_steps=20", "logger.backend=", "checkpoint.interval_batches=1"]
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    rows = []
-    for name, extra in (("fast", []), ("plain", PLAIN)):
-        run_dir = tmp_path / name
-        proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "fmirl_ppo.py"), *tiny, *extra,
-                               f"hydra.run.dir={run_dir}"], capture_output=True, text=True, timeout=600, env=env,
-                              cwd=ROOT)
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-        history = json.loads((run_dir / "metrics.json").read_text())["history"]
-        rows.append([r for r in history if "train/loss_objective" in r])
-    fast, plain = rows
-    assert len(fast) == len(plain) == 2
-    for rf, rp in zip(fast, plain):
-        for key in ("train/env_reward_mean", "disc/loss_discriminator", "train/fm_reward_mean", "train/loss_objective",
-                    "train/loss_critic", "train/loss_entropy", "train/loss_fm_regularization", "train/kl_approx"):
-            assert rf[key] == pytest.approx(rp[key], rel=1e-4, abs=1e-5), key
+    from recipe_compare import assert_same_logs
+
+    assert_same_logs(tmp_path, ["discriminator.updates_per_batch=2", "checkpoint.interval_batches=1"], PLAIN,
+                     ("train/env_reward_mean", "disc/loss_discriminator", "train/fm_reward_mean", "train/loss_objective",
+                      "train/loss_critic", "train/loss_entropy", "train/loss_fm_regularization", "train/kl_approx"))
