@@ -33,7 +33,7 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
-from torchrl_fmirl.modules.factory import KINDS, check_generator_fitted
+from torchrl_fmirl.training.components import KINDS, check_generator_fitted
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.data import load_metadata, subset_options

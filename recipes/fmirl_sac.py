@@ -32,7 +32,7 @@ from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config
-from torchrl_fmirl.modules.factory import check_generator_fitted
+from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import GeneratedPairPool

@@ -23,7 +23,6 @@ from torchrl_fmirl import (
     components_from_config,
     make_student,
 )
-from torchrl_fmirl.modules import discriminator_input, discriminator_kind, policy_log_prob
 from torchrl_fmirl.modules.drail import cosine_alpha_bar
 from torchrl_fmirl.testing import (
     eight_gaussians,
@@ -32,6 +31,7 @@ from torchrl_fmirl.testing import (
     make_transitions,
     roc_auc,
 )
+from torchrl_fmirl.training.components import discriminator_input, discriminator_kind, policy_log_prob
 
 OBS, ACT = 4, 2
 

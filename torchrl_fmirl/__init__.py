@@ -5,8 +5,13 @@
 - :class:`FMRewardTransform`: writes the FM-IRL reward into TensorDicts (a torchrl ``Transform``).
 - :class:`FMRegularizedPPOLoss`: ``ClipPPOLoss`` + the FM regularizer of the student.
 - Baselines: GAIL, DRAIL, AIRL, WAIL, VAIL discriminators and losses behind one interface;
-  :func:`build_discriminator` / :func:`build_discriminator_loss` / :func:`components_from_config`.
+  :func:`build_discriminator` / :func:`build_discriminator_loss` / :func:`components_from_config`
+  (from :mod:`torchrl_fmirl.training.components`).
+
+The subpackages import one way only (``[tool.importlinter]`` in pyproject.toml, checked in CI);
+this root only re-exports, and no subpackage imports it.
 """
+from torchrl_fmirl._version import __version__
 from torchrl_fmirl.modules import (
     AIRLDiscriminator,
     DRAILDiscriminator,
@@ -14,10 +19,6 @@ from torchrl_fmirl.modules import (
     GAILDiscriminator,
     VAILDiscriminator,
     WAILDiscriminator,
-    build_discriminator,
-    build_discriminator_loss,
-    build_reward_transform,
-    components_from_config,
 )
 from torchrl_fmirl.modules.student import make_student
 from torchrl_fmirl.objectives import (
@@ -29,9 +30,13 @@ from torchrl_fmirl.objectives import (
     VAILDiscriminatorLoss,
     WAILDiscriminatorLoss,
 )
+from torchrl_fmirl.training.components import (
+    build_discriminator,
+    build_discriminator_loss,
+    build_reward_transform,
+    components_from_config,
+)
 from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
-
-__version__ = "0.1.0"
 
 __all__ = [
     "AIRLDiscriminator",

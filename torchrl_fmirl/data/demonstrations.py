@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_fmirl._safe_files import UnsafeFileError, read_tensordict  # noqa: F401  (re-exported)
+from torchrl_fmirl._version import __version__ as _PACKAGE_VERSION
 
 REQUIRED_KEYS = (
     "observation",
@@ -46,14 +47,7 @@ def _fmt(key) -> str:
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("torchrl_fmirl")
-    except Exception:
-        import torchrl_fmirl
-
-        return getattr(torchrl_fmirl, "__version__", "unknown")
+    return _PACKAGE_VERSION  # the code that writes the file, not whatever an (editable) install recorded
 
 
 def validate_demonstrations(td: TensorDictBase, env=None) -> None:

@@ -24,7 +24,7 @@ class AIRLDiscriminator(StateActionDiscriminator):
     transitions (use ``terminated``, not time-limit truncation: a truncated ``s′`` is a real
     state). ``log π(a | s)`` is the current policy's log-probability of the action (the
     collector's ``"action_log_prob"`` for agent data, the actor's log-prob of the expert
-    action for demonstrations, see :func:`torchrl_fmirl.modules.factory.policy_log_prob`).
+    action for demonstrations, see :func:`torchrl_fmirl.training.components.policy_log_prob`).
 
     Because the logit needs ``(s′, done, log π)`` besides ``(s, a)``, :meth:`logit` takes them
     as keyword arguments (``transition_inputs``) and raises a ``ValueError`` when any is

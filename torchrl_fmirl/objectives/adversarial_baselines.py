@@ -32,8 +32,8 @@ class AIRLDiscriminatorLoss(AdversarialDiscriminatorLoss):
     ``action_log_prob`` is the CURRENT policy's ``log π(a | s)``: for agent data the collector's
     (the policy has not changed since collection when the discriminator is updated first), for
     expert data the actor's log-prob of the expert action (compute it with
-    :func:`torchrl_fmirl.modules.factory.policy_log_prob`, or let
-    :func:`~torchrl_fmirl.modules.factory.discriminator_input` do it). No gradient flows into
+    :func:`torchrl_fmirl.training.components.policy_log_prob`, or let
+    :func:`~torchrl_fmirl.training.components.discriminator_input` do it). No gradient flows into
     the policy (the log-probs are detached).
 
     Outputs: ``loss_discriminator``, ``loss_gradient_penalty`` (if ``gp_coeff > 0``: on ``f`` at

@@ -1,4 +1,6 @@
-"""Recipe plumbing shared by the training scripts: checkpoints, evaluation, logging, export."""
+"""Recipe plumbing shared by the training scripts: checkpoints, evaluation, logging, export, and
+the config-driven builders of the discriminator, its loss and reward transform
+(:mod:`torchrl_fmirl.training.components`). The top layer of the package: nothing below imports it."""
 from torchrl_fmirl.training.checkpoint import (
     CheckpointLoadError,
     load_checkpoint,
@@ -8,6 +10,18 @@ from torchrl_fmirl.training.checkpoint import (
     save_checkpoint,
     save_replay_buffer,
     set_rng_state,
+)
+from torchrl_fmirl.training.components import (
+    DiscriminatorComponents,
+    build_discriminator,
+    build_discriminator_loss,
+    build_reward_transform,
+    check_generator_fitted,
+    components_from_config,
+    config_options,
+    discriminator_input,
+    discriminator_kind,
+    policy_log_prob,
 )
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.export import DeployedPolicy, UnsafeStudentError, check_student_file, export_student, load_student
@@ -30,4 +44,14 @@ __all__ = [
     "save_checkpoint",
     "save_replay_buffer",
     "set_rng_state",
+    "DiscriminatorComponents",
+    "build_discriminator",
+    "build_discriminator_loss",
+    "build_reward_transform",
+    "check_generator_fitted",
+    "components_from_config",
+    "config_options",
+    "discriminator_input",
+    "discriminator_kind",
+    "policy_log_prob",
 ]

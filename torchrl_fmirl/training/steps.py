@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tqdm import tqdm
 
-from torchrl_fmirl.modules.factory import discriminator_input
+from torchrl_fmirl.training.components import discriminator_input
 
 
 def sample_rows(data: TensorDictBase, n: int) -> TensorDictBase:

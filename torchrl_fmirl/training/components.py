@@ -1,7 +1,12 @@
 """One entry point for every discriminator kind (fm | gail | drail | airl | wail | vail): the
 discriminator, its loss, its reward transform, and the mapping from the recipe's config.
 
-    from torchrl_fmirl.modules.factory import components_from_config, discriminator_input
+It lives in ``training`` (the config-aware layer) because it ties together ``modules`` (the
+discriminators), ``objectives`` (their losses) and ``transforms`` (the reward): ``modules`` may import neither
+of the other two, and ``objectives`` and ``transforms`` not each other (the import-linter
+contracts in pyproject.toml).
+
+    from torchrl_fmirl.training.components import components_from_config, discriminator_input
     parts = components_from_config(cfg, obs_dim, act_dim)      # cfg: recipes/config/fmirl_ppo.yaml
     parts.discriminator.fit_normalization(demos["observation"], demos["action"])
     out = parts.loss(discriminator_input(parts.loss, expert, agent, policy=actor, observation_transform=norm))
