@@ -207,8 +207,9 @@ def train(cfg: DictConfig) -> dict:
     run = TrainingRun(cfg, run_dir, script="recipes/fm_policy_rl.py", eval_env=eval_env, policy=actor,
                       demo_score=demo_score,
                       state={"policy_loss": loss, "optimizer": opt, "discriminator": disc, "disc_opt": disc_opt})
-    if run.resume():
-        make_train_env.seed = cfg.seed + run.iteration
+    # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step (direct
+    # backend: exact resume) or, without a saved env state, reseeds them itself (cfg.seed + iteration)
+    run.resume()
     if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:  # Eq. 27, c = 1, as fmirl_ppo's fast profile
         d = cfg.discriminator
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)

@@ -5,6 +5,7 @@ reward transform and FM regularizer as recipes/fmirl_ppo.py, in a replay-buffer 
     python recipes/fmirl_sac.py collector.total_frames=20000 fm.coeff=0 seed=1
     python recipes/fmirl_sac.py method=gail                          # off-policy GAIL (DAC-like)
     python recipes/fmirl_sac.py --resume runs/fmirl_sac/hopper/<run>
+    python recipes/fmirl_sac.py --resume runs/fmirl_sac/hopper/<run> --allow-empty-buffer  # its buffer was lost
 
 Each iteration: collect ``collector.frames_per_batch`` frames with the student → append them
 (env reward and all) to the replay buffer → ``discriminator.updates_per_batch`` discriminator
@@ -12,7 +13,13 @@ steps on expert minibatches vs replay minibatches → ``sac.utd × frames`` SAC 
 minibatches, each RELABELLED BY THE BUFFER'S TRANSFORM (``FMRewardTransform`` with the current
 discriminator) at sampling time, the actor paying β‖μ_π(s_G) − a_G‖² on generated pairs
 (``FMRegularizedSACLoss``, pairs from a pool regenerated each iteration) → log, evaluate,
-checkpoint (the replay buffer is saved beside checkpoint.pt as a tensordict memmap).
+checkpoint (the replay buffer is saved first, beside checkpoint.pt, as a tensordict memmap
+``replay_buffer.frames-<F>.<id>/`` that the checkpoint names: ``TrainingRun(replay_buffer=...)``).
+
+``--resume`` refills the buffer from the one saved with the checkpoint it loads (``checkpoint.pt``,
+or ``checkpoint.prev.pt`` when the newest is unusable), so a run killed at any moment continues as
+the uninterrupted one. If that buffer is missing the resume stops with an error naming the
+folder; ``--allow-empty-buffer`` continues with an empty buffer instead (the run then differs).
 
 Config: recipes/config/fmirl_sac.yaml = the PPO recipe's config (task/profile/method groups,
 discriminator, reward, fm, eval, logger sections) + the ``sac`` section; ``ppo.*`` is unused.
@@ -37,7 +44,7 @@ from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.objectives import FMRegularizedSACLoss
-from torchrl_fmirl.training import DeployedPolicy, load_replay_buffer, save_replay_buffer
+from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.run import (
@@ -123,16 +130,12 @@ def train(cfg: DictConfig) -> dict:
         demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
         state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt,
                "reward_stats": parts.reward_transform.logit_stats},
+        replay_buffer=buffer,  # saved with each checkpoint as its pair (pickle-free memmap)
     )
-    buffer_dir = run_dir / "replay_buffer"
-    if run.resume():  # run.make_collector restores the train envs and their pending step
-        # pickle-free: a folder holding prefetch.pkl, transform.t or non-tensor leaves is refused
-        buffer_frames = load_replay_buffer(buffer, buffer_dir)
-        if buffer_frames is False:
-            print(f"WARNING: resumed without a replay buffer: {buffer_dir} is missing; the buffer refills from now")
-        elif buffer_frames is not None and buffer_frames != run.frames:
-            print(f"WARNING: the replay buffer in {buffer_dir} was saved at frame {buffer_frames}, the checkpoint at "
-                  f"frame {run.frames} (a kill between the two writes, or the backup checkpoint was used)")
+    # the weights, RNGs, eval env and the buffer saved with the loaded checkpoint (a folder holding
+    # prefetch.pkl, transform.t or non-tensor leaves is refused); run.make_collector restores the
+    # train envs and their pending step
+    run.resume()
 
     if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
@@ -174,9 +177,7 @@ def train(cfg: DictConfig) -> dict:
                 sums["fm_reward_mean"] = sums.get("fm_reward_mean", 0.0) + float(sample["next", "reward"].mean())
             row.update({f"train/{k}": v / max(1, n) for k, v in sums.items()})
         collector.update_policy_weights_()
-        run.end_iteration(row)
-        if run.iteration % cfg.checkpoint.interval_batches == 0 or run.done:
-            save_replay_buffer(buffer, buffer_dir, frames=run.frames)
+        run.end_iteration(row)  # the checkpoint when due, with the buffer as its pair
         bar.update(batch.numel())
         bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}"})
     bar.close()

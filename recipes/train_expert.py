@@ -16,9 +16,14 @@ the same losses, Adam step and target update as ``SACLoss`` + autograd at about 
 switch changes neither the checkpoints nor the exported actors, so ``--resume`` works across it.
 
 Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state, atomic,
-every ``--ckpt-every`` frames; ``--resume`` continues from it), ``replay_buffer/`` (the replay
-buffer as a tensordict memmap, saved with each checkpoint unless ``--no-save-buffer``; ``--resume``
-refills the buffer from it, or starts it empty when there is none),
+every ``--ckpt-every`` frames, the previous one kept as ``checkpoint.prev.pt``; ``--resume``
+continues from the newest usable one), ``replay_buffer.frames-<F>.<id>/`` (the replay buffer as a
+tensordict memmap, saved right before each checkpoint as its pair unless ``--no-save-buffer``; the
+buffers of ``checkpoint.pt`` and ``checkpoint.prev.pt`` are kept). ``--resume`` refills the buffer
+from the one saved with the checkpoint it loads, never another one's; a checkpoint saved without a
+buffer (``--no-save-buffer``, or the shipped state of an older version) resumes with an empty one,
+and a checkpoint whose buffer is missing stops the resume with an error naming the folder unless
+``--allow-empty-buffer``.
 ``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``),
 ``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
 ``--export-dir`` copied there too), ``snapshots/<task>_sac_<frames>.pt`` + ``.json`` (the actor
@@ -43,8 +48,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.envs import TASKS, make_env
 from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
-from torchrl_fmirl.training import (load_checkpoint, load_replay_buffer, rng_state, save_checkpoint,
-                                   save_replay_buffer, set_rng_state)
+from torchrl_fmirl.training import (find_paired_replay_buffer, load_checkpoint_with_fallback, load_replay_buffer,
+                                   rng_state, save_checkpoint, save_checkpoint_and_replay_buffer, set_rng_state)
+from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY, backup_path
 
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
          ("next", "terminated"))
@@ -79,9 +85,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--compile-update", action=argparse.BooleanOptionalAction, default=False,
                    help="torch.compile the fast update's gradient computation (~20%% faster on CPU, 5-30 s "
                         "of compilation at the first update); needs --fast-update")
-    p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.pt (+ replay_buffer/)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUTPUT/checkpoint.pt (or checkpoint.prev.pt) and the replay buffer saved with it")
     p.add_argument("--save-buffer", action=argparse.BooleanOptionalAction, default=True,
-                   help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size)")
+                   help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size; the "
+                        "buffers of the newest checkpoint and of its backup are kept)")
+    p.add_argument("--allow-empty-buffer", action="store_true",
+                   help="with --resume: if the checkpoint's replay buffer is missing, continue with an empty one "
+                        "(the run then differs from an uninterrupted one) instead of stopping")
     return p.parse_args(argv)
 
 
@@ -130,18 +141,24 @@ def main(argv=None) -> dict:
     frames_done, updates_done, history, best = 0, 0, [], {"return": -float("inf"), "frames": 0}
     resumed = False
     ckpt_path = out_dir / "checkpoint.pt"
-    if args.resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
+    buffer_dir = out_dir / "replay_buffer"
+    saved_buffer = None  # the folder of the buffer saved with the loaded checkpoint
+    if args.resume and (ckpt_path.is_file() or backup_path(ckpt_path).is_file()):
+        # the newest usable checkpoint: checkpoint.pt, or its backup if a kill or a bad disk spoilt it
+        state, used = load_checkpoint_with_fallback(
+            ckpt_path, required=("loss", "optim", "frames", "updates", "history", "best", "rng", "args"))
+        if REPLAY_BUFFER_KEY not in state and not state["args"].get("save_buffer", False):
+            state[REPLAY_BUFFER_KEY] = None  # an older version's checkpoint saved without a buffer
+        # before anything is built: its own buffer, or a refusal naming the folder (see --allow-empty-buffer)
+        saved_buffer = find_paired_replay_buffer(buffer_dir, state, allow_empty=args.allow_empty_buffer)
         loss.load_state_dict(state["loss"])
         optim.load_state_dict(state["optim"])
         frames_done, updates_done = int(state["frames"]), int(state["updates"])
         history, best = list(state["history"]), dict(state["best"])
         set_rng_state(state["rng"])
         resumed = True
-        log(f"resumed from {ckpt_path} at {frames_done} frames")
-    buffer_dir = out_dir / "replay_buffer"
-    saved_buffer = resumed and any(p.is_dir() for p in (buffer_dir, buffer_dir.with_name(buffer_dir.name + ".old")))
-    if saved_buffer:  # a saved buffer only loads into a storage of its own capacity
+        log(f"resumed from {used} at {frames_done} frames")
+    if saved_buffer is not None:  # a saved buffer only loads into a storage of its own capacity
         capacity = int(state["args"].get("buffer_size", state["args"]["total_frames"]))
         if capacity != args.buffer_size:
             log(f"replay capacity {capacity} (the saved buffer's) instead of --buffer-size {args.buffer_size}")
@@ -157,13 +174,12 @@ def main(argv=None) -> dict:
         auto_register_policy_transforms=False,
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.buffer_size), batch_size=args.batch_size)
-    if saved_buffer:
-        buffer_frames = load_replay_buffer(rb, buffer_dir)
-        log(f"replay buffer: {len(rb)} transitions restored from {buffer_dir}"
-            + ("" if buffer_frames == frames_done else
-               f" (WARNING: saved at {buffer_frames} frames, the checkpoint at {frames_done})"))
+    if saved_buffer is not None:
+        load_replay_buffer(rb, saved_buffer)  # pickle-free: prefetch.pkl, non-tensor leaves... are refused
+        log(f"replay buffer: {len(rb)} transitions restored from {saved_buffer} (saved with the checkpoint)")
     elif resumed:
-        log(f"replay buffer starts empty (no {buffer_dir})")
+        log("replay buffer starts empty (" + ("the checkpoint was saved without one)" if state.get(REPLAY_BUFFER_KEY, ()) is None
+                                              else "--allow-empty-buffer)"))
     warmup = max(args.batch_size, args.init_random_frames)
     log(f"train_expert: {command}")
     update = ("fast+compiled" if args.compile_update else "fast") if args.fast_update else "torchrl SACLoss"
@@ -181,12 +197,12 @@ def main(argv=None) -> dict:
         log(f"exported best actor ({tag}): frames={best['frames']} return={best['return']:.1f} -> {pt}")
 
     def save_full() -> None:
-        save_checkpoint({"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done,
-                         "updates": updates_done, "history": history, "best": best, "rng": rng_state(),
-                         "args": vars(args)}, ckpt_path)
-        if args.save_buffer:
-            save_replay_buffer(rb, buffer_dir, frames=frames_done)
-        log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions in {buffer_dir})"
+        # the buffer first (a new folder), then the checkpoint naming it; older pairs are deleted
+        save_checkpoint_and_replay_buffer(
+            {"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done, "updates": updates_done,
+             "history": history, "best": best, "rng": rng_state(), "args": vars(args)},
+            ckpt_path, rb if args.save_buffer else None, buffer_dir)
+        log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions, its replay buffer)"
                                                                   if args.save_buffer else ""))
 
     start = last_t = time.time()

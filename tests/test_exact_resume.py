@@ -114,19 +114,24 @@ def test_env_state_is_needed():
     b.shutdown()
 
 
-def test_transient_state_of_the_reward_normalizer_roundtrips():
+def test_reward_normalizer_state_dict_carries_the_open_episodes_return():
+    """The running discounted return of the open episodes is in the transform's own state_dict
+    (extra state), read back with weights_only=True; a state dict of an older version (without it)
+    still loads, the return starting from zero."""
     from torchrl_fmirl import DiscountedReturnNormalization
-    from torchrl_fmirl.training.env_state import set_transient_state, transient_state
 
     norm = DiscountedReturnNormalization(0.99)
-    assert transient_state(norm) == {}
+    assert norm.state_dict()["_extra_state"] == {}
     norm._returns = torch.randn(2, 1)  # the open episodes' running discounted return
     buf = io.BytesIO()
-    torch.save(transient_state(norm), buf)
+    torch.save(norm.state_dict(), buf)
     buf.seek(0)
     fresh = DiscountedReturnNormalization(0.99)
-    set_transient_state(fresh, torch.load(buf, weights_only=True))
-    assert torch.equal(fresh._returns, norm._returns)
+    fresh.load_state_dict(torch.load(buf, weights_only=True))
+    assert torch.equal(fresh._returns, norm._returns) and fresh._returns is not norm._returns
+    legacy = {k: v for k, v in norm.state_dict().items() if k != "_extra_state"}
+    fresh.load_state_dict(legacy)
+    assert fresh._returns is None and torch.equal(fresh.return_stats.mean, norm.return_stats.mean)
 
 
 def test_wandb_ledger_sends_each_scalar_once(tmp_path):

@@ -91,7 +91,8 @@ def test_train_expert_smoke(tmp_path):
     expert = load_sac_expert("hopper", path=tmp_path / "export" / "hopper_sac.pt")
     roll = make_env("hopper", seed=1).rollout(20, expert)
     assert roll["action"].abs().max() <= 1
-    assert (out / "replay_buffer").is_dir() and not (out / "replay_buffer.tmp").exists()
+    # the buffers of checkpoint.pt and checkpoint.prev.pt (frames 500 and 300), no leftovers
+    assert [p.name.split(".")[1] for p in sorted(out.glob("replay_buffer*"))] == ["frames-300", "frames-500"]
 
     # --resume continues from the checkpoint with the saved replay buffer (no new warm-up)
     resume = [*cmd, "--resume"]

@@ -33,9 +33,11 @@ def run_sac(args, run_dir, timeout=300):
 
 
 def check_sac_run(run_dir: Path, metric: str, frames: int) -> dict:
-    for name in ("checkpoint.pt", "student.pt2", "metrics.json", "learning_curve.png", "hydra/config.yaml",
-                 "replay_buffer"):
+    for name in ("checkpoint.pt", "student.pt2", "metrics.json", "learning_curve.png", "hydra/config.yaml"):
         assert (run_dir / name).exists(), name
+    # the buffer saved with the newest checkpoint, which names it
+    record = torch.load(run_dir / "checkpoint.pt", weights_only=True)["replay_buffer"]
+    assert record["frames"] == frames and len(list(run_dir.glob(f"replay_buffer.frames-{frames}.{record['id']}"))) == 1
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["summary"]["frames"] == frames and f"eval/{metric}_mean" in metrics["summary"]["final"]
     trained = [r for r in metrics["history"] if "train/loss_actor" in r]

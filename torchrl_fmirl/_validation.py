@@ -52,3 +52,16 @@ def get_key(tensordict: TensorDictBase, key: NestedKey, what: str) -> torch.Tens
             f"{present}). Point the component at the right key with set_keys(...)."
         )
     return value
+
+
+def require_optional(module: str, extra: str, what: str):
+    """Import the optional dependency ``module`` (installed by ``pip install
+    "torchrl_fmirl[<extra>]"``), or raise an ImportError saying which feature needs it and how
+    to install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        raise ImportError(f"{what} needs the optional dependency {module!r}, which is not installed "
+                          f"({err}); install it with: pip install \"torchrl_fmirl[{extra}]\"") from err

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from torchrl_fmirl._validation import require_optional
 from torchrl_fmirl.data.demonstrations import validate_demonstrations
 
 __all__ = ["from_minari", "to_minari"]
@@ -31,7 +32,7 @@ def to_minari(td: TensorDictBase, dataset_id: str, *, env_id: str | None = None,
     ``minari.create_dataset_from_buffers`` (``algorithm_name``, ``author``, ...).
     Returns the ``MinariDataset``.
     """
-    import minari
+    minari = require_optional("minari", "minari", "to_minari")
     from minari.data_collector import EpisodeBuffer
 
     validate_demonstrations(td)
@@ -67,8 +68,7 @@ def from_minari(dataset_id: str) -> TensorDictBase:
     Observations must be flat arrays (no dict spaces). ``("next", "done")`` is
     ``terminated | truncated``.
     """
-    import minari
-
+    minari = require_optional("minari", "minari", "from_minari")
     try:
         dataset = minari.load_dataset(dataset_id, download=False)
     except FileNotFoundError as err:

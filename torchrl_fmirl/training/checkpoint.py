@@ -6,7 +6,9 @@ Why not ``torchrl.checkpoint`` (torchrl 0.15's ``Checkpoint`` / ``RunCheckpointe
 ``allow_pickle`` (non-tensor leaves are unpickled, with a warning): a shared checkpoint folder
 could run code when opened. The single-file format here is read with
 ``torch.load(weights_only=True)`` only; rotation (the newest checkpoint plus one backup) and the
-fallback to the backup are implemented below.
+fallback to the backup are implemented below, and so is the pairing of a checkpoint with the
+replay buffer saved with it (:func:`save_checkpoint_and_replay_buffer`,
+:func:`load_paired_replay_buffer`).
 """
 from __future__ import annotations
 
@@ -155,22 +157,30 @@ def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[st
     raise CheckpointLoadError("no usable checkpoint: " + "; ".join(errors))
 
 
+def _write_replay_buffer(buffer, folder: Path, frames: int | None) -> None:
+    """``buffer.dumps(folder)`` without ``prefetch.pkl``, plus ``frames.json``."""
+    import json
+
+    if getattr(buffer, "_prefetch_cap", 0):
+        raise ValueError("save_replay_buffer: buffers with prefetch are not supported (torchrl pickles the "
+                         "prefetch queue to prefetch.pkl, which load_replay_buffer refuses)")
+    buffer.dumps(folder)
+    (folder / "prefetch.pkl").unlink(missing_ok=True)  # torchrl writes it even without prefetch (None state)
+    (folder / "frames.json").write_text(json.dumps({"frames": frames}))
+
+
 def save_replay_buffer(buffer, path: str | os.PathLike, frames: int | None = None) -> Path:
     """``buffer.dumps(...)`` (torchrl: storage as a tensordict memmap + JSON, no pickle) to the
     folder ``path``, swapped in whole: written to ``path.tmp``, the previous copy kept as
     ``path.old`` until the new one is in place (see :func:`load_replay_buffer`). ``frames``
-    (e.g. the frame count of the checkpoint saved with it) is recorded in ``frames.json``."""
-    import json
+    (e.g. the frame count of the checkpoint saved with it) is recorded in ``frames.json``.
 
+    To save a buffer *with a checkpoint*, use :func:`save_checkpoint_and_replay_buffer`, which
+    pairs the two so that a resume never combines a checkpoint with another one's buffer."""
     path = Path(path)
     tmp, old = path.with_name(path.name + ".tmp"), path.with_name(path.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
-    if getattr(buffer, "_prefetch_cap", 0):
-        raise ValueError("save_replay_buffer: buffers with prefetch are not supported (torchrl pickles the "
-                         "prefetch queue to prefetch.pkl, which load_replay_buffer refuses)")
-    buffer.dumps(tmp)
-    (tmp / "prefetch.pkl").unlink(missing_ok=True)  # torchrl writes it even without prefetch (None state)
-    (tmp / "frames.json").write_text(json.dumps({"frames": frames}))
+    _write_replay_buffer(buffer, tmp, frames)
     if path.exists():  # only then is .old stale: path is a complete copy while .old goes
         shutil.rmtree(old, ignore_errors=True)
         os.replace(path, old)
@@ -229,3 +239,177 @@ def load_replay_buffer(buffer, path: str | os.PathLike) -> int | None | bool:
             marker = candidate / "frames.json"
             return json.loads(marker.read_text())["frames"] if marker.is_file() else None
     return False
+
+
+# ---------------------------------------------------------------- checkpoint + replay buffer pairs
+class ReplayBufferMismatchError(CheckpointLoadError):
+    """No saved replay buffer belongs to the checkpoint being resumed (missing, or saved with another
+    checkpoint); the message names the folder, the frames wanted and the buffers found."""
+
+
+REPLAY_BUFFER_KEY = "replay_buffer"  # in a checkpoint: {"frames": F, "id": hex} of its buffer, or None
+_NOT_RECORDED = object()  # a checkpoint written before buffers were paired with checkpoints
+
+
+def paired_replay_buffer_path(path: str | os.PathLike, frames: int, pair_id: str) -> Path:
+    """The folder of the replay buffer saved with the checkpoint at ``frames`` whose record holds
+    ``pair_id`` (a random hex string drawn at each save): ``<path>.frames-<frames>.<pair_id>``,
+    e.g. ``replay_buffer.frames-4096.3f9a0c1d2b7e4a65``."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.frames-{int(frames)}.{pair_id}")
+
+
+def _marker(folder: Path) -> tuple:
+    """``(frames, id)`` recorded in a saved buffer's ``frames.json`` (``id`` None for a buffer
+    saved by :func:`save_replay_buffer`); ``(None, None)`` if unreadable."""
+    import json
+
+    try:
+        data = json.loads((folder / "frames.json").read_text())
+        return data["frames"], data.get("id")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None, None
+
+
+def _record_key(checkpoint: dict):
+    """``(frames, id)`` a checkpoint's buffer must record; ``None`` if no buffer was saved with it.
+    A checkpoint of an older version (no record) pairs with a buffer of its frames and no id."""
+    record = checkpoint.get(REPLAY_BUFFER_KEY, _NOT_RECORDED)
+    if record is None:
+        return None
+    if record is _NOT_RECORDED:
+        return int(checkpoint["frames"]), None
+    import re
+
+    pair_id = str(record.get("id")) if isinstance(record, dict) else ""
+    if not isinstance(record, dict) or not re.fullmatch(r"[0-9a-f]{1,64}", pair_id):
+        raise CheckpointLoadError(f"the checkpoint's replay-buffer record {record!r} is not {{'frames': int, 'id': hex}}")
+    return int(record["frames"]), pair_id
+
+
+def _buffer_folders(path: Path) -> list[tuple[Path, bool]]:
+    """``(folder, complete)`` of every replay-buffer folder of ``path`` in its parent: the paired
+    ``<name>.frames-<F>.<id>`` folders, the single-folder layout of older versions ``<name>`` /
+    ``<name>.old`` (all complete) and the ``.tmp`` leftovers of a killed writer."""
+    import re
+
+    pattern = re.compile(re.escape(path.name) + r"(\.frames-\d+\.[0-9a-f]+)?(\.tmp|\.old)?")
+    if not path.parent.is_dir():
+        return []
+    out = []
+    for child in sorted(path.parent.iterdir()):
+        m = pattern.fullmatch(child.name)
+        if m and child.is_dir() and not (m.group(1) and m.group(2) == ".old"):
+            out.append((child, m.group(2) != ".tmp"))
+    return out
+
+
+def save_checkpoint_and_replay_buffer(state: dict, path: str | os.PathLike, buffer,
+                                      buffer_path: str | os.PathLike) -> Path:
+    """Save a checkpoint and the replay buffer it belongs to as a pair, so that
+    :func:`load_paired_replay_buffer` always gives a resumed run the buffer of the checkpoint it
+    loaded (``checkpoint.pt``, or ``checkpoint.prev.pt`` when the newest is unusable).
+
+    1. ``buffer`` goes to a new folder ``<buffer_path>.frames-<F>.<id>``
+       (:func:`paired_replay_buffer_path`; ``F = state["frames"]``, ``id`` drawn from
+       ``os.urandom``, so the global RNGs are untouched): written as ``<folder>.tmp`` and renamed
+       into place (``os.replace``), ``F`` and ``id`` recorded in its ``frames.json``;
+    2. then the checkpoint, holding ``state["replay_buffer"] = {"frames": F, "id": id}``,
+       atomically with rotation (:func:`save_checkpoint`: the previous one becomes the backup
+       ``<stem>.prev<suffix>``);
+    3. then every buffer folder that belongs to neither ``path`` nor its backup is deleted (older
+       pairs, the single-folder layout of older versions once no checkpoint uses it, leftovers
+       of a killed writer): two buffers are kept, three while the next one is written.
+
+    No existing folder is written over: a kill anywhere leaves each checkpoint with its own
+    buffer (a buffer written but not yet paired is deleted by the next save). With
+    ``buffer=None`` the checkpoint records that no buffer was saved with it
+    (``state["replay_buffer"] = None``: its resume starts with an empty buffer)."""
+    import json
+    import secrets
+
+    path, buffer_path = Path(path), Path(buffer_path)
+    frames = int(state["frames"])
+    record = None
+    if buffer is not None:
+        record = {"frames": frames, "id": secrets.token_hex(8)}
+        folder = paired_replay_buffer_path(buffer_path, frames, record["id"])
+        tmp = folder.with_name(folder.name + ".tmp")
+        try:
+            _write_replay_buffer(buffer, tmp, frames)
+            (tmp / "frames.json").write_text(json.dumps(record))
+            os.replace(tmp, folder)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        _fsync_dir(folder.parent)
+    save_checkpoint({**state, REPLAY_BUFFER_KEY: record}, path)
+    keep = {(record["frames"], record["id"])} if record is not None else set()
+    try:
+        backup = _record_key(load_checkpoint(backup_path(path)))
+        if backup is not None:
+            keep.add(backup)
+    except (FileNotFoundError, CheckpointLoadError, KeyError, TypeError, ValueError):
+        pass  # no usable backup: no resume could use its buffer
+    for candidate, complete in _buffer_folders(buffer_path):
+        if not (complete and _marker(candidate) in keep):
+            shutil.rmtree(candidate, ignore_errors=True)
+    return path
+
+
+def find_paired_replay_buffer(buffer_path: str | os.PathLike, checkpoint: dict, *,
+                              allow_empty: bool = False) -> Path | None:
+    """The saved replay-buffer folder that belongs to ``checkpoint`` (a state read by
+    :func:`load_checkpoint` / :func:`load_checkpoint_with_fallback`: the one being resumed), or
+    ``None`` when the run is to continue with an empty buffer.
+
+    A checkpoint written by :func:`save_checkpoint_and_replay_buffer` names its buffer
+    (``checkpoint["replay_buffer"]``: frames and id); one of an older version (no record) pairs
+    with ``<buffer_path>`` or ``<buffer_path>.old`` (the single-folder layout of
+    :func:`save_replay_buffer`) if its ``frames.json`` records the checkpoint's frames. Every
+    candidate is checked with :func:`check_replay_buffer_dir` (pickles refused, naming the file).
+    ``None`` when the checkpoint records that no buffer was saved with it (``replay_buffer:
+    None``, e.g. ``train_expert.py --no-save-buffer``).
+
+    When no folder matches (deleted or moved by hand; a checkpoint of an older version whose
+    buffer was saved at another frame count), resuming would either drop the buffer or mix one
+    checkpoint with another's buffer, and the run would differ from the uninterrupted one, so a
+    :class:`ReplayBufferMismatchError` names ``buffer_path``'s folder, the frames wanted and the
+    buffers found. With ``allow_empty=True`` (the recipes' ``--allow-empty-buffer``) a warning says
+    so and ``None`` is returned: the run continues with an empty buffer."""
+    buffer_path = Path(buffer_path)
+    key = _record_key(checkpoint)
+    if key is None:
+        return None
+    frames, pair_id = key
+    candidates = ([paired_replay_buffer_path(buffer_path, frames, pair_id)] if pair_id is not None else
+                  [buffer_path, buffer_path.with_name(buffer_path.name + ".old")])
+    for candidate in candidates:
+        if candidate.is_dir():
+            check_replay_buffer_dir(candidate)
+            if _marker(candidate) == key:
+                return candidate
+    found = [f"{c.name} (frames {_marker(c)[0]})" for c, complete in _buffer_folders(buffer_path) if complete]
+    msg = (f"{buffer_path.parent}: no saved replay buffer belongs to the checkpoint being resumed (frame {frames}; "
+           f"looked for {' or '.join(c.name for c in candidates)} with frames {frames}"
+           + (f" and id {pair_id}" if pair_id else "") + f"), found {', '.join(found) if found else 'none'}. "
+           "Resuming with another buffer or none would make the run differ from the uninterrupted one")
+    if not allow_empty:
+        raise ReplayBufferMismatchError(msg + "; to continue with an empty replay buffer instead, resume with "
+                                        "--allow-empty-buffer (allow_empty=True)")
+    msg += "; continuing with an empty replay buffer (allow_empty=True)"
+    warnings.warn(msg, stacklevel=2)
+    print(f"WARNING: {msg}")
+    return None
+
+
+def load_paired_replay_buffer(buffer, buffer_path: str | os.PathLike, checkpoint: dict, *,
+                              allow_empty: bool = False) -> Path | None:
+    """Fill ``buffer`` with the replay buffer saved with ``checkpoint`` by
+    :func:`save_checkpoint_and_replay_buffer` (:func:`find_paired_replay_buffer` picks the folder;
+    none matching is a :class:`ReplayBufferMismatchError` unless ``allow_empty``). Returns the
+    folder read, or ``None`` when ``buffer`` is left as it was (empty on a resume)."""
+    folder = find_paired_replay_buffer(buffer_path, checkpoint, allow_empty=allow_empty)
+    if folder is not None:
+        load_replay_buffer(buffer, folder)  # checks the folder again, then buffer.loads
+    return folder

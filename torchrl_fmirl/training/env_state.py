@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["collector_state", "env_state", "gym_state", "set_collector_state", "set_env_state", "set_gym_state",
-           "set_transient_state", "transient_state"]
+__all__ = ["collector_state", "env_state", "gym_state", "set_collector_state", "set_env_state", "set_gym_state"]
 
 VERSION = 1
 _SEP = "/"  # flat keys of the carrier tensordict
@@ -315,20 +314,3 @@ def set_collector_state(collector, state: dict) -> None:
         carrier.clear_device_()
     collector._carrier = carrier
     collector._traj_pool.load_state_dict({"traj_id": state["traj_pool"]})
-
-
-# ---------------------------------------------------------------- state outside state_dict()
-# per-episode tensors that objects of the recipes' ``TrainingRun.state`` keep as plain attributes
-# (not buffers, so not in their state_dict): the running discounted return of the open episodes
-TRANSIENT_ATTRS = {"DiscountedReturnNormalization": ("_returns",)}
-
-
-def transient_state(obj) -> dict:
-    """The :data:`TRANSIENT_ATTRS` of ``obj`` that are set (tensors)."""
-    names = TRANSIENT_ATTRS.get(type(obj).__name__, ())
-    return {n: getattr(obj, n).detach().clone() for n in names if isinstance(getattr(obj, n, None), torch.Tensor)}
-
-
-def set_transient_state(obj, state: dict) -> None:
-    for name in TRANSIENT_ATTRS.get(type(obj).__name__, ()):
-        setattr(obj, name, state[name].clone() if name in state else None)

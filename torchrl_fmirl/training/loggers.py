@@ -7,6 +7,8 @@ from pathlib import Path
 from torchrl.record.loggers import Logger
 from torchrl.record.loggers.csv import CSVLogger
 
+from torchrl_fmirl._validation import require_optional
+
 
 def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, project: str = "torchrl_fmirl",
                 config: dict | None = None) -> Logger | None:
@@ -20,6 +22,7 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
     if backend == "csv":
         logger = CSVLogger(exp_name=exp_name, log_dir=str(run_dir / "logs"))
     elif backend == "wandb":
+        require_optional("wandb", "wandb", "logger.backend=wandb")
         from torchrl.record.loggers.wandb import WandbLogger
 
         online = os.environ.get("WANDB_MODE") == "online" or bool(os.environ.get("WANDB_API_KEY"))

@@ -21,16 +21,18 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, ObservationNorm
 
+from torchrl_fmirl._validation import require_optional
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.checkpoint import (
     backup_path,
     load_checkpoint_with_fallback,
+    load_paired_replay_buffer,
     rng_state,
     save_checkpoint,
+    save_checkpoint_and_replay_buffer,
     set_rng_state,
 )
-from torchrl_fmirl.training.env_state import (collector_state, env_state, set_collector_state, set_env_state,
-                                              set_transient_state, transient_state)
+from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.loggers import SentLedger, make_logger, plot_learning_curve, truncate_csv_logs
 
@@ -160,7 +162,7 @@ def make_collector(
         return Collector([create_env_fn] * num_workers, policy, num_collectors=num_workers, sync=True,
                          device=device, auto_register_policy_transforms=False,
                          weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)}, **common)
-    import ray  # the optional dependency: a clear ImportError if it is missing
+    ray = require_optional("ray", "ray", "collector.backend=ray")
 
     collector = Collector(
         [create_env_fn] * num_workers, policy, backend="ray", weight_updater=_object_store_weight_updater(), num_collectors=num_workers, sync=True,
@@ -237,6 +239,7 @@ def non_finite_entries(state: Any, prefix: str = "") -> list[str]:
 
 # ---------------------------------------------------------------- run-directory ownership
 _RESUME_REQUESTED: set[str] = set()  # run directories named by --resume in this process
+_EMPTY_BUFFER_ALLOWED: set[str] = set()  # ... and by --allow-empty-buffer
 _LOCKS: dict[str, int] = {}  # run directory -> fd holding its lock (kept for the process' life)
 RUN_MARKERS = ("checkpoint.pt", "checkpoint.prev.pt", "metrics.json")
 
@@ -290,6 +293,15 @@ class TrainingRun:
             transforms) saved in every checkpoint.
         eval_env, policy: unbatched env and policy of :meth:`evaluate`.
         demo_score: the demonstrations' mean of the task metric (logged next to eval scores).
+        replay_buffer: an off-policy recipe's replay buffer, saved with every checkpoint as its
+            pair (:func:`~torchrl_fmirl.training.checkpoint.save_checkpoint_and_replay_buffer`:
+            ``replay_buffer_dir.frames-<F>.<id>`` beside ``checkpoint.pt``) and refilled by
+            :meth:`resume` from the buffer of the checkpoint it loads, never another one's.
+        replay_buffer_dir: where the buffer goes (default ``run_dir / "replay_buffer"``).
+        allow_empty_buffer: on :meth:`resume`, when the loaded checkpoint's buffer is missing,
+            continue with an empty buffer (a warning) instead of raising
+            :class:`~torchrl_fmirl.training.checkpoint.ReplayBufferMismatchError`; ``None``: as
+            the command line asked (``--resume RUN_DIR --allow-empty-buffer``).
 
     Attributes ``frames``, ``iteration``, ``history`` (list of logged rows) are restored by
     :meth:`resume`.
@@ -302,13 +314,19 @@ class TrainingRun:
     """
 
     def __init__(self, cfg: DictConfig, run_dir: Path, *, script: str, state: dict[str, Any], eval_env,
-                 policy, demo_score: float | None = None, allow_resume: bool | None = None):
-        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient"} & set(state)
+                 policy, demo_score: float | None = None, allow_resume: bool | None = None, replay_buffer=None,
+                 replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
+        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient",
+                    "replay_buffer"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
         self.cfg, self.run_dir, self.script, self.state = cfg, Path(run_dir), script, state
         # None: as the command line asked (--resume RUN_DIR, see rewrite_resume_flag)
         self.allow_resume = _key(run_dir) in _RESUME_REQUESTED if allow_resume is None else allow_resume
+        self.replay_buffer = replay_buffer
+        self.replay_buffer_dir = Path(replay_buffer_dir) if replay_buffer_dir is not None else self.run_dir / "replay_buffer"
+        self.allow_empty_buffer = (_key(run_dir) in _EMPTY_BUFFER_ALLOWED if allow_empty_buffer is None
+                                   else allow_empty_buffer)
         acquire_run_lock(self.run_dir)
         marker = holds_a_run(self.run_dir)
         if marker and not self.allow_resume:
@@ -354,6 +372,10 @@ class TrainingRun:
             raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
                                f"--resume {self.run_dir}")
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"))
+        buffer_from = None
+        if self.replay_buffer is not None:  # the loaded checkpoint's own buffer (or a refusal), before any state changes
+            buffer_from = load_paired_replay_buffer(self.replay_buffer, self.replay_buffer_dir, ckpt,
+                                                    allow_empty=self.allow_empty_buffer)
         for name, obj in self.state.items():
             if obj is None or not ckpt.get(name):
                 continue
@@ -369,15 +391,17 @@ class TrainingRun:
                 obj.load_state_dict(ckpt[name])
         self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
         set_rng_state(ckpt["rng"])
-        for name, obj in self.state.items():
-            if obj is not None and "transient" in ckpt:
-                set_transient_state(obj, ckpt["transient"].get(name, {}))
+        for name, attrs in ckpt.get("transient", {}).items():  # checkpoints of older versions: plain attributes
+            if self.state.get(name) is not None:
+                for attr, value in attrs.items():
+                    setattr(self.state[name], attr, value.clone())
         if ckpt.get("eval_env") and self.eval_env is not None:
             set_env_state(self.eval_env, ckpt["eval_env"])
         self._resumed_rng, self._resumed_collector = ckpt["rng"], ckpt.get("collector") or None
         self.resumed = True
         dropped = truncate_csv_logs(self.run_dir, self.frames)
         print(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
+              + (f"; replay buffer: {len(self.replay_buffer)} transitions from {buffer_from.name}" if buffer_from else "")
               + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         return True
 
@@ -392,8 +416,6 @@ class TrainingRun:
         # simulators and pending step of the direct backend's collector, the eval env
         if self._collector is not None and not self.done:
             state["collector"] = collector_state(self._collector)
-        transient = {name: transient_state(obj) for name, obj in self.state.items() if obj is not None}
-        state["transient"] = {name: t for name, t in transient.items() if t}
         if self.eval_env is not None:
             try:
                 state["eval_env"] = env_state(self.eval_env)
@@ -402,15 +424,19 @@ class TrainingRun:
         return state
 
     def checkpoint(self, frames: int | None = None, iteration: int | None = None) -> None:
-        """Write ``checkpoint.pt`` (the previous one kept as ``checkpoint.prev.pt``). A state
-        holding NaN/inf is never written over them: :class:`NonFiniteLossError` instead."""
+        """Write ``checkpoint.pt`` (the previous one kept as ``checkpoint.prev.pt``), with the
+        ``replay_buffer`` (if any) saved first as its pair. A state holding NaN/inf is never
+        written over them: :class:`NonFiniteLossError` instead."""
         state = self._state(frames, iteration)
         bad = [n for name in self.state for n in non_finite_entries(state[name], name)]
         if bad:
             raise NonFiniteLossError(
                 f"the state at iteration {self.iteration} holds NaN ({', '.join(bad[:5])}"
                 f"{', ...' if len(bad) > 5 else ''}); {self._keep_last_good(state)}")
-        save_checkpoint(state, self.ckpt_path)
+        if self.replay_buffer is not None:
+            save_checkpoint_and_replay_buffer(state, self.ckpt_path, self.replay_buffer, self.replay_buffer_dir)
+        else:
+            save_checkpoint(state, self.ckpt_path)
 
     def _keep_last_good(self, state: dict | None = None) -> str:
         """On a non-finite loss: the live state goes to ``checkpoint.nonfinite.pt`` (for
@@ -621,6 +647,9 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
     - The run directory is locked (``.lock``) before Hydra writes in it.
     - A run directory with a config (``hydra/overrides.yaml``) but no checkpoint yet (a run
       killed before its first one) restarts from scratch with that config.
+    - ``--allow-empty-buffer`` (with ``--resume`` only): an off-policy recipe whose checkpoint's
+      replay buffer is missing continues with an empty buffer (``TrainingRun(allow_empty_buffer=)``)
+      instead of stopping with the error that names the folder.
 
     Without ``--resume``, an explicit ``hydra.run.dir`` that already holds a run is refused.
     """
@@ -628,6 +657,12 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
 
     argv = list(argv)
     recipe = Path(argv[0]).stem if argv else ""
+    empty_buffer = "--allow-empty-buffer" in argv
+    if empty_buffer:
+        if "--resume" not in argv:
+            raise SystemExit("--allow-empty-buffer only applies with --resume RUN_DIR (a fresh run starts with an "
+                             "empty replay buffer anyway)")
+        argv = [a for a in argv if a != "--allow-empty-buffer"]
     if "--resume" not in argv:
         run_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.startswith("hydra.run.dir=")), None)
         if run_dir:
@@ -690,4 +725,6 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
             f"would be recorded but not applied. Keys that can change on resume: {', '.join(RESUME_MUTABLE)}; "
             "start a new run for anything else")
     _RESUME_REQUESTED.add(_key(run_dir))
+    if empty_buffer:
+        _EMPTY_BUFFER_ALLOWED.add(_key(run_dir))
     return [argv[0], *previous, *rest[1:], f"hydra.run.dir={run_dir}"]

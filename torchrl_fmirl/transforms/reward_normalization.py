@@ -13,8 +13,11 @@ from torchrl_fmirl._validation import get_key
 class DiscountedReturnNormalization(Transform):
     """Divides rewards by ``sqrt(Var[R])`` where ``R_t = γ R_{t−1} + r_t`` is the running
     discounted return per environment, reset on ``done`` (as OpenAI's VecNormalize ``ret``
-    filter that the authors' code uses). Statistics are torchrl's ``RunningMeanStd`` buffers,
-    so they live in ``state_dict()``.
+    filter that the authors' code uses). Its whole state lives in ``state_dict()``: the
+    statistics as torchrl's ``RunningMeanStd`` buffers, and the running discounted return of the
+    open episodes (which the next batch continues) as the module's extra state
+    (``get_extra_state``/``set_extra_state``: ``{"returns": tensor}``, or ``{}`` before the first
+    call), so a checkpoint of it resumes the normalization exactly.
 
     Usable in an env (``_step``: reads/writes ``reward`` in the step output) or on batches
     (``forward``: a tensordict with time as its LAST batch dimension, shape ``(*envs, T)``, reads
@@ -61,7 +64,27 @@ class DiscountedReturnNormalization(Transform):
     def _running(self, batch_shape: torch.Size, like: torch.Tensor) -> torch.Tensor:
         if self._returns is None or self._returns.shape != batch_shape:
             self._returns = like.new_zeros(batch_shape)
+        elif self._returns.device != like.device or self._returns.dtype != like.dtype:  # e.g. loaded on CPU
+            self._returns = self._returns.to(like)
         return self._returns
+
+    # the open episodes' running return is state too: in state_dict() under "_extra_state"
+    def get_extra_state(self) -> dict:
+        return {} if self._returns is None else {"returns": self._returns.detach().clone()}
+
+    def set_extra_state(self, state: dict) -> None:
+        returns = state.get("returns") if isinstance(state, dict) else None
+        self._returns = returns.detach().clone() if isinstance(returns, torch.Tensor) else None
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        # a state dict saved before the running return was part of it: the statistics load, the
+        # open episodes' return starts from zero
+        if prefix + "_extra_state" not in state_dict:
+            self._returns = None
+            state_dict = {**state_dict, prefix + "_extra_state": {}}
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
 
     @torch.no_grad()
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

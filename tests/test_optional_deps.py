@@ -1,0 +1,39 @@
+"""ray, wandb and minari are optional extras: the features that need one say which extra to
+install (the component library itself never imports them at import time)."""
+import sys
+
+import pytest
+
+
+def _logger(tmp_path):
+    from torchrl_fmirl.training.loggers import make_logger
+
+    make_logger("wandb", tmp_path, "x")
+
+
+def _minari(tmp_path):
+    from torchrl_fmirl.data.minari_io import from_minari
+
+    from_minari("x")
+
+
+def _ray(tmp_path):
+    from torchrl_fmirl.training.run import make_collector
+
+    make_collector(None, None, backend="ray", frames_per_batch=1, total_frames=1)
+
+
+@pytest.mark.parametrize("module, call", [("wandb", _logger), ("minari", _minari), ("ray", _ray)])
+def test_a_missing_extra_is_named_with_its_install_command(tmp_path, monkeypatch, module, call):
+    monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails as if it were not installed
+    with pytest.raises(ImportError, match=rf'pip install "torchrl_fmirl\[{module}\]"'):
+        call(tmp_path)
+
+
+def test_the_components_import_without_the_extras():
+    import subprocess
+
+    code = ("import sys\nfor m in ('wandb', 'minari', 'ray'): sys.modules[m] = None\n"
+            "import torchrl_fmirl, torchrl_fmirl.data, torchrl_fmirl.training\nprint('ok')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
