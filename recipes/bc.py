@@ -121,7 +121,8 @@ def train(cfg: DictConfig) -> dict:
     if ckpt_path.exists() or backup_path(ckpt_path).exists():
         # the newest checkpoint, or its backup if the newest is corrupt (a warning names both)
         ckpt, used = load_checkpoint_with_fallback(
-            ckpt_path, required=("policy", "optimizer", "step", "history", "train_s", "eval_s", "rng"))
+            ckpt_path, required=("policy", "optimizer", "step", "history", "train_s", "eval_s", "rng"),
+            set_aside_unusable=True)
         if ckpt.get("policy_kind", cfg.policy) != cfg.policy:
             raise SystemExit(f"{used} is a policy={ckpt['policy_kind']} run; rerun it with policy={ckpt['policy_kind']} "
                              "or choose another hydra.run.dir")

@@ -146,7 +146,8 @@ def main(argv=None) -> dict:
     if args.resume and (ckpt_path.is_file() or backup_path(ckpt_path).is_file()):
         # the newest usable checkpoint: checkpoint.pt, or its backup if a kill or a bad disk spoilt it
         state, used = load_checkpoint_with_fallback(
-            ckpt_path, required=("loss", "optim", "frames", "updates", "history", "best", "rng", "args"))
+            ckpt_path, required=("loss", "optim", "frames", "updates", "history", "best", "rng", "args"),
+            set_aside_unusable=True)
         if REPLAY_BUFFER_KEY not in state and not state["args"].get("save_buffer", False):
             state[REPLAY_BUFFER_KEY] = None  # an older version's checkpoint saved without a buffer
         # before anything is built: its own buffer, or a refusal naming the folder (see --allow-empty-buffer)

@@ -114,6 +114,24 @@ def test_checkpoint_rotation_falls_back_to_the_backup_naming_both(tmp_path):
         load_checkpoint_with_fallback(path)
 
 
+
+def test_a_run_continued_from_the_backup_keeps_a_good_backup(tmp_path):
+    """Resuming from the backup sets the unusable newest file aside: the next checkpoint must not
+    rotate it into the backup's place (that left one good checkpoint, then none after one more
+    bad write)."""
+    from torchrl_fmirl.training import load_checkpoint_with_fallback
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"frames": 1}, path)
+    save_checkpoint({"frames": 2}, path)
+    path.write_bytes(b"not a checkpoint")
+    with pytest.warns(UserWarning, match="checkpoint.unusable.pt"):
+        state, _ = load_checkpoint_with_fallback(path, set_aside_unusable=True)
+    assert state["frames"] == 1 and (tmp_path / "checkpoint.unusable.pt").read_bytes() == b"not a checkpoint"
+    save_checkpoint({"frames": 3}, path)  # the resumed run's next checkpoint
+    assert load_checkpoint(path)["frames"] == 3
+    assert load_checkpoint(tmp_path / "checkpoint.prev.pt")["frames"] == 1  # still a good backup
+
 def _demo_set(tmp_path, name="demos", n=40):
     from torchrl_fmirl.data import load_demonstrations, save_demonstrations
 

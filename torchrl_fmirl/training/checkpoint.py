@@ -129,11 +129,17 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return state
 
 
-def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[str, ...] = ()) -> tuple[dict, Path]:
+def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[str, ...] = (),
+                                  set_aside_unusable: bool = False) -> tuple[dict, Path]:
     """The newest loadable checkpoint of ``path`` and its backup ``<stem>.prev<suffix>``:
     ``(state, file_used)``. If the newest is missing, corrupt or lacks a ``required`` key, the
     backup is used with a warning naming both; if neither loads, a :class:`CheckpointLoadError`
-    names both files and their errors."""
+    names both files and their errors.
+
+    ``set_aside_unusable`` (for a run about to continue from the backup): the unusable newest
+    file is renamed ``<stem>.unusable<suffix>``, so that the next :func:`save_checkpoint` does not
+    rotate it into the backup's place; the good backup stays the backup until a new checkpoint
+    exists."""
     path = Path(path)
     errors = []
     for candidate in (path, backup_path(path)):
@@ -151,6 +157,10 @@ def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[st
         if candidate != path:
             msg = (f"checkpoint {path} could not be used ({errors[0]}); falling back to the backup "
                    f"{candidate} (one checkpoint interval older)")
+            if set_aside_unusable and path.exists():
+                aside = path.with_name(f"{path.stem}.unusable{path.suffix}")
+                os.replace(path, aside)
+                msg += f"; the unusable file is kept as {aside}"
             warnings.warn(msg, stacklevel=2)
             print(f"WARNING: {msg}")
         return state, candidate

@@ -371,7 +371,8 @@ class TrainingRun:
         if not self.allow_resume:
             raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
                                f"--resume {self.run_dir}")
-        ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"))
+        ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
+                                                   set_aside_unusable=True)
         buffer_from = None
         if self.replay_buffer is not None:  # the loaded checkpoint's own buffer (or a refusal), before any state changes
             buffer_from = load_paired_replay_buffer(self.replay_buffer, self.replay_buffer_dir, ckpt,
