@@ -93,12 +93,14 @@ def train(cfg: DictConfig) -> dict:
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
 
-    eval_env = make_env(cfg.task.name, seed=cfg.seed + 10_000)
+    probe = make_env(cfg.task.name)
     # checked against the task's env (dims, dtypes, actions inside the action space) first
-    demos = load_demonstrations(cfg.demos.name, env=eval_env, **subset_options(cfg.demos)).select("observation", "action")
+    demos = load_demonstrations(cfg.demos.name, env=probe, **subset_options(cfg.demos)).select("observation", "action")
+    space = probe.action_spec.space
+    probe.close()
+    eval_env = make_env(cfg.task.name, num_envs=cfg.eval.num_envs, seed=cfg.seed + 10_000)
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
-    space = eval_env.action_spec.space
     low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
 
     policy = build_policy(cfg, obs_dim, act_dim, low, high)

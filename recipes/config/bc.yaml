@@ -42,6 +42,8 @@ eval:
   interval_steps: 5000       # evaluate every N gradient steps, and at the end
   episodes: 10
   final_episodes: 20
+  num_envs: 10               # episodes run side by side (the policy acts on all at once: its ODE costs
+                             # about the same for 10 states as for 1)
   deterministic: true        # true: initial noise fixed to zeros (FP ODE from 0; DP DDIM from 0); false: sample
 
 export: true                 # write policy.pt2 (torch.export of the deterministic policy)

@@ -342,6 +342,7 @@ BC = {
     "eval.interval_steps": POS_INT,
     "eval.episodes": POS_INT,
     "eval.final_episodes": POS_INT,
+    "eval.num_envs": POS_INT,
     "eval.deterministic": Bool(),
     "export": Bool(),
     "checkpoint.interval_steps": POS_INT,
