@@ -70,6 +70,9 @@ def test_pointmaze_success_task_with_csv_logging(tmp_path):
     proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256",
                        "demos.coverage=0.5"], run_dir)
     assert "final eval" in proc.stdout
+    # without a terminal (no progress bar) one line per evaluation, also in the run's log file
+    run_log = (run_dir / "fmirl_ppo.log").read_text()
+    assert "frames 256/512 |" in proc.stdout and "frames 256/512 |" in run_log and "final eval" in run_log
     from torchrl_fmirl.data import load_demonstrations
 
     n = load_demonstrations("pointmaze", coverage=0.5).shape[0]

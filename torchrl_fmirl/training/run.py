@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import random
 import sys
@@ -38,6 +39,49 @@ from torchrl_fmirl.training.loggers import SentLedger, make_logger, plot_learnin
 
 NORM_KEY = "observation_norm"  # what the student sees: (obs - loc) / scale, expert statistics
 COLLECTOR_BACKENDS = ("direct", "process", "ray")
+
+
+# Under Hydra (the recipes) the root logger writes to the console and to <run_dir>/<recipe>.log;
+# elsewhere TrainingRun adds a console handler (see console_logging)
+log = logging.getLogger("torchrl_fmirl")
+
+
+def console_logging() -> None:
+    """Route :data:`log` to stdout when nothing else is configured (outside Hydra), so that the
+    run's messages are seen; under Hydra its own handlers (console and run-directory log file)
+    already receive them."""
+    if logging.getLogger().handlers or log.handlers:
+        return
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+
+
+def format_value(value: float | None, metric: str = "") -> str:
+    """A score for people: 3 decimals for rates, 1 for returns, no float32 noise."""
+    if value is None:
+        return "—"
+    value = float(value)
+    if value != value:
+        return "nan"
+    return f"{value:.3f}" if metric == "success" or abs(value) < 10 else f"{value:,.1f}"
+
+
+def progress_line(row: dict, total_frames: int, metric: str) -> str:
+    """One line per evaluation: frames, speed, the eval score and the discriminator's D on expert
+    and agent data (where the run has one), elapsed time."""
+    parts = [f"frames {row['frames']:,}/{total_frames:,}"]
+    if "time/fps" in row:
+        parts.append(f"{row['time/fps']:,.0f} fps")
+    key = f"eval/{metric}_mean"
+    if key in row:
+        parts.append(f"eval {metric} {format_value(row[key], metric)} ± {format_value(row.get(f'eval/{metric}_std'), metric)}")
+    if "disc/d_expert" in row:
+        parts.append(f"D_expert {row['disc/d_expert']:.2f} D_agent {row.get('disc/d_agent', float('nan')):.2f}")
+    if "time/elapsed_s" in row:
+        parts.append(f"{row['time/elapsed_s'] / 60:.1f} min")
+    return " | ".join(parts)
 
 
 def seed_everything(seed: int) -> None:
@@ -316,6 +360,7 @@ class TrainingRun:
     def __init__(self, cfg: DictConfig, run_dir: Path, *, script: str, state: dict[str, Any], eval_env,
                  policy, demo_score: float | None = None, allow_resume: bool | None = None, replay_buffer=None,
                  replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
+        console_logging()
         reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient",
                     "replay_buffer"} & set(state)
         if reserved:
@@ -365,7 +410,7 @@ class TrainingRun:
         if not (self.ckpt_path.exists() or backup_path(self.ckpt_path).exists()):
             if self.allow_resume:
                 dropped = truncate_csv_logs(self.run_dir, -1)
-                print(f"resume: {self.run_dir} holds no checkpoint yet (killed before the first one); restarting "
+                log.info(f"resume: {self.run_dir} holds no checkpoint yet (killed before the first one); restarting "
                       "the run from scratch" + (f", dropped {dropped} CSV row(s)" if dropped else ""))
             return False
         if not self.allow_resume:
@@ -387,7 +432,7 @@ class TrainingRun:
                     changed = {k: (group.get(k), v) for k, v in hyper.items() if group.get(k) != v}
                     group.update(hyper)
                     if "lr" in changed:
-                        print(f"resume: {name} lr {changed['lr'][0]:g} -> {changed['lr'][1]:g} (from the config)")
+                        log.info(f"resume: {name} lr {changed['lr'][0]:g} -> {changed['lr'][1]:g} (from the config)")
             else:
                 obj.load_state_dict(ckpt[name])
         self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
@@ -401,7 +446,7 @@ class TrainingRun:
         self._resumed_rng, self._resumed_collector = ckpt["rng"], ckpt.get("collector") or None
         self.resumed = True
         dropped = truncate_csv_logs(self.run_dir, self.frames)
-        print(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
+        log.info(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
               + (f"; replay buffer: {len(self.replay_buffer)} transitions from {buffer_from.name}" if buffer_from else "")
               + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         return True
@@ -475,7 +520,7 @@ class TrainingRun:
             # no saved env state (process/ray workers, or a checkpoint from an older version):
             # fresh envs, seeded apart from the ones of the run's start; the resume is not exact
             create_env_fn.seed = int(self.cfg.seed) + self.iteration
-            print(f"resume: the {c.backend} backend's envs restart from new episodes (seed {create_env_fn.seed}); "
+            log.info(f"resume: the {c.backend} backend's envs restart from new episodes (seed {create_env_fn.seed}); "
                   "only collector.backend=direct resumes exactly")
         collector = make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
                                    total_frames=c.total_frames - self.frames, backend=c.backend,
@@ -534,11 +579,14 @@ class TrainingRun:
         row["time/iteration_s"] = now - self._t_iter
         row["time/fps"] = (self.frames - self._start_frames) / max(1e-9, now - self._t_start)
         row["time/elapsed_s"] = self._elapsed_before + now - self._t_start
-        if self.frames >= self.next_eval or self.done:
+        evaluated = self.frames >= self.next_eval or self.done
+        if evaluated:
             row.update(self.evaluate(self.cfg.eval.episodes if not self.done else self.cfg.eval.final_episodes))
             interval = self.cfg.eval.interval_frames
             self.next_eval = (self.frames // interval + 1) * interval
         self.history.append(row)
+        if evaluated:  # a progress bar needs a terminal; this line reaches logs and batch jobs too
+            log.info(progress_line(row, self.cfg.collector.total_frames, self.metric))
         self._log(row, self.frames)
         if self.iteration % self.cfg.checkpoint.interval_batches == 0 or self.done:
             self.checkpoint()
@@ -593,13 +641,20 @@ class TrainingRun:
             **(extra_summary or {}),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
-        m = self.metric
-        print(f"final eval ({self.cfg.eval.final_episodes} episodes, deterministic policy): "
-              f"{m} = {final.get(f'eval/{m}_mean', float('nan')):.3f} ± {final.get(f'eval/{m}_std', float('nan')):.3f}; "
-              f"return = {final.get('eval/return_mean', float('nan')):.2f}; untrained: {untrained}; "
-              f"demonstrations: {self.demo_score}")
-        print(f"run directory: {self.run_dir}")
+        log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
+        log.info(f"run directory: {self.run_dir}")
         return summary
+
+
+def final_line(final: dict, metric: str, episodes: int, untrained: float | None, demo_score: float | None) -> str:
+    """The run's last line: the deterministic policy's score (± std over episodes), the return when
+    the metric is not the return, the untrained policy's and the demonstrations' scores."""
+    m = metric
+    text = (f"final eval ({episodes} episodes, deterministic policy): {m} "
+            f"{format_value(final.get(f'eval/{m}_mean'), m)} ± {format_value(final.get(f'eval/{m}_std'), m)}")
+    if m != "return" and "eval/return_mean" in final:
+        text += f" | return {format_value(final['eval/return_mean'])}"
+    return text + f" | untrained {format_value(untrained, m)} | demonstrations {format_value(demo_score, m)}"
 
 
 # overrides a resumed run applies (read from the config after the checkpoint is loaded, or put
