@@ -11,11 +11,13 @@ from torchrl_fmirl._validation import require_optional
 
 
 def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, project: str = "torchrl_fmirl",
-                config: dict | None = None) -> Logger | None:
+                config: dict | None = None, *, mode: str = "auto", group: str | None = None,
+                tags: list[str] | tuple[str, ...] = ()) -> Logger | None:
     """``"csv"`` → torchrl ``CSVLogger`` under ``run_dir/logs``; ``"wandb"`` → ``WandbLogger``
-    in offline mode unless ``WANDB_MODE=online`` or ``WANDB_API_KEY`` is set (no network is
-    needed), with the run id kept in ``run_dir/wandb_run_id`` so that every process of a
-    resumed run logs to the same wandb run; ``""``/``None`` → no logger."""
+    (:func:`wandb_mode` picks online, offline or disabled from ``mode``), in ``group`` with
+    ``tags``, its files under ``run_dir`` and its run id kept in ``run_dir/wandb_run_id`` so
+    that every process of a resumed run logs to the same wandb run; ``""``/``None`` → no
+    logger."""
     if not backend:
         return None
     run_dir = Path(run_dir)
@@ -25,14 +27,65 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
         require_optional("wandb", "wandb", "logger.backend=wandb")
         from torchrl.record.loggers.wandb import WandbLogger
 
-        online = os.environ.get("WANDB_MODE") == "online" or bool(os.environ.get("WANDB_API_KEY"))
-        logger = WandbLogger(exp_name=exp_name, save_dir=str(run_dir), project=project, offline=not online,
-                             id=wandb_run_id(run_dir))  # resume="allow": a resumed run logs to the same run
+        resolved = wandb_mode(mode)
+        extra = {"mode": "disabled"} if resolved == "disabled" else {}
+        logger = WandbLogger(exp_name=exp_name, save_dir=str(run_dir), project=project, offline=resolved == "offline",
+                             id=wandb_run_id(run_dir), group=group or None, tags=list(tags) or None, **extra)
     else:
         raise ValueError(f"Unknown logger backend {backend!r}; expected 'csv', 'wandb' or ''.")
     if config is not None:
         logger.log_hparams(config)
     return logger
+
+
+WANDB_MODES = ("auto", "online", "offline", "disabled")
+
+
+def wandb_mode(mode: str = "auto") -> str:
+    """``online``, ``offline`` or ``disabled``. ``auto`` honours the user's setup: ``WANDB_MODE``
+    if set, else online when the user is logged in (``WANDB_API_KEY`` or a wandb entry in
+    ``~/.netrc``, where ``wandb login`` puts the key), else offline (no network needed; sync
+    later with ``wandb sync <run_dir>/wandb``)."""
+    if mode not in WANDB_MODES:
+        raise ValueError(f"logger.mode must be one of {', '.join(WANDB_MODES)}, got {mode!r}")
+    if mode != "auto":
+        return mode
+    env = os.environ.get("WANDB_MODE", "").strip().lower()
+    if env in ("online", "run"):
+        return "online"
+    if env in ("offline", "dryrun"):
+        return "offline"
+    if env == "disabled":
+        return "disabled"
+    if os.environ.get("WANDB_API_KEY"):
+        return "online"
+    import netrc
+
+    try:
+        logged_in = any(netrc.netrc().authenticators(host) for host in ("api.wandb.ai",
+                                                                       os.environ.get("WANDB_BASE_URL", "api.wandb.ai")))
+    except (OSError, netrc.NetrcParseError):
+        logged_in = False
+    return "online" if logged_in else "offline"
+
+
+def log_run_artifacts(logger: Logger | None, name: str, files: list[Path]) -> None:
+    """Upload ``files`` (the exported student, metrics.json) as one wandb artifact of type
+    ``model`` named ``name``; nothing for other loggers or a disabled run."""
+    from torchrl.record.loggers.wandb import WandbLogger
+
+    if not isinstance(logger, WandbLogger):
+        return
+    import wandb
+
+    run = logger.experiment
+    if run is None or getattr(run, "disabled", False) or os.environ.get("WANDB_MODE") == "disabled":
+        return
+    artifact = wandb.Artifact(name, type="model")
+    for f in files:
+        if Path(f).is_file():
+            artifact.add_file(str(f))
+    run.log_artifact(artifact)
 
 
 def wandb_run_id(run_dir: str | os.PathLike) -> str:

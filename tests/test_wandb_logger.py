@@ -1,0 +1,44 @@
+"""wandb honours the user's setup (logger.mode), and runs offline without a login or network."""
+import pytest
+
+from torchrl_fmirl.training.loggers import wandb_mode
+
+pytest.importorskip("wandb")
+
+
+@pytest.fixture
+def no_login(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.netrc
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.delenv("NETRC", raising=False)
+    return tmp_path
+
+
+def test_auto_mode_is_offline_without_a_login_and_online_with_one(no_login, monkeypatch):
+    assert wandb_mode("auto") == "offline"
+    (no_login / ".netrc").write_text("machine api.wandb.ai\n  login user\n  password 0123456789abcdef\n")
+    (no_login / ".netrc").chmod(0o600)
+    assert wandb_mode("auto") == "online"  # what `wandb login` leaves behind
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    assert wandb_mode("auto") == "disabled"  # the user's explicit choice wins
+    assert wandb_mode("offline") == "offline"  # and logger.mode over everything
+    with pytest.raises(ValueError, match="logger.mode must be one of"):
+        wandb_mode("sometimes")
+
+
+def test_offline_run_has_group_tags_and_the_student_artifact(no_login, monkeypatch):
+    from torchrl_fmirl.training.loggers import log_run_artifacts, make_logger
+
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    (no_login / "student.pt2").write_bytes(b"weights")
+    logger = make_logger("wandb", no_login / "run", "exp", mode="offline", group="sweep-1", tags=["pointmaze", "fast"])
+    logger.log_scalar("eval/success_mean", 0.5, step=1)
+    log_run_artifacts(logger, "exp-student", [no_login / "student.pt2"])
+    run = logger.experiment
+    assert run.group == "sweep-1" and set(run.tags) == {"pointmaze", "fast"}
+    run.finish()
+    assert list((no_login / "run" / "wandb").glob("offline-run-*"))  # written for `wandb sync`
+    disabled = make_logger("wandb", no_login / "off", "exp", mode="disabled")
+    disabled.log_scalar("x", 1.0, step=1)  # a no-op run: nothing written, nothing raised
+    assert not list((no_login / "off").glob("wandb/offline-run-*"))
