@@ -1,4 +1,4 @@
-"""Cost of one SAC gradient step of ``recipes/train_expert.py`` (what bounds RL-expert training here).
+"""Cost of one SAC gradient step of ``recipes/tools/train_expert.py`` (what bounds RL-expert training here).
 
     python benchmarks/sac_update.py                 # Walker2d sizes, 1 and 2 threads, 5 repetitions
     python benchmarks/sac_update.py --threads 1 --repeats 7

@@ -3,6 +3,7 @@
     python recipes/bc.py policy=fp                     # flow-matching policy on pointmaze
     python recipes/bc.py policy=dp dp.schedule=linear  # diffusion policy (DDPM ε-prediction)
     python recipes/bc.py policy=fp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
+    fmirl-bc policy=fp                                 # installed: the same, as a command
 
 Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DiffusionBCLoss
 (`loss_bc`) → Adam step; every `eval.interval_steps` (and at the end) evaluate the policy with
@@ -232,6 +233,11 @@ def main(cfg: DictConfig) -> None:
     train(cfg)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-bc`` command (``python recipes/bc.py`` from a checkout)."""
     os.environ.setdefault("WANDB_SILENT", "true")
     main()
+
+
+if __name__ == "__main__":
+    cli()

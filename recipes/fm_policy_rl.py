@@ -6,6 +6,7 @@ FM-PPO, FM-A2C and FPO, with the env's reward or the FM-IRL discriminator's lear
     python recipes/fm_policy_rl.py algo=fm_a2c reward=learned        # Table 5: the learned FM-IRL reward
     python recipes/fm_policy_rl.py algo=fm_ppo policy.steps=20 collector.total_frames=100000 seed=1
     python recipes/fm_policy_rl.py --resume runs/fm_policy_rl/fm_ppo_true/pointmaze/<run>
+    fmirl-fm-policy algo=fpo                                         # installed: the same, as a command
 
 Each iteration: collect a batch with the FM policy (K Euler steps per action from ξ ~ N(0, I))
 → [reward=learned: update the FM discriminator on expert vs agent minibatches, relabel the
@@ -282,7 +283,13 @@ def main(cfg: DictConfig) -> None:
     train(cfg)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-fm-policy`` command (``python recipes/fm_policy_rl.py`` from a checkout): ``--resume RUN_DIR``
+    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
     os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv)
+    sys.argv = rewrite_resume_flag(sys.argv, recipe="fm_policy_rl")
     main()
+
+
+if __name__ == "__main__":
+    cli()

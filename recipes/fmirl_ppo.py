@@ -6,6 +6,8 @@ adversarial baselines run through the same loop (`method=gail|drail|airl|wail|va
     python recipes/fmirl_ppo.py collector.total_frames=20000 logger.backend=wandb fm.coeff=0
     python recipes/fmirl_ppo.py method=gail                      # baseline: same envs, PPO, budget
     python recipes/fmirl_ppo.py --resume runs/fmirl_ppo/pointmaze/<run>   # continue a run
+    python recipes/fmirl_ppo.py --config-dir ~/my_tasks task=my_task      # a task preset of your own
+    fmirl-ppo task=fetch_pick seed=1                             # installed: the same, as a command
 
 Each iteration: collect a batch with the student → update the FM discriminator on expert vs
 agent minibatches → relabel the batch with the FM reward → GAE → PPO epochs with the FM
@@ -290,7 +292,13 @@ def main(cfg: DictConfig) -> None:
     train(cfg)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-ppo`` command (``python recipes/fmirl_ppo.py`` from a checkout): ``--resume RUN_DIR``
+    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
     os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv)
+    sys.argv = rewrite_resume_flag(sys.argv, recipe="fmirl_ppo")
     main()
+
+
+if __name__ == "__main__":
+    cli()

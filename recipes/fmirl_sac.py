@@ -6,6 +6,7 @@ reward transform and FM regularizer as recipes/fmirl_ppo.py, in a replay-buffer 
     python recipes/fmirl_sac.py method=gail                          # off-policy GAIL (DAC-like)
     python recipes/fmirl_sac.py --resume runs/fmirl_sac/hopper/<run>
     python recipes/fmirl_sac.py --resume runs/fmirl_sac/hopper/<run> --allow-empty-buffer  # its buffer was lost
+    fmirl-sac task=hopper                                            # installed: the same, as a command
 
 Each iteration: collect ``collector.frames_per_batch`` frames with the student → append them
 (env reward and all) to the replay buffer → ``discriminator.updates_per_batch`` discriminator
@@ -194,9 +195,15 @@ def main(cfg: DictConfig) -> None:
     train(cfg)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-sac`` command (``python recipes/fmirl_sac.py`` from a checkout): ``--resume RUN_DIR``
+    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
     import sys
 
     os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv)
+    sys.argv = rewrite_resume_flag(sys.argv, recipe="fmirl_sac")
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -92,7 +92,7 @@ def test_coverage_needs_a_maze_set_and_covering_episodes():
 
 
 def test_collect_recipe_visits_every_chosen_scenario(tmp_path):
-    spec = importlib.util.spec_from_file_location("collect_demos", ROOT / "recipes" / "collect_demos.py")
+    spec = importlib.util.spec_from_file_location("collect_demos", ROOT / "recipes" / "tools" / "collect_demos.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     meta = module.main(["--task", "pointmaze", "--expert", "planner", "--num-episodes", "6", "--seed", "5",

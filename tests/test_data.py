@@ -114,14 +114,14 @@ def test_collect_recipe(tmp_path):
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).parents[1] / "recipes" / "collect_demos.py"
+    path = Path(__file__).parents[1] / "recipes" / "tools" / "collect_demos.py"
     spec = importlib.util.spec_from_file_location("collect_demos", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     argv = ["--task", "pointmaze", "--expert", "planner", "--num-episodes", "2",
             "--output", str(tmp_path / "r")]
     meta = module.main(argv)
-    assert meta["command"] == "python recipes/collect_demos.py " + " ".join(argv)
+    assert meta["command"] == "python recipes/tools/collect_demos.py " + " ".join(argv)
     assert meta["num_episodes"] == 2 and meta["expert"] == "planner"
 
 

@@ -163,7 +163,7 @@ def test_eval_expert_recipe_passes_knobs_to_the_env():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).parents[1] / "recipes" / "eval_expert.py"
+    path = Path(__file__).parents[1] / "recipes" / "tools" / "eval_expert.py"
     spec = importlib.util.spec_from_file_location("eval_expert", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -75,7 +75,7 @@ def test_load_sac_expert_missing(tmp_path):
 def test_train_expert_smoke(tmp_path):
     """~500 frames of the real trainer (tiny nets) in a subprocess; the export loads back."""
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train_expert.py"), "--task", "hopper",
+    cmd = [sys.executable, str(ROOT / "recipes" / "tools" / "train_expert.py"), "--task", "hopper",
            "--algo", "sac", "--total-frames", "500", "--seed", "0", "--output", str(out),
            "--frames-per-batch", "100", "--init-random-frames", "200", "--batch-size", "32", "--buffer-size", "1000",
            "--hidden", "32", "32", "--eval-every", "250", "--eval-episodes", "1",
@@ -105,7 +105,7 @@ def test_train_expert_smoke(tmp_path):
     assert torch.load(out / "checkpoint.pt", weights_only=True)["frames"] == 700
 
     # select_expert: re-evaluate the 2 best snapshots on a selection seed, export the better one
-    spec = importlib.util.spec_from_file_location("select_expert", ROOT / "recipes" / "select_expert.py")
+    spec = importlib.util.spec_from_file_location("select_expert", ROOT / "recipes" / "tools" / "select_expert.py")
     select = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(select)
     info = select.main(["--run", str(out), "--task", "hopper", "--top", "2", "--episodes", "2", "--seed", "7",
@@ -123,7 +123,7 @@ def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):
     import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location("export_suboptimal", ROOT / "recipes" / "export_suboptimal_experts.py")
+    spec = importlib.util.spec_from_file_location("export_suboptimal", ROOT / "recipes" / "tools" / "export_suboptimal_experts.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     snaps = tmp_path / "run" / "snapshots"

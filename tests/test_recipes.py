@@ -1,4 +1,4 @@
-"""End-to-end smoke tests of recipes/fmirl_ppo.py and recipes/evaluate.py (subprocesses)."""
+"""End-to-end smoke tests of recipes/fmirl_ppo.py and recipes/tools/evaluate.py (subprocesses)."""
 import json
 import os
 import signal
@@ -157,7 +157,7 @@ def test_evaluate_recipe_on_saved_student(tmp_path):
     run_dir = tmp_path / "maze"
     run_recipe(["task=pointmaze", "collector.total_frames=256", "logger.backend="], run_dir)
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "evaluate.py"), "--policy", str(run_dir / "student.pt2"),
+        [sys.executable, str(ROOT / "recipes" / "tools" / "evaluate.py"), "--policy", str(run_dir / "student.pt2"),
          "--task", "pointmaze", "--episodes", "2", "--seed", "1"],
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )

@@ -229,7 +229,7 @@ def test_student_with_a_pickle_or_code_is_refused_and_the_payload_does_not_run(t
     with pytest.raises(UnsafeStudentError, match=f"{bad}: refused"):
         load_student(bad)
     assert not marker.exists()
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "evaluate.py"), "--policy", str(bad), "--task",
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "tools" / "evaluate.py"), "--policy", str(bad), "--task",
                            "pointmaze", "--episodes", "1"], capture_output=True, text=True, timeout=120, cwd=ROOT) \
         if payload == "weight_use_pickle" else None
     if proc is not None:
@@ -300,6 +300,76 @@ def test_resume_applies_or_refuses_overrides(tmp_path):
     assert argv == ["recipes/fmirl_ppo.py", "seed=3", "ppo.lr=3e-4", "seed=3", f"hydra.run.dir={run}"]
     with pytest.raises(SystemExit, match=r"override 'seed=4' refused: a resumed run takes seed from its checkpoint"):
         rewrite_resume_flag(["recipes/fmirl_ppo.py", "--resume", str(run), "seed=4"])
+
+
+def _config_dir_run(run, config_dir, overrides):
+    """A run directory as Hydra leaves it for `fmirl-ppo --config-dir CONFIG_DIR ...`: its overrides and, in
+    hydra/hydra.yaml, the search path with the config dir (absolute, provider command-line)."""
+    import yaml
+
+    (run / "hydra").mkdir(parents=True)
+    save_checkpoint({"frames": 0}, run / "checkpoint.pt")
+    (run / "hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    sources = [{"path": "hydra.conf", "schema": "pkg", "provider": "hydra"},
+               {"path": "torchrl_fmirl.recipes.config", "schema": "pkg", "provider": "main"},
+               {"path": str(config_dir), "schema": "file", "provider": "command-line"},
+               {"path": "", "schema": "structured", "provider": "schema"}]
+    (run / "hydra" / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"config_sources": sources}}}))
+
+
+def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_overrides(tmp_path, monkeypatch):
+    from hydra._internal.utils import get_args_parser
+
+    from torchrl_fmirl.training.run import rewrite_resume_flag
+
+    tasks = tmp_path / "my_tasks"
+    (tasks / "task").mkdir(parents=True)
+    run = tmp_path / "run"
+    _config_dir_run(run, tasks, ["task=my_task", "seed=1", f"hydra.run.dir={run}"])
+    cli = str(tmp_path / "venv" / "bin" / "fmirl-ppo")  # the console command: its name is no recipe's
+    expected = [cli, "--config-dir", str(tasks), "task=my_task", "seed=1", "ppo.lr=3e-4", f"hydra.run.dir={run}"]
+    argv = rewrite_resume_flag([cli, "--resume", str(run), "ppo.lr=3e-4"], recipe="fmirl_ppo")
+    assert argv == expected
+    args = get_args_parser().parse_args(argv[1:])  # Hydra's own parser takes it: the flag, then every override
+    assert args.config_dir == str(tasks) and args.overrides == expected[3:]
+    # naming the same folder again (relative, any spelling argparse takes) changes nothing; another one is refused
+    monkeypatch.chdir(tmp_path)
+    for flag in (["--config-dir", "my_tasks"], ["--config-dir=my_tasks"], ["-cd", "./my_tasks"]):
+        assert rewrite_resume_flag([cli, "--resume", str(run), *flag, "ppo.lr=3e-4"], recipe="fmirl_ppo") == expected
+    (tmp_path / "other").mkdir()
+    with pytest.raises(SystemExit, match=rf"--config-dir other refused: the run was started with --config-dir {tasks}"):
+        rewrite_resume_flag([cli, "--resume", str(run), "--config-dir", "other"], recipe="fmirl_ppo")
+    # the safety checks of resume stay: overrides against the recipe's schema, no other Hydra flag
+    with pytest.raises(SystemExit, match="'no_such.key' is not a key of recipes/fmirl_ppo.py's config schema"):
+        rewrite_resume_flag([cli, "--resume", str(run), "no_such.key=1"], recipe="fmirl_ppo")
+    with pytest.raises(SystemExit, match="override '--cfg' refused"):
+        rewrite_resume_flag([cli, "--resume", str(run), "--cfg", "job"], recipe="fmirl_ppo")
+    # the recorded folder is gone: said, not silently dropped (Hydra would not find task=my_task)
+    tasks.rename(tmp_path / "moved")
+    with pytest.raises(SystemExit, match=rf"started with --config-dir {tasks} \(hydra/hydra.yaml\), which is not a folder"):
+        rewrite_resume_flag([cli, "--resume", str(run)], recipe="fmirl_ppo")
+
+    # a run started without --config-dir resumes without one, and refuses one given now
+    plain = tmp_path / "plain"
+    _config_dir_run(plain, tmp_path / "x", ["seed=2"])
+    (plain / "hydra" / "hydra.yaml").unlink()
+    assert rewrite_resume_flag([cli, "--resume", str(plain)], recipe="fmirl_ppo") == [cli, "seed=2", f"hydra.run.dir={plain}"]
+    with pytest.raises(SystemExit, match="the run was started without --config-dir"):
+        rewrite_resume_flag([cli, "--resume", str(plain), "--config-dir", "other"], recipe="fmirl_ppo")
+
+    # a config dir inside the run directory came with it: re-applied only when the command names it
+    inside = tmp_path / "inside"
+    _config_dir_run(inside, inside / "presets", ["task=t"])
+    (inside / "presets").mkdir()
+    with pytest.raises(SystemExit, match="lies inside the run directory"):
+        rewrite_resume_flag([cli, "--resume", str(inside)], recipe="fmirl_ppo")
+    assert rewrite_resume_flag([cli, "--resume", str(inside), "--config-dir", str(inside / "presets")],
+                               recipe="fmirl_ppo")[1:3] == ["--config-dir", str(inside / "presets")]
+
+    # a fresh run: the flag moves in front of the overrides (Hydra's parser refuses an override after it)
+    argv = rewrite_resume_flag([cli, "seed=1", "--config-dir", "my_tasks", "task=my_task"], recipe="fmirl_ppo")
+    assert argv == [cli, "--config-dir", "my_tasks", "seed=1", "task=my_task"]
+    assert get_args_parser().parse_args(argv[1:]).overrides == ["seed=1", "task=my_task"]
 
 
 def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None):

@@ -269,18 +269,18 @@ def test_resume_flag_takes_allow_empty_buffer(tmp_path):
 
 
 def load_train_expert():
-    """recipes/train_expert.py as a module (it is a script, not part of the package)."""
+    """recipes/tools/train_expert.py as a module, loaded from its file (the checkout's copy)."""
     import importlib.util
 
     root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("train_expert_under_test", root / "recipes" / "train_expert.py")
+    spec = importlib.util.spec_from_file_location("train_expert_under_test", root / "recipes" / "tools" / "train_expert.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
 def test_train_expert_resumes_the_buffer_saved_with_the_checkpoint_it_loads(tmp_path, monkeypatch):
-    """recipes/train_expert.py in-process (tiny Hopper run, checkpoints every 100 frames): killed after
+    """recipes/tools/train_expert.py in-process (tiny Hopper run, checkpoints every 100 frames): killed after
     the buffer write of its last checkpoint, then resumed; then its newest checkpoint corrupted and
     resumed again (the backup and its buffer). The restored buffer is each time the one saved with
     the checkpoint that was loaded, in a storage of its capacity."""

@@ -2,7 +2,7 @@
 
 Example (the shipped PointMaze set)::
 
-    python recipes/collect_demos.py --task pointmaze --expert planner --num-episodes 100 \
+    python recipes/tools/collect_demos.py --task pointmaze --expert planner --num-episodes 100 \
         --seed 0 --output torchrl_fmirl/data/demos/pointmaze --overwrite
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    command = "python recipes/collect_demos.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python recipes/tools/collect_demos.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     user_knobs = parse_knobs(args.knob)
     knobs = dict(user_knobs)
     if args.coverage is not None:
@@ -81,5 +81,10 @@ def main(argv=None) -> dict:
     return meta
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-collect-demos`` command (``python recipes/tools/collect_demos.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -2,8 +2,8 @@
 
 Example::
 
-    python recipes/eval_expert.py --task pointmaze --expert planner --num-episodes 100 --seed 1000
-    python recipes/eval_expert.py --task fetch_pick --expert scripted --knob noise_scale=2.0
+    python recipes/tools/eval_expert.py --task pointmaze --expert planner --num-episodes 100 --seed 1000
+    python recipes/tools/eval_expert.py --task fetch_pick --expert scripted --knob noise_scale=2.0
 """
 from __future__ import annotations
 
@@ -37,5 +37,10 @@ def main(argv=None) -> dict:
     return out
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-eval-expert`` command (``python recipes/tools/eval_expert.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,7 +1,7 @@
 """Evaluate a saved FM-IRL student on a task and print success/return.
 
-    python recipes/evaluate.py --policy runs/fmirl_ppo/pointmaze/<run>/student.pt2 --task pointmaze
-    python recipes/evaluate.py --policy <run>/student.pt2 --task fetch_pick --noise-scale 1.5 --episodes 100
+    python recipes/tools/evaluate.py --policy runs/fmirl_ppo/pointmaze/<run>/student.pt2 --task pointmaze
+    python recipes/tools/evaluate.py --policy <run>/student.pt2 --task fetch_pick --noise-scale 1.5 --episodes 100
 
 The student file is the torch.export program written by the training recipes (raw observation →
 deterministic action); it loads with plain `torch.export.load(path).module()`. The last printed line is JSON.
@@ -45,5 +45,10 @@ def main() -> None:
     print(json.dumps(result))
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-evaluate`` command (``python recipes/tools/evaluate.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

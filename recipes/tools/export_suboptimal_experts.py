@@ -1,10 +1,10 @@
 """Pick sub-optimal experts at spread-out return levels from a train_expert.py run's snapshots
 (the robustness study's expert IDs 1–5: ID 1 the weakest, the last the strongest).
 
-    python recipes/export_suboptimal_experts.py --run runs/walker2d_sac --task walker2d --levels 5 \
+    python recipes/tools/export_suboptimal_experts.py --run runs/walker2d_sac --task walker2d --levels 5 \
         --export-dir torchrl_fmirl/experts/checkpoints
 
-Every evaluation of ``recipes/train_expert.py`` saves ``snapshots/<task>_sac_<frames>.pt/.json``
+Every evaluation of ``recipes/tools/train_expert.py`` saves ``snapshots/<task>_sac_<frames>.pt/.json``
 (the actor and its deterministic evaluation return). This script spaces ``--levels`` target
 returns evenly between the weakest and the strongest snapshot and takes, for each target, the
 snapshot closest to it (each snapshot at most once), then copies them as
@@ -45,7 +45,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--levels", type=int, default=5)
     p.add_argument("--export-dir", required=True, type=Path)
     args = p.parse_args(argv)
-    command = "python recipes/export_suboptimal_experts.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python recipes/tools/export_suboptimal_experts.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     chosen = pick_levels(list_snapshots(args.run, args.task), args.levels)
     args.export_dir.mkdir(parents=True, exist_ok=True)
     for k, row in enumerate(chosen, start=1):
@@ -58,5 +58,10 @@ def main(argv=None) -> list[dict]:
     return chosen
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-export-suboptimal-experts`` command (``python recipes/tools/export_suboptimal_experts.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

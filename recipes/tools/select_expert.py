@@ -1,14 +1,14 @@
 """Choose the shipped RL expert of a train_expert.py run: re-evaluate its best snapshots on more
 episodes (a selection seed, not the reporting seed) and export the best as ``<task>_sac.pt/.json``.
 
-    python recipes/select_expert.py --run runs/walker2d_sac --task walker2d --top 5 --episodes 20 \
+    python recipes/tools/select_expert.py --run runs/walker2d_sac --task walker2d --top 5 --episodes 20 \
         --seed 2000 --export-dir torchrl_fmirl/experts/checkpoints
 
 Why: ``train_expert.py`` keeps the actor with the best *5-episode* evaluation, the maximum of many
 noisy estimates (biased upwards, and locomotion policies that fall now and then look best on a
 lucky draw). This script takes the ``--top`` snapshots by that evaluation, runs ``--episodes``
 deterministic episodes of each with ``--seed``, and keeps the best mean. Report the chosen
-expert on another seed (``recipes/eval_expert.py --seed 1000``).
+expert on another seed (``recipes/tools/eval_expert.py --seed 1000``).
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if args.top < 1 or args.episodes < 1:
         raise SystemExit("--top and --episodes must be >= 1")
-    command = "python recipes/select_expert.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python recipes/tools/select_expert.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     candidates = sorted(list_snapshots(args.run, args.task), key=lambda r: -r["eval_return_mean"])[: args.top]
     scored = []
     for row in candidates:
@@ -61,5 +61,10 @@ def main(argv=None) -> dict:
     return info
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-select-expert`` command (``python recipes/tools/select_expert.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

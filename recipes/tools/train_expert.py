@@ -2,7 +2,7 @@
 
 Example (the shipped Hopper expert; see docs/experts.md for the exact command used)::
 
-    python recipes/train_expert.py --task hopper --algo sac --total-frames 500000 --seed 0 \
+    python recipes/tools/train_expert.py --task hopper --algo sac --total-frames 500000 --seed 0 \
         --output runs/hopper_sac --export-dir torchrl_fmirl/experts/checkpoints
 
 Pieces: ``Collector`` (single env, ``frames_per_batch`` steps per iteration, uniform
@@ -109,7 +109,7 @@ def evaluate(env, actor, episodes: int) -> list[float]:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     cmd_args = sys.argv[1:] if argv is None else list(argv)
-    command = "python recipes/train_expert.py " + shlex.join(cmd_args)
+    command = "python recipes/tools/train_expert.py " + shlex.join(cmd_args)
     torch.set_num_threads(args.threads)
     out_dir = Path(args.output)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -280,5 +280,10 @@ def main(argv=None) -> dict:
             "history": history, "stopped_by": stopped}
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``fmirl-train-expert`` command (``python recipes/tools/train_expert.py`` from a checkout)."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

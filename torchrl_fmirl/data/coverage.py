@@ -8,7 +8,7 @@ seeded permutation, so for one seed the levels are nested (25 % ⊂ 50 % ⊂ 75 
 
 Two ways to get a set for a level, with the same scenario choice:
 
-* collect one restricted to those scenarios: ``recipes/collect_demos.py --task pointmaze
+* collect one restricted to those scenarios: ``recipes/tools/collect_demos.py --task pointmaze
   --coverage 0.25`` (the env goes through the chosen scenarios without replacement, so
   ``--num-episodes >= round(k · 650)`` visits every one and the set really covers ``k``);
 * filter an existing set: :func:`subset_by_coverage`, or ``load_demonstrations(name,
@@ -93,7 +93,7 @@ def subset_by_coverage(td: TensorDictBase, maze_map: Sequence[Sequence], fractio
     if kept_ids.numel() == 0:
         raise ValueError(
             f"No episode of the {ids.numel()} covers the {chosen.shape[0]} scenarios of coverage "
-            f"{fraction} (seed {seed}); collect a set for it with recipes/collect_demos.py --coverage."
+            f"{fraction} (seed {seed}); collect a set for it with recipes/tools/collect_demos.py --coverage."
         )
     return td[torch.isin(td["episode"], kept_ids)]
 

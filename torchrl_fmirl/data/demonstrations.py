@@ -322,7 +322,7 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
         if meta.get("task") != "pointmaze" or "maze_map" not in meta:
             raise ValueError(
                 f"coverage={coverage} needs a pointmaze demonstration set whose metadata.json records "
-                f"'maze_map' (recipes/collect_demos.py writes it); {path} is task {meta.get('task')!r}"
+                f"'maze_map' (recipes/tools/collect_demos.py writes it); {path} is task {meta.get('task')!r}"
                 + ("" if "maze_map" in meta else " without one") + "."
             )
         td = subset_by_coverage(td, meta["maze_map"], coverage, coverage_seed, meta.get("maze_size_scaling", 1.0))

@@ -6,7 +6,7 @@ A shipped expert is two files in ``torchrl_fmirl/experts/checkpoints/``:
 * ``<task>_sac.json``: its architecture (``obs_dim``, ``action_dim``, ``hidden``,
   ``action_low``/``action_high``), the evaluation return and the command that trained it.
 
-:func:`make_sac_actor` builds the network both for training (``recipes/train_expert.py``)
+:func:`make_sac_actor` builds the network both for training (``recipes/tools/train_expert.py``)
 and for loading, so the two cannot drift apart. :class:`SACExpert` acts with the
 policy's deterministic action (``tanh`` of the Gaussian mean, scaled to the bounds).
 :func:`make_expert_sac` + :func:`sac_step` are the trainer's SAC update: torchrl's ``SACLoss`` or,
@@ -107,7 +107,8 @@ def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SAC
     if not pt.is_file() or not meta_path.is_file():
         raise FileNotFoundError(
             f"No SAC expert at {pt} (+ {meta_path.name}); train one with "
-            f"`python recipes/train_expert.py --task {task} --algo sac --output DIR`."
+            f"`fmirl-train-expert --task {task} --algo sac --output DIR` (from a checkout: "
+            "`python recipes/tools/train_expert.py ...`)."
         )
     info = json.loads(meta_path.read_text())
     arch = info["architecture"]
@@ -119,7 +120,7 @@ def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SAC
 
 
 def list_snapshots(run: str | Path, task: str) -> list[dict]:
-    """The evaluation snapshots of a ``recipes/train_expert.py`` run (``run/snapshots/<task>_sac_<frames>
+    """The evaluation snapshots of a ``recipes/tools/train_expert.py`` run (``run/snapshots/<task>_sac_<frames>
     .pt/.json``): each snapshot's JSON (``frames``, ``eval_return_mean`` ...) plus ``"json"``/``"pt"`` paths,
     sorted by file name. Raises ``FileNotFoundError`` when there is none."""
     rows = []
@@ -127,7 +128,7 @@ def list_snapshots(run: str | Path, task: str) -> list[dict]:
         if meta.with_suffix(".pt").is_file():
             rows.append({**json.loads(meta.read_text()), "json": meta, "pt": meta.with_suffix(".pt")})
     if not rows:
-        raise FileNotFoundError(f"No snapshots in {Path(run) / 'snapshots'} (run recipes/train_expert.py first).")
+        raise FileNotFoundError(f"No snapshots in {Path(run) / 'snapshots'} (run recipes/tools/train_expert.py first).")
     return rows
 
 

@@ -691,7 +691,56 @@ def _parse_override(override, recipe: str, where: str) -> tuple[str, str]:
     return key, value
 
 
-def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
+def _split_config_dir(args: Sequence[str]) -> tuple[str | None, list[str]]:
+    """``(config_dir, others)``: Hydra's ``--config-dir DIR`` (also ``--config-dir=DIR``, ``-cd DIR``
+    and the abbreviations argparse accepts, the last one winning as in argparse) taken out of
+    ``args``; the other arguments in their order."""
+    config_dir, others, i = None, [], 0
+    while i < len(args):
+        flag, eq, value = args[i].partition("=")
+        if flag == "-cd" or (len(flag) > len("--config-") and "--config-dir".startswith(flag)):
+            if not eq:
+                if i + 1 >= len(args):
+                    raise SystemExit(f"{args[i]} needs a directory")
+                i, value = i + 1, args[i + 1]
+            config_dir = value
+        else:
+            others.append(args[i])
+        i += 1
+    return config_dir, others
+
+
+def recorded_config_dir(run_dir) -> str | None:
+    """The ``--config-dir`` a run was started with: Hydra records its search path in the run's
+    ``hydra/hydra.yaml`` (``hydra.runtime.config_sources``; ``--config-dir`` is the ``file`` source of
+    provider ``command-line``, made absolute). Read as YAML data; only that path is taken from it.
+    None when the run had none (or has no ``hydra/hydra.yaml``)."""
+    import yaml
+
+    path = Path(run_dir) / "hydra" / "hydra.yaml"
+    if not path.is_file():
+        return None
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise SystemExit(f"--resume: {path}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
+    sources = data
+    for key in ("hydra", "runtime", "config_sources"):
+        sources = sources.get(key) if isinstance(sources, dict) else None
+    if sources is None:
+        return None
+    if not isinstance(sources, list) or not all(isinstance(x, dict) for x in sources):
+        raise SystemExit(f"--resume: {path}: hydra.runtime.config_sources is not a list of sources; refused")
+    dirs = [x.get("path") for x in sources if x.get("provider") == "command-line"]
+    if not dirs:
+        return None
+    if len(dirs) > 1 or not isinstance(dirs[0], str) or not os.path.isabs(dirs[0]) or any(
+            x.get("schema") != "file" for x in sources if x.get("provider") == "command-line"):
+        raise SystemExit(f"--resume: {path}: the recorded --config-dir {dirs!r} is not one absolute folder; refused")
+    return dirs[0]
+
+
+def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[str]:
     """``--resume RUN_DIR`` → Hydra overrides that reuse the run's directory and config.
 
     - The run's ``hydra/overrides.yaml`` is read as YAML data (no tags) and each entry must be a
@@ -706,13 +755,20 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
     - ``--allow-empty-buffer`` (with ``--resume`` only): an off-policy recipe whose checkpoint's
       replay buffer is missing continues with an empty buffer (``TrainingRun(allow_empty_buffer=)``)
       instead of stopping with the error that names the folder.
+    - ``--config-dir DIR`` (a folder of the user's own presets, e.g. ``DIR/task/my_task.yaml``): the
+      one the run was started with (:func:`recorded_config_dir`, a path, never code) is put back
+      in front of the overrides, where Hydra's parser takes flags. Given again with ``--resume``
+      it must be the same folder; one inside the run directory (it came with the run, and a
+      preset can set ``hydra.*`` keys) is re-applied only when the command line names it too.
 
-    Without ``--resume``, an explicit ``hydra.run.dir`` that already holds a run is refused.
+    Without ``--resume``, an explicit ``hydra.run.dir`` that already holds a run is refused, and a
+    ``--config-dir`` is moved in front of the overrides. ``recipe`` (``fmirl_ppo``, ...) names the
+    schema the overrides are checked against; by default the stem of ``argv[0]`` (the script).
     """
     import yaml
 
     argv = list(argv)
-    recipe = Path(argv[0]).stem if argv else ""
+    recipe = recipe or (Path(argv[0]).stem if argv else "")
     empty_buffer = "--allow-empty-buffer" in argv
     if empty_buffer:
         if "--resume" not in argv:
@@ -731,7 +787,9 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
                     acquire_run_lock(run_dir)
                 except RuntimeError as err:
                     raise SystemExit(str(err)) from None
-        return argv
+        config_dir, others = _split_config_dir(argv[1:])
+        # Hydra's parser takes its flags before the overrides or after all of them, not in between
+        return argv[:1] + (["--config-dir", config_dir] if config_dir is not None else []) + others
     i = argv.index("--resume")
     if i + 1 >= len(argv):
         raise SystemExit("--resume needs a run directory")
@@ -748,7 +806,25 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
         acquire_run_lock(run_dir)
     except RuntimeError as err:
         raise SystemExit(f"--resume: {err}") from None
-    rest = argv[:i] + argv[i + 2:]
+    given_dir, rest = _split_config_dir(argv[1:i] + argv[i + 2:])
+    rest = argv[:1] + rest
+    config_dir = recorded_config_dir(run_dir)
+    if given_dir is not None and (config_dir is None or os.path.realpath(given_dir) != os.path.realpath(config_dir)):
+        raise SystemExit(
+            f"--resume: --config-dir {given_dir} refused: the run was started "
+            + (f"with --config-dir {config_dir} (hydra/hydra.yaml), and its presets are part of its config; resume "
+               "without --config-dir (the recorded one is re-applied)" if config_dir else
+               "without --config-dir (hydra/hydra.yaml); resume without it")
+            + ", or start a new run")
+    if config_dir is not None:
+        if not os.path.isdir(config_dir):
+            raise SystemExit(f"--resume: the run was started with --config-dir {config_dir} (hydra/hydra.yaml), which "
+                             "is not a folder any more; put its presets back there to resume")
+        if given_dir is None and Path(os.path.realpath(config_dir)).is_relative_to(os.path.realpath(run_dir)):
+            raise SystemExit(f"--resume: the recorded --config-dir {config_dir} lies inside the run directory (it came "
+                             "with the run, and a preset can set hydra.* keys, which run code); it is re-applied only "
+                             f"when the command names it: --resume {run_dir} --config-dir {config_dir}")
+        print(f"--resume: --config-dir {config_dir} (recorded in {run_dir / 'hydra' / 'hydra.yaml'})", file=sys.stderr)
     saved = run_dir / "hydra" / "overrides.yaml"
     previous: list[str] = []
     if saved.exists():
@@ -783,4 +859,5 @@ def rewrite_resume_flag(argv: Sequence[str]) -> list[str]:
     _RESUME_REQUESTED.add(_key(run_dir))
     if empty_buffer:
         _EMPTY_BUFFER_ALLOWED.add(_key(run_dir))
-    return [argv[0], *previous, *rest[1:], f"hydra.run.dir={run_dir}"]
+    flags = ["--config-dir", config_dir] if config_dir is not None else []
+    return [argv[0], *flags, *previous, *rest[1:], f"hydra.run.dir={run_dir}"]
