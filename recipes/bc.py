@@ -46,7 +46,7 @@ from torchrl_fmirl.training import (
     set_rng_state,
 )
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
-from torchrl_fmirl.training.loggers import truncate_csv_logs
+from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries
 
 
@@ -153,7 +153,7 @@ def train(cfg: DictConfig) -> dict:
         save_checkpoint(state, ckpt_path)
 
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
-                         OmegaConf.to_container(cfg, resolve=True))
+                         OmegaConf.to_container(cfg, resolve=True), **logger_options(cfg))
     metric = cfg.task.metric
     demo_score = demo_meta.get(f"{metric}_mean")
 
@@ -219,6 +219,7 @@ def train(cfg: DictConfig) -> dict:
         "command": " ".join(["python", "recipes/bc.py", *sys.argv[1:]]),
     }
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
+    log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])
     mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
     print(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
           f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "

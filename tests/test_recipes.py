@@ -68,7 +68,7 @@ def check_run_dir(run_dir: Path, metric: str):
 def test_pointmaze_success_task_with_csv_logging(tmp_path):
     run_dir = tmp_path / "maze"
     proc = run_recipe(["task=pointmaze", "collector.total_frames=512", "eval.interval_frames=256",
-                       "demos.coverage=0.5"], run_dir)
+                       "demos.coverage=0.5", "demos.num_episodes=null"], run_dir)
     assert "final eval" in proc.stdout
     # without a terminal (no progress bar) one line per evaluation, also in the run's log file
     run_log = (run_dir / "fmirl_ppo.log").read_text()
@@ -244,3 +244,16 @@ def test_every_task_profile_method_combination_composes_and_validates():
     assert compose("task=hopper", "method=gail").reward.type == "gail"
     assert [compose(f"task={t}", "method=drail").reward.type for t in ("hopper", "pointmaze")] == ["airl_positive", "airl"]
     assert (paper.fm.coeff, paper.fm.reduction, ref.fm.coeff, ref.fm.reduction) == (2.0, "sum", 0.5, "mean")
+
+
+@pytest.mark.slow  # subprocess smoke
+def test_multirun_gives_each_job_its_own_run_directory(tmp_path):
+    """`-m seed=0,1`: Hydra's sweep dir/subdir of the root config, one complete run per job."""
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    proc = subprocess.run([sys.executable, str(RECIPE), "-m", "seed=0,1", *TINY, "collector.total_frames=256",
+                           "eval.interval_frames=256", "task.max_episode_steps=20", "discriminator.pretrain_steps=5",
+                           f"hydra.sweep.dir={tmp_path}"], capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for job, seed in ((0, 0), (1, 1)):
+        metrics = json.loads((tmp_path / f"{job}_seed{seed}" / "metrics.json").read_text())
+        assert metrics["summary"]["seed"] == seed

@@ -13,7 +13,7 @@ threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest 
 demos:
   name: ${task.name}         # shipped set name or a folder written by save_demonstrations
   num_transitions: null
-  num_episodes: null
+  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
   coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
   coverage_seed: 0
 
@@ -52,6 +52,9 @@ logger:
   backend: csv               # csv | wandb | (empty: none)
   project: torchrl_fmirl
   exp_name: bc_${policy}_${task.name}_s${seed}
+  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
+  group: null                # wandb run group (e.g. one per sweep)
+  tags: []                   # wandb run tags
 
 checkpoint:
   interval_steps: 5000
@@ -59,6 +62,9 @@ checkpoint:
 hydra:
   run:
     dir: runs/bc/${policy}/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  sweep:                     # -m / --multirun: one sub-directory per job of the sweep
+    dir: runs/multirun/bc/${policy}/${task.name}/${now:%Y%m%d_%H%M%S}
+    subdir: ${hydra.job.num}_seed${seed}
   output_subdir: hydra
   job:
     chdir: false

@@ -21,7 +21,7 @@ normalization: demos         # demos: observations normalized with the demonstra
 demos:
   name: ${task.name}
   num_transitions: null
-  num_episodes: null
+  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
   coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
   coverage_seed: 0
 
@@ -101,6 +101,9 @@ logger:
   backend: csv
   project: torchrl_fmirl
   exp_name: ${algorithm}_${lower:${reward}}_${task.name}_s${seed}
+  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
+  group: null                # wandb run group (e.g. one per sweep)
+  tags: []                   # wandb run tags
 
 checkpoint:
   interval_batches: 5
@@ -108,6 +111,9 @@ checkpoint:
 hydra:
   run:
     dir: runs/fm_policy_rl/${algorithm}_${lower:${reward}}/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  sweep:                     # -m / --multirun: one sub-directory per job of the sweep
+    dir: runs/multirun/fm_policy_rl/${algorithm}_${lower:${reward}}/${task.name}/${now:%Y%m%d_%H%M%S}
+    subdir: ${hydra.job.num}_seed${seed}
   output_subdir: hydra
   job:
     chdir: false

@@ -25,7 +25,7 @@ threads: 1                   # torch intra-op threads; 1 is as fast for these sm
 demos:
   name: ${task.name}         # shipped set name or a folder written by save_demonstrations
   num_transitions: null      # first-N transitions (Walker2d 1k–2.5k study)
-  num_episodes: null
+  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
   coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
   coverage_seed: 0
 
@@ -131,6 +131,9 @@ logger:
   backend: csv               # csv | wandb | (empty: none)
   project: torchrl_fmirl
   exp_name: ${algorithm}_ppo_${task.name}_s${seed}
+  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
+  group: null                # wandb run group (e.g. one per sweep)
+  tags: []                   # wandb run tags
 
 checkpoint:
   interval_batches: 5
@@ -138,6 +141,9 @@ checkpoint:
 hydra:
   run:
     dir: runs/${algorithm}_ppo/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  sweep:                     # -m / --multirun: one sub-directory per job of the sweep
+    dir: runs/multirun/${algorithm}_ppo/${task.name}/${now:%Y%m%d_%H%M%S}
+    subdir: ${hydra.job.num}_seed${seed}
   output_subdir: hydra
   job:
     chdir: false

@@ -41,3 +41,5 @@ logger:
 hydra:
   run:
     dir: runs/${algorithm}_sac/${task.name}/${now:%Y%m%d_%H%M%S}_seed${seed}
+  sweep:
+    dir: runs/multirun/${algorithm}_sac/${task.name}/${now:%Y%m%d_%H%M%S}

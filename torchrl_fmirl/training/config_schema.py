@@ -213,6 +213,9 @@ COMMON = {
     "logger.backend": Nullable(Choice(("csv", "wandb", ""))),
     "logger.project": Str(),
     "logger.exp_name": Str(),
+    "logger.mode": Choice(("auto", "online", "offline", "disabled")),
+    "logger.group": Nullable(Str()),
+    "logger.tags": List(Str(), min_len=0),
     "demos.name": Str(),
     "demos.num_transitions": Nullable(POS_INT),
     "demos.num_episodes": Nullable(POS_INT),
@@ -225,6 +228,7 @@ COMMON = {
     "task.total_frames": POS_INT,
     "task.eval_interval": POS_INT,
     "task.max_episode_steps": POS_INT,
+    "task.demo_episodes": Nullable(POS_INT),
     "task.reference_code.disc_lr": POS,
     "task.reference_code.reward_type": Str(),
     "task.reference_code.num_generated": POS_INT,
@@ -382,6 +386,8 @@ SCHEMAS: dict[str, dict[str, Spec]] = {
 # sections whose keys are free (task knobs; the speed options another module reads): scalar
 # values only (bool, str, int, finite float, null), not validated further
 FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
+# task-preset keys a user's own preset may leave out (see docs/recipe.md, "Your own task")
+OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes")
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
     "fmirl_ppo": ("task", "profile", "scale", "method"),
@@ -446,8 +452,7 @@ def check_config(cfg, recipe: str) -> None:
                 "(torchrl_fmirl/training/config_schema.py) has no such key: add it there with its type and range")
         spec.check(key, value)
         seen.add(key)
-    missing = sorted(k for k in schema if k not in seen and not k.startswith("task.reference_code")
-                     and not k.startswith("task.paper_scale"))
+    missing = sorted(k for k in schema if k not in seen and not k.startswith(OPTIONAL_TASK_KEYS))
     if missing:
         raise ValueError(f"config: missing key(s) {missing} for recipes/{recipe}.py")
     _cross_checks(data, recipe)

@@ -38,6 +38,12 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
     return logger
 
 
+def logger_options(cfg) -> dict:
+    """``mode``, ``group`` and ``tags`` of :func:`make_logger` from a recipe's ``logger`` section."""
+    section = cfg.logger
+    return {"mode": section.get("mode", "auto"), "group": section.get("group"), "tags": list(section.get("tags") or [])}
+
+
 WANDB_MODES = ("auto", "online", "offline", "disabled")
 
 

@@ -35,7 +35,8 @@ from torchrl_fmirl.training.checkpoint import (
 )
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
-from torchrl_fmirl.training.loggers import SentLedger, make_logger, plot_learning_curve, truncate_csv_logs
+from torchrl_fmirl.training.loggers import (SentLedger, log_run_artifacts, logger_options, make_logger,
+                                           plot_learning_curve, truncate_csv_logs)
 
 NORM_KEY = "observation_norm"  # what the student sees: (obs - loc) / scale, expert statistics
 COLLECTOR_BACKENDS = ("direct", "process", "ray")
@@ -385,7 +386,7 @@ class TrainingRun:
         self.frames, self.iteration, self.history = 0, 0, []
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
-                                  OmegaConf.to_container(cfg, resolve=True))
+                                  OmegaConf.to_container(cfg, resolve=True), **logger_options(cfg))
         # wandb cannot take rows back: (step, key) pairs already sent by this run's processes
         self._sent = SentLedger(self.run_dir / "logs" / "wandb_sent.tsv") if cfg.logger.backend == "wandb" else None
         self._last_good = (0, 0)
@@ -641,6 +642,8 @@ class TrainingRun:
             **(extra_summary or {}),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
+        log_run_artifacts(self.logger, f"{self.cfg.logger.exp_name}-student",
+                          [self.run_dir / "student.pt2", self.run_dir / "metrics.json"])
         log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
         log.info(f"run directory: {self.run_dir}")
         return summary

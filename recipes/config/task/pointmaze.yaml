@@ -7,5 +7,7 @@ frames_per_batch: 4096
 total_frames: 204800             # 50 batches of 4096
 eval_interval: 40960
 max_episode_steps: 400
+demo_episodes: 10                # the first 10 of the 100 shipped planner episodes: few enough that
+                                 # behaviour cloning's compounding errors show (docs/results.md); null: all
 reference_code: {disc_lr: 1e-3, reward_type: airl, num_generated: 512}
 paper_scale: {total_frames: 5000000, num_envs: 32, frames_per_batch: 16000}   # the authors' code: 32 envs x 500 steps
