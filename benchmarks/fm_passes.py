@@ -63,7 +63,7 @@ def passes(frames: int, speed: dict):
     obs, act = torch.randn(frames, 11, generator=g), torch.rand(frames, 3, generator=g) * 2 - 1
 
     def update():
-        for i in range(16):
+        for _ in range(16):
             rows = torch.randint(frames, (512,))
             td = loss.make_input(TensorDict({"observation": obs[rows[:256]], "action": act[rows[:256]]}, [256]),
                                  TensorDict({"observation": obs[rows[256:]], "action": act[rows[256:]]}, [256]))

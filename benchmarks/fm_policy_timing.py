@@ -80,8 +80,8 @@ def build(method: str, obs_dim: int, act_dim: int, steps: int, minibatch: int):
         if method == "student":
             loss = ClipPPOLoss(actor, critic, clip_epsilon=0.2, entropy_coeff=1e-3, normalize_advantage=True)
         else:
-            pool = TensorDict({"observation": torch.randn(16384, obs_dim), "action": torch.rand(16384, act_dim) * 2 - 1},
-                              [16384])
+            pool = TensorDict({"observation": torch.randn(16384, obs_dim),
+                               "action": torch.rand(16384, act_dim) * 2 - 1}, [16384])
 
             def generator(num: int) -> TensorDict:
                 return pool[torch.randint(pool.shape[0], (num,))]
@@ -153,7 +153,8 @@ def main() -> None:
     print(f"{'method':<14}{'K':>5}{'train step ms':>15}{'× student':>11}{'prepare ms':>12}{'inference ms':>14}"
           f"{'× student':>11}")
     for r in rows:
-        print(f"{r['method']:<14}{r['steps'] or '-':>5}{r['train_step_s'] * 1e3:>15.2f}{r['train_step_vs_student']:>11.1f}"
+        print(f"{r['method']:<14}{r['steps'] or '-':>5}{r['train_step_s'] * 1e3:>15.2f}"
+              f"{r['train_step_vs_student']:>11.1f}"
               f"{r['prepare_s'] * 1e3:>12.2f}{r['inference_s'] * 1e3:>14.3f}{r['inference_vs_student']:>11.1f}")
     print(json.dumps({"quick": args.quick, "repeats": reps, "obs_dim": args.obs_dim, "act_dim": args.act_dim,
                       "minibatch": args.minibatch, "threads": torch.get_num_threads(), "rows": rows}))

@@ -48,7 +48,8 @@ runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to 
 and ``budget``); a table entry is mean ± std over seeds
 (population std, ddof = 0; 0 for one seed) of those scores. Curves: mean ± std over seeds of
 ``eval/<metric>_mean`` at each evaluated frame count (BC: a horizontal line at its final score,
-as the paper's Figure 3). ``--at-frames F ...`` (``--at-tasks T ...`` to restrict it) adds a table (between ``<!-- equal-frames:start/end -->``) of each RL
+as the paper's Figure 3). ``--at-frames F ...`` (``--at-tasks T ...`` to restrict it) adds a table
+(between ``<!-- equal-frames:start/end -->``) of each RL
 method's evaluation at F frames (the evaluation within ±5 % of F; a run that has none there is left
 out), with ``--reach X`` each seed's first evaluated frame count scoring >= X; its rows go to
 results.json with ``"kind": "at_frames"``. ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
@@ -105,7 +106,8 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
     "fp": Method("FP", "recipes/bc.py", ("policy=fp",), budget="steps", resume="rerun"),
     "fmirl": Method("FM-IRL", "recipes/fmirl_ppo.py", ("method=fmirl",)),
     "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
-    "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py", ("method=fmirl", "fm.coeff=0", "algorithm=fmirl_beta0")),  # no regularizer
+    "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py",
+                          ("method=fmirl", "fm.coeff=0", "algorithm=fmirl_beta0")),  # no regularizer
     # constant reward = reward.offset, no discriminator: what "don't fall" alone teaches
     "survival": Method("Survival bonus (control)", "recipes/fmirl_ppo.py", ("method=survival",)),
     "fm_ppo": Method("FM-PPO", "recipes/fm_policy_rl.py", ("algo=fm_ppo", "reward=learned")),
@@ -119,15 +121,15 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
 PAPER_TASK_LABELS = {"antgoal": "Ant-goal", "pointmaze": "Maze2d", "hand_rotate": "Hand-rotate",
                      "fetch_pick": "Fetch-pick", "hopper": "Hopper", "walker2d": "Walker2d"}
 _T3_COLUMNS = ("antgoal", "pointmaze", "hand_rotate", "fetch_pick", "hopper", "walker2d")
-_T3 = {
-    "drail": "0.7142 ± 0.0160 | 0.7780 ± 0.0373 | 0.7775 ± 0.2847 | 0.7052 ± 0.3538 | 3182.60 ± 85.25 | 3122.69 ± 764.43",
-    "gail": "0.6465 ± 0.0542 | 0.6902 ± 0.0826 | 0.9317 ± 0.0541 | 0.2798 ± 0.3316 | 2921.73 ± 243.64 | 1698.25 ± 411.42",
+_T3 = {  # one row per method, as the paper prints it (the long rows waive E501)
+    "drail": "0.7142 ± 0.0160 | 0.7780 ± 0.0373 | 0.7775 ± 0.2847 | 0.7052 ± 0.3538 | 3182.60 ± 85.25 | 3122.69 ± 764.43",  # noqa: E501
+    "gail": "0.6465 ± 0.0542 | 0.6902 ± 0.0826 | 0.9317 ± 0.0541 | 0.2798 ± 0.3316 | 2921.73 ± 243.64 | 1698.25 ± 411.42",  # noqa: E501
     "wail": "0.6127 ± 0.0153 | 0.2978 ± 0.0785 | 0.2370 ± 0.3830 | 0.0000 | 2609.28 ± 814.05 | 1729.20 ± 984.86",
-    "vail": "0.7662 ± 0.0365 | 0.6360 ± 0.0382 | 0.5694 ± 0.2960 | 0.8539 ± 0.0551 | 2878.04 ± 286.72 | 1156.52 ± 221.67",
+    "vail": "0.7662 ± 0.0365 | 0.6360 ± 0.0382 | 0.5694 ± 0.2960 | 0.8539 ± 0.0551 | 2878.04 ± 286.72 | 1156.52 ± 221.67",  # noqa: E501
     "airl": "0.5467 ± 0.0246 | 0.8239 ± 0.0241 | 0.4595 ± 0.1993 | 0.0000 | 7.86 ± 2.91 | −5.27 ± 1.18",
     "dp": "0.8212 ± 0.0135 | 0.5618 ± 0.0268 | 0.9068 ± 0.0136 | 0.8298 ± 0.0127 | 1433.21 ± 131.03 | 2204.41 ± 226.28",
     "fp": "0.8334 ± 0.0222 | 0.5420 ± 0.0207 | 0.9032 ± 0.0188 | 0.5460 ± 0.0367 | 1950.41 ± 170.32 | 2384.81 ± 187.98",
-    "fmirl": "0.8225 ± 0.0284 | 0.8731 ± 0.0331 | 0.9794 ± 0.0150 | 0.9984 ± 0.0023 | 3358.95 ± 72.31 | 4164.24 ± 62.19",
+    "fmirl": "0.8225 ± 0.0284 | 0.8731 ± 0.0331 | 0.9794 ± 0.0150 | 0.9984 ± 0.0023 | 3358.95 ± 72.31 | 4164.24 ± 62.19",  # noqa: E501
 }
 PAPER: dict[tuple[str, str], str] = {
     (method, task): cell.strip() for method, row in _T3.items() for task, cell in zip(_T3_COLUMNS, row.split("|"))
@@ -497,7 +499,8 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
     commands = list(dict.fromkeys(shlex.join(inv["argv"]) for inv in invocations))  # distinct, in order
     lines += commands or ["(no grid.json: runs made outside the runner)"]
     lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(str(o)) for o in outs)}", "```", ""]
-    header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)" for t in tasks]
+    header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)"
+                           for t in tasks]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * (1 + 2 * len(tasks)))
     for method in methods:
@@ -706,8 +709,9 @@ def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str
             if reach is not None:
                 last = by_f[max(by_f)]
                 firsts = last["first_frames_reaching"]
-                cells.append(", ".join(f"s{s}: {'not within ' + format(last['run_frames'], ',') if v is None else format(v, ',')}"
-                                       for s, v in sorted(firsts.items(), key=lambda kv: int(kv[0]))))
+                cells.append(", ".join(
+                    f"s{s}: {'not within ' + format(last['run_frames'], ',') if v is None else format(v, ',')}"
+                    for s, v in sorted(firsts.items(), key=lambda kv: int(kv[0]))))
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     lines.append(AT_END)
@@ -723,7 +727,8 @@ def positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run (or continue) a grid of method x task x seed")
     r.add_argument("--tasks", nargs="+", required=True, metavar="TASK", help=f"of: {', '.join(TASKS)}")

@@ -22,7 +22,8 @@
    256×256 networks; 32,768 frames, quick 10,240): the FM-IRL recipe (fast profile) and plain
    torchrl PPO (true reward, no discriminator, the recipe's env pipeline and PPO loss), both with the
    same speed features (lean env and collector policy, fused PPO, fused Adam, flush-denormal, the
-   compiled PPO loss a 1M-frame run has), in steady state (the first batch, with the compile and warm-up, left out of both):
+   compiled PPO loss a 1M-frame run has), in steady state (the first batch, with the compile and
+   warm-up, left out of both):
    - ``overhead_ratio``: FM-IRL frames/s ÷ plain PPO frames/s;
    - ``collection_efficiency``: the recipe's collector frames/s (8 envs, the real student) ÷ raw
      gymnasium Hopper-v5 steps/s (one env, random actions, no torch);
@@ -111,7 +112,8 @@ def steady(rows: list[dict], skip_first: bool) -> dict:
     total_s = rows[-1]["time/elapsed_s"] - t0
     train_s = sum(r["time/iteration_s"] for r in used)
     n = rows[-1]["frames"] - f0
-    out = {"fps": n / total_s, "collect_fps": n / max(1e-9, total_s - train_s), "train_s_per_batch": train_s / len(used)}
+    out = {"fps": n / total_s, "collect_fps": n / max(1e-9, total_s - train_s),
+           "train_s_per_batch": train_s / len(used)}
     if "cpu_share" in rows[-1]:
         out["cpu_share"] = rows[-1]["cpu_share"]
     return out
@@ -154,7 +156,8 @@ def plain_ppo_fps(frames: int, *, speed: bool, compile: bool) -> dict:
         n += batch.numel()
         with torch.no_grad():
             gae(batch)
-        ppo_epochs(loss, opt, batch.reshape(-1), epochs=s["epochs"], minibatch=s["frames_per_batch"] // s["minibatches"],
+        ppo_epochs(loss, opt, batch.reshape(-1), epochs=s["epochs"],
+                   minibatch=s["frames_per_batch"] // s["minibatches"],
                    max_grad_norm=0.5, total_loss=total, fused=fused)
         now = time.perf_counter()
         rows.append({"frames": n, "time/iteration_s": now - t_iter, "time/elapsed_s": now - t_start})
@@ -207,7 +210,8 @@ def ensure_peer_venv(path: Path) -> Path:
     """The peer virtualenv's python, created with imitation 1.0.1 (+ stable-baselines3, gymnasium
     0.29, mujoco) on first use; reused when it imports imitation already."""
     python = path / "bin" / "python"
-    check = [str(python), "-c", "import imitation, stable_baselines3, mujoco, imageio, gymnasium; gymnasium.make('Hopper-v4')"]
+    check = [str(python), "-c",
+             "import imitation, stable_baselines3, mujoco, imageio, gymnasium; gymnasium.make('Hopper-v4')"]
     if python.exists() and subprocess.run(check, capture_output=True).returncode == 0:
         return python
     print(f"creating the peer virtualenv {path} (imitation 1.0.1; a few minutes, once)", flush=True)
@@ -258,7 +262,8 @@ def peer_imitation_gail(demos_npz: str, frames: int, seed: int) -> dict:
         activation_fn=torch.nn.ReLU, features_extractor_class=NormalizeFeaturesExtractor,
         features_extractor_kwargs=dict(normalize_class=RunningNorm), net_arch=[dict(pi=[64, 64], vf=[64, 64])]))
     reward_net = NormalizedRewardNet(BasicRewardNet(venv.observation_space, venv.action_space,
-                                                    normalize_input_layer=RunningNorm), normalize_output_layer=RunningNorm)
+                                                    normalize_input_layer=RunningNorm),
+                                     normalize_output_layer=RunningNorm)
     trainer = GAIL(demonstrations=demos, venv=venv, gen_algo=learner, reward_net=reward_net,
                    allow_variable_horizon=s["allow_variable_horizon"], **s["algorithm_kwargs"])
     t, cpu = time.perf_counter(), time.process_time()
@@ -408,7 +413,8 @@ def main(argv=None) -> dict:
             frames = 16384 if quick else 49152
             python = ensure_peer_venv(args.peer_venv)
             npz = export_demos_npz(demos, tmp / "hopper_demos.npz")
-            print("imitation 1.0.1 GAIL settings: " + json.dumps({**IMITATION_GAIL_HOPPER, "frames": frames}), flush=True)
+            print("imitation 1.0.1 GAIL settings: " + json.dumps({**IMITATION_GAIL_HOPPER, "frames": frames}),
+                  flush=True)
             ours = [*OUR_PEER_SETTINGS, f"demos.name={demos}", f"collector.total_frames={frames}",
                     f"eval.interval_frames={10 * frames}", *speed]
             print("ours: python recipes/fmirl_ppo.py task=hopper method=gail|fmirl " + " ".join(ours), flush=True)
@@ -424,7 +430,8 @@ def main(argv=None) -> dict:
             imit = runs["imitation_gail"]
             # each repetition's ratio (its runs are minutes apart), median over the repetitions; the
             # *_cpu ratios divide each frames/s by the share of a core its process got (load-robust)
-            ratio = {m: statistics.median(r["fps"] / i["fps"] for r, i in zip(runs[m], imit)) for m in ("gail", "fmirl")}
+            ratio = {m: statistics.median(r["fps"] / i["fps"] for r, i in zip(runs[m], imit))
+                     for m in ("gail", "fmirl")}
             ratio_cpu = {m: statistics.median((r["fps"] / r["cpu_share"]) / (i["fps"] / i["cpu_share"])
                                               for r, i in zip(runs[m], imit)) for m in ("gail", "fmirl")}
             res.update(peer_frames=frames, imitation_gail_fps=med["imitation_gail"]["fps"], gail_fps=med["gail"]["fps"],
@@ -443,7 +450,8 @@ def main(argv=None) -> dict:
             ours = [f"demos.name={demos}", f"collector.total_frames={frames}",
                     f"collector.frames_per_batch={s['frames_per_batch']}", f"env.num_envs={s['num_envs']}",
                     f"ppo.epochs={s['epochs']}", f"ppo.num_minibatches={s['minibatches']}",
-                    f"eval.interval_frames={10 * frames}", *(speed or (["speed.compile_ppo=true"] if has_speed else []))]
+                    f"eval.interval_frames={10 * frames}",
+                    *(speed or (["speed.compile_ppo=true"] if has_speed else []))]
             print("authors' settings: python recipes/fmirl_ppo.py task=hopper " + " ".join(ours), flush=True)
             plain_runs, fm_runs = [], []
             for i in range(reps):  # interleaved so that machine noise hits both alike
@@ -456,11 +464,13 @@ def main(argv=None) -> dict:
             raw = statistics.median(raw_gym_steps_per_s(5000 if quick else 20000) for _ in range(reps))
             res.update(plain_ppo_fps=pl["fps"], fmirl_fps=fm["fps"], overhead_ratio=overhead,
                        raw_gym_steps_per_s=raw, recipe_collect_fps=fm["collect_fps"],
-                       collection_efficiency=fm["collect_fps"] / raw, plain_ppo_train_s_per_batch=pl["train_s_per_batch"],
+                       collection_efficiency=fm["collect_fps"] / raw,
+                       plain_ppo_train_s_per_batch=pl["train_s_per_batch"],
                        fmirl_train_s_per_batch=fm["train_s_per_batch"], minutes_per_million_frames=1e6 / fm["fps"] / 60,
                        fmirl_cpu_share=fm.get("cpu_share"),
                        minutes_per_million_frames_idle_estimate=1e6 / fm["fps"] / 60 * fm.get("cpu_share", 1.0))
-            print(f"authors' PPO settings: plain PPO {pl['fps']:.0f} fps, FM-IRL recipe {fm['fps']:.0f} fps -> overhead "
+            print(f"authors' PPO settings: plain PPO {pl['fps']:.0f} fps, FM-IRL recipe {fm['fps']:.0f} fps "
+                  "-> overhead "
                   f"ratio {res['overhead_ratio']:.2f}; collection {fm['collect_fps']:.0f} fps vs raw gym {raw:.0f} "
                   f"steps/s -> {res['collection_efficiency']:.2f}; {res['minutes_per_million_frames']:.1f} min per 1M "
                   f"frames (the run had {fm.get('cpu_share', float('nan')):.2f} of a core: ~"
@@ -487,7 +497,8 @@ def main(argv=None) -> dict:
 
     if "latency" in sections:  # 5. deployed student vs FP actor
         lat = student_vs_fp(50 if quick else 200)
-        res.update(student_latency_s=lat["student_s"], fp_latency_s=lat["fp_s"], student_vs_fp_latency_ratio=lat["ratio"])
+        res.update(student_latency_s=lat["student_s"], fp_latency_s=lat["fp_s"],
+                   student_vs_fp_latency_ratio=lat["ratio"])
         print(f"latency batch 1: student {lat['student_s'] * 1e6:.0f} us, FP (100 Euler) {lat['fp_s'] * 1e6:.0f} us "
               f"-> ratio {lat['ratio']:.4f}", flush=True)
 

@@ -36,7 +36,6 @@ from tqdm import tqdm
 from torchrl_fmirl.baselines import make_bc_loss, make_bc_policy
 from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
 from torchrl_fmirl.envs import make_env
-from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training import (
     evaluate_policy,
     export_student,
@@ -46,6 +45,7 @@ from torchrl_fmirl.training import (
     set_rng_state,
 )
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries
 
@@ -65,7 +65,8 @@ def validate_config(cfg: DictConfig) -> None:
         "fp.steps": cfg.fp.steps, "dp.num_steps": cfg.dp.num_steps, "network.hidden_dim": cfg.network.hidden_dim,
         "network.num_layers": cfg.network.num_layers, "eval.interval_steps": cfg.eval.interval_steps,
         "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
-        "checkpoint.interval_steps": cfg.checkpoint.interval_steps, "task.max_episode_steps": cfg.task.max_episode_steps,
+        "checkpoint.interval_steps": cfg.checkpoint.interval_steps,
+        "task.max_episode_steps": cfg.task.max_episode_steps,
     }
     for key, value in positive.items():
         if not value > 0:
@@ -127,7 +128,8 @@ def train(cfg: DictConfig) -> dict:
             ckpt_path, required=("policy", "optimizer", "step", "history", "train_s", "eval_s", "rng"),
             set_aside_unusable=True)
         if ckpt.get("policy_kind", cfg.policy) != cfg.policy:
-            raise SystemExit(f"{used} is a policy={ckpt['policy_kind']} run; rerun it with policy={ckpt['policy_kind']} "
+            raise SystemExit(f"{used} is a policy={ckpt['policy_kind']} run; "
+                             f"rerun it with policy={ckpt['policy_kind']} "
                              "or choose another hydra.run.dir")
         policy.load_state_dict(ckpt["policy"])
         hyper = [{k: v for k, v in g.items() if k != "params"} for g in opt.param_groups]
@@ -176,8 +178,9 @@ def train(cfg: DictConfig) -> dict:
             g["lr"] = lr_at(step)
         loss = loss_fn(batch)["loss_bc"]
         if not torch.isfinite(loss):  # the last good checkpoint is kept as it is
-            where = (f"the last good checkpoint {ckpt_path} was not written over; rerun the same hydra.run.dir "
-                     "to resume from it after fixing the cause") if ckpt_path.exists() else "no checkpoint was written yet"
+            where = ((f"the last good checkpoint {ckpt_path} was not written over; rerun the same hydra.run.dir "
+                      "to resume from it after fixing the cause") if ckpt_path.exists()
+                     else "no checkpoint was written yet")
             raise FloatingPointError(f"loss_bc = {float(loss.detach())} at step {step}; {where}")
         opt.zero_grad()
         loss.backward()
@@ -223,7 +226,8 @@ def train(cfg: DictConfig) -> dict:
     mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
     print(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
           f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "
-          f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; return = {final.get('eval/return_mean', float('nan')):.2f}; "
+          f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; "
+          f"return = {final.get('eval/return_mean', float('nan')):.2f}; "
           f"demonstrations: {demo_score}; training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min")
     print(f"run directory: {run_dir}")
     return summary

@@ -42,7 +42,6 @@ from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_netw
 from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.config_schema import check_config
-from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
@@ -53,6 +52,7 @@ from torchrl_fmirl.training.run import (
     seed_everything,
     select_device,
 )
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 
 OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)
 ALGOS = ("fm_ppo", "fm_a2c", "fpo")
@@ -73,20 +73,23 @@ def validate_config(cfg: DictConfig) -> None:
         raise ValueError(f"config: algorithm must be one of {ALGOS} (set it with algo=...), got {cfg.algorithm!r}")
     mode = reward_mode(cfg)
     positive = {
-        "collector.total_frames": cfg.collector.total_frames, "collector.frames_per_batch": cfg.collector.frames_per_batch,
+        "collector.total_frames": cfg.collector.total_frames,
+        "collector.frames_per_batch": cfg.collector.frames_per_batch,
         "env.num_envs": cfg.env.num_envs, "policy.steps": cfg.policy.steps, "policy.hidden_dim": cfg.policy.hidden_dim,
         "policy.num_layers": cfg.policy.num_layers, "policy.num_time_frequencies": cfg.policy.num_time_frequencies,
         "optim.lr": cfg.optim.lr, "optim.epochs": cfg.optim.epochs, "optim.num_minibatches": cfg.optim.num_minibatches,
         "optim.max_grad_norm": cfg.optim.max_grad_norm, "eval.interval_frames": cfg.eval.interval_frames,
         "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
-        "checkpoint.interval_batches": cfg.checkpoint.interval_batches, "task.max_episode_steps": cfg.task.max_episode_steps,
+        "checkpoint.interval_batches": cfg.checkpoint.interval_batches,
+        "task.max_episode_steps": cfg.task.max_episode_steps,
         "fm_ppo.num_probes": cfg.fm_ppo.num_probes, "fpo.num_samples": cfg.fpo.num_samples,
     }
     if mode == "learned":
         d = cfg.discriminator
         positive.update({"discriminator.lr": d.lr, "discriminator.batch_size": d.batch_size,
                          "discriminator.num_samples": d.num_samples, "discriminator.hidden_dim": d.hidden_dim,
-                         "discriminator.num_layers": d.num_layers, "learned_reward.num_samples": cfg.learned_reward.num_samples})
+                         "discriminator.num_layers": d.num_layers,
+                         "learned_reward.num_samples": cfg.learned_reward.num_samples})
     for key, value in positive.items():
         if not value > 0:
             raise ValueError(f"config: {key} must be > 0, got {value}")
@@ -107,11 +110,13 @@ def validate_config(cfg: DictConfig) -> None:
         raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
                          f"multiple of env.num_envs ({cfg.env.num_envs})")
     if cfg.collector.backend not in COLLECTOR_BACKENDS:
-        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, got {cfg.collector.backend!r}")
+        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, "
+                         f"got {cfg.collector.backend!r}")
     if cfg.normalization not in ("demos", "none"):
         raise ValueError(f"config: normalization must be 'demos' or 'none', got {cfg.normalization!r}")
     if cfg.fm_ppo.trace_estimator not in ("hutchinson", "exact"):
-        raise ValueError(f"config: fm_ppo.trace_estimator must be 'hutchinson' or 'exact', got {cfg.fm_ppo.trace_estimator!r}")
+        raise ValueError("config: fm_ppo.trace_estimator must be 'hutchinson' or 'exact', "
+                         f"got {cfg.fm_ppo.trace_estimator!r}")
     if cfg.fpo.cfm_reduction not in ("mean", "sum"):
         raise ValueError(f"config: fpo.cfm_reduction must be 'mean' or 'sum', got {cfg.fpo.cfm_reduction!r}")
     if cfg.task.metric not in ("success", "return"):
@@ -138,7 +143,8 @@ def loss_kwargs(cfg: DictConfig) -> dict:
                 "trace_estimator": c.trace_estimator, "num_probes": c.num_probes}
     if cfg.algorithm == "fpo":
         c = cfg.fpo
-        return {**common, "clip_epsilon": c.clip_epsilon, "num_samples": c.num_samples, "cfm_reduction": c.cfm_reduction}
+        return {**common, "clip_epsilon": c.clip_epsilon, "num_samples": c.num_samples,
+                "cfm_reduction": c.cfm_reduction}
     return common
 
 
@@ -201,7 +207,8 @@ def train(cfg: DictConfig) -> dict:
     gae = GAE(gamma=o.gamma, lmbda=o.lmbda, value_network=critic, average_gae=False)
     opt = torch.optim.Adam(loss.parameters(), lr=o.lr, eps=o.adam_eps)
     frames_per_batch, total_frames = cfg.collector.frames_per_batch, cfg.collector.total_frames
-    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=device), sampler=SamplerWithoutReplacement(),
+    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=device),
+                          sampler=SamplerWithoutReplacement(),
                           batch_size=max(1, frames_per_batch // o.num_minibatches))
 
     # ---------------------------------------------------------------- run directory, resume
@@ -211,7 +218,8 @@ def train(cfg: DictConfig) -> dict:
     # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step (direct
     # backend: exact resume) or, without a saved env state, reseeds them itself (cfg.seed + iteration)
     run.resume()
-    if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:  # Eq. 27, c = 1, as fmirl_ppo's fast profile
+    # Eq. 27, c = 1, as fmirl_ppo's fast profile
+    if learned and run.frames == 0 and cfg.discriminator.pretrain_steps > 0:
         d = cfg.discriminator
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})

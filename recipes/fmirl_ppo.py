@@ -35,16 +35,14 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
-from torchrl_fmirl.training.components import KINDS, check_generator_fitted
+from torchrl_fmirl.data import load_metadata, subset_options
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
-from torchrl_fmirl.data import load_metadata, subset_options
 from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.collection import collector_policy
-from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
-from torchrl_fmirl.training.steps import (episode_metrics, generator_diagnostics, pretrain_teacher,
-                                         reward_diagnostics, sample_rows, update_discriminator)
+from torchrl_fmirl.training.components import KINDS, check_generator_fitted
 from torchrl_fmirl.training.config_schema import check_config
+from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
 from torchrl_fmirl.training.run import (
     COLLECTOR_BACKENDS,
     NORM_KEY,
@@ -55,6 +53,14 @@ from torchrl_fmirl.training.run import (
     rewrite_resume_flag,
     seed_everything,
     select_device,
+)
+from torchrl_fmirl.training.steps import (
+    episode_metrics,
+    generator_diagnostics,
+    pretrain_teacher,
+    reward_diagnostics,
+    sample_rows,
+    update_discriminator,
 )
 
 
@@ -73,11 +79,15 @@ def validate_config(cfg: DictConfig) -> None:
     unknown keys and unknown task/profile names)."""
     check_config(cfg, "fmirl_ppo")
     positive = {
-        "collector.total_frames": cfg.collector.total_frames, "collector.frames_per_batch": cfg.collector.frames_per_batch,
+        "collector.total_frames": cfg.collector.total_frames,
+        "collector.frames_per_batch": cfg.collector.frames_per_batch,
         "env.num_envs": cfg.env.num_envs, "discriminator.lr": cfg.discriminator.lr,
-        "discriminator.batch_size": cfg.discriminator.batch_size, "discriminator.num_samples": cfg.discriminator.num_samples,
-        "discriminator.hidden_dim": cfg.discriminator.hidden_dim, "discriminator.num_layers": cfg.discriminator.num_layers,
-        "discriminator.noise_scale": cfg.discriminator.noise_scale, "discriminator.temperature": cfg.discriminator.temperature,
+        "discriminator.batch_size": cfg.discriminator.batch_size,
+        "discriminator.num_samples": cfg.discriminator.num_samples,
+        "discriminator.hidden_dim": cfg.discriminator.hidden_dim,
+        "discriminator.num_layers": cfg.discriminator.num_layers,
+        "discriminator.noise_scale": cfg.discriminator.noise_scale,
+        "discriminator.temperature": cfg.discriminator.temperature,
         "reward.num_samples": cfg.reward.num_samples, "fm.steps": cfg.fm.steps,
         "ppo.lr": cfg.ppo.lr, "ppo.epochs": cfg.ppo.epochs, "ppo.num_minibatches": cfg.ppo.num_minibatches,
         "ppo.clip_epsilon": cfg.ppo.clip_epsilon, "ppo.max_grad_norm": cfg.ppo.max_grad_norm,
@@ -88,7 +98,8 @@ def validate_config(cfg: DictConfig) -> None:
     non_negative = {
         "discriminator.updates_per_batch": cfg.discriminator.updates_per_batch,
         "discriminator.fm_bc_coeff": cfg.discriminator.fm_bc_coeff,
-        "discriminator.fm_agent_coeff": cfg.discriminator.fm_agent_coeff, "discriminator.gp_coeff": cfg.discriminator.gp_coeff,
+        "discriminator.fm_agent_coeff": cfg.discriminator.fm_agent_coeff,
+        "discriminator.gp_coeff": cfg.discriminator.gp_coeff,
         "discriminator.pretrain_steps": cfg.discriminator.pretrain_steps, "fm.coeff": cfg.fm.coeff,
         "ppo.entropy_coeff": cfg.ppo.entropy_coeff, "ppo.critic_coeff": cfg.ppo.critic_coeff,
     }
@@ -110,7 +121,8 @@ def validate_config(cfg: DictConfig) -> None:
         if not 0 <= value <= 1:
             raise ValueError(f"config: {key} must lie in [0, 1], got {value}")
     if cfg.ppo.minibatch_sampler not in ("slice", "replay_buffer"):
-        raise ValueError(f"config: ppo.minibatch_sampler must be 'slice' or 'replay_buffer', got {cfg.ppo.minibatch_sampler!r}")
+        raise ValueError("config: ppo.minibatch_sampler must be 'slice' or 'replay_buffer', "
+                         f"got {cfg.ppo.minibatch_sampler!r}")
     if cfg.ppo.num_minibatches > cfg.collector.frames_per_batch:
         raise ValueError("config: ppo.num_minibatches must not exceed collector.frames_per_batch "
                          f"({cfg.ppo.num_minibatches} > {cfg.collector.frames_per_batch})")
@@ -132,7 +144,8 @@ def validate_config(cfg: DictConfig) -> None:
                          "log-probs of the policy that collected the batch; use update_order=authors with method=airl")
     check_generator_fitted(cfg)
     if cfg.collector.backend not in COLLECTOR_BACKENDS:
-        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, got {cfg.collector.backend!r}")
+        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, "
+                         f"got {cfg.collector.backend!r}")
     if not cfg.collector.num_workers >= 1:
         raise ValueError(f"config: collector.num_workers must be >= 1, got {cfg.collector.num_workers}")
     if cfg.device not in ("cpu", "cuda", "auto") and not str(cfg.device).startswith("cuda:"):
@@ -183,7 +196,8 @@ def train(cfg: DictConfig) -> dict:
         generator = GeneratedPairPool(generator, pool_size)
     ppo_loss = FMRegularizedPPOLoss(
         actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=num_generated,
-        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff,
+        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, clip_epsilon=cfg.ppo.clip_epsilon,
+        entropy_coeff=cfg.ppo.entropy_coeff,
         critic_coeff=cfg.ppo.critic_coeff, normalize_advantage=True, loss_critic_type="l2",
     ).to(device)
     ppo_loss.set_keys(observation=NORM_KEY)
@@ -234,7 +248,8 @@ def train(cfg: DictConfig) -> dict:
     # to writing them (no collector)
     collector = run.make_collector(make_train_env, collector_policy(cfg, actor), device=device)
     apply_speed_settings(cfg)  # cfg.speed's process-wide switches (flush_denormal)
-    if hasattr(disc, "configure_speed"): disc.configure_speed(cfg.get("speed"), disc_opt)  # cfg.speed's fm_* switches
+    if hasattr(disc, "configure_speed"):
+        disc.configure_speed(cfg.get("speed"), disc_opt)  # cfg.speed's fm_* switches
     fused_ppo = make_ppo_update(cfg, ppo_loss, ppo_opt, run.total_loss)  # cfg.speed's PPO switches (after resume)
     run.start()
     bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)

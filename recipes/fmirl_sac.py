@@ -40,14 +40,12 @@ from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config
-from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
-from torchrl_fmirl.objectives import GeneratedPairPool
-from torchrl_fmirl.objectives import FMRegularizedSACLoss
+from torchrl_fmirl.objectives import FMRegularizedSACLoss, GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.training.config_schema import check_config
-from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
@@ -57,6 +55,7 @@ from torchrl_fmirl.training.run import (
     seed_everything,
     select_device,
 )
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 
 # what the buffer keeps of each transition (the reward is recomputed at sampling time)
 KEEP = (NORM_KEY, "observation", "action", "action_log_prob", ("next", NORM_KEY), ("next", "observation"),
@@ -105,7 +104,8 @@ def train(cfg: DictConfig) -> dict:
     disc.set_action_bounds(low, high)
     norm = disc.observation_norm(in_keys=["observation"], out_keys=[NORM_KEY])  # for AIRL's expert log-probs
 
-    actor = make_sac_actor(obs_dim, act_dim, tuple(s.hidden_sizes), low.tolist(), high.tolist(), observation_key=NORM_KEY)
+    actor = make_sac_actor(obs_dim, act_dim, tuple(s.hidden_sizes), low.tolist(), high.tolist(),
+                           observation_key=NORM_KEY)
     qvalue = make_sac_qvalue(obs_dim, act_dim, tuple(s.hidden_sizes), observation_key=NORM_KEY)
     generator = None
     if cfg.fm.coeff > 0:  # pairs from a pool regenerated once per iteration (one batched ODE solve)
@@ -113,7 +113,8 @@ def train(cfg: DictConfig) -> dict:
                                       cfg.fm.pool_size or s.batch_size * 16)
     sac_loss = FMRegularizedSACLoss(
         actor, qvalue, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=s.batch_size,
-        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, num_qvalue_nets=2, loss_function="l2", alpha_init=s.alpha_init,
+        fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, num_qvalue_nets=2, loss_function="l2",
+        alpha_init=s.alpha_init,
         delay_actor=False, delay_qvalue=True, action_spec=eval_env.action_spec, deactivate_vmap=True,
     ).to(device)
     sac_loss.set_keys(observation=NORM_KEY)

@@ -22,10 +22,10 @@ from torchrl_fmirl import (
     make_student,
 )
 from torchrl_fmirl.data import load_demonstrations, subset_demonstrations, validate_demonstrations
-from torchrl_fmirl.training import load_checkpoint, load_student
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.modules import sample_times
 from torchrl_fmirl.testing import make_discriminator_batch, make_rollout, make_transitions
+from torchrl_fmirl.training import load_checkpoint, load_student
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 OBS, ACT = 5, 2
@@ -104,7 +104,7 @@ def schema(*overrides, recipe="fmirl_ppo"):
     check_config(compose_cfg(*overrides, recipe=recipe), recipe)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _scratch() -> Path:
     import tempfile
 

@@ -103,7 +103,8 @@ def test_separation_on_the_2d_toy(kind):
         disc = _train(disc, AdversarialDiscriminatorLoss(disc), 300)
     else:
         disc = DRAILDiscriminator(1, 1, hidden_dim=64, num_layers=3, normalize_observations=False, num_samples=32)
-        disc = _train(disc, FlowMatchingDiscriminatorLoss(disc, num_samples=4, fm_bc_coeff=1.0, fm_agent_coeff=1.0), 400)
+        disc = _train(disc, FlowMatchingDiscriminatorLoss(disc, num_samples=4, fm_bc_coeff=1.0, fm_agent_coeff=1.0),
+                      400)
     e, a = eight_gaussians(1000, seed=11), eight_gaussians(1000, radius=3.0, seed=12)
     with torch.no_grad():
         auc = roc_auc(disc.logit(e[:, :1], e[:, 1:]), disc.logit(a[:, :1], a[:, 1:]))
@@ -165,7 +166,8 @@ def test_airl_shaping_term_and_done_mask():
         # h ≡ 0: the logit is g − log π
         for p in disc.h_net.parameters():
             p.zero_()
-        torch.testing.assert_close(disc.airl_logit(obs, act, nxt, done.unsqueeze(-1), log_prob.unsqueeze(-1)), g - log_prob)
+        torch.testing.assert_close(disc.airl_logit(obs, act, nxt, done.unsqueeze(-1), log_prob.unsqueeze(-1)),
+                                   g - log_prob)
     assert disc.logit(obs, act, next_observation=nxt, done=done, log_prob=log_prob).shape == (6,)
     with pytest.raises(ValueError, match="next_observation"):
         disc.logit(obs, act)
@@ -211,7 +213,8 @@ def test_discriminator_input_adds_the_policy_log_prob_of_expert_actions():
     agent = actor(norm(make_transitions(OBS, ACT, 5, seed=2)))
     inp = discriminator_input(loss, expert, agent, policy=actor, observation_transform=norm)
     assert "action_log_prob" not in expert.keys()  # the caller's batch is left alone
-    torch.testing.assert_close(inp["expert", "action_log_prob"], policy_log_prob(actor, expert, observation_transform=norm))
+    torch.testing.assert_close(inp["expert", "action_log_prob"],
+                               policy_log_prob(actor, expert, observation_transform=norm))
     assert torch.equal(inp["agent", "action_log_prob"], agent["action_log_prob"])  # the collector's, kept
     assert set(inp.keys(True, True)) == set(loss.in_keys)
     assert torch.isfinite(loss(inp)["loss_discriminator"])
@@ -328,7 +331,8 @@ def test_separation_of_the_new_baselines_on_the_2d_toy(kind):
         opt.zero_grad()
         total.backward()
         opt.step()
-    reward = FMRewardTransform(disc, reward_type={"airl": "airl", "wail": "wail", "vail": "gail"}[kind], num_samples=None)
+    reward = FMRewardTransform(disc, reward_type={"airl": "airl", "wail": "wail", "vail": "gail"}[kind],
+                               num_samples=None)
 
     def score(x):
         td = TensorDict(_toy_transitions(x), batch_size=[x.shape[0]])

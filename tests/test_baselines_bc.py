@@ -14,7 +14,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.baselines import (
     DiffusionBCLoss,
-    DiffusionBCPolicy,
     FlowMatchingBCLoss,
     FlowMatchingBCPolicy,
     make_bc_loss,

@@ -95,7 +95,8 @@ def test_loss_keys_set_keys_and_shapes(algo):
     actor2 = FlowMatchingRLPolicy(DS, DA, steps=5, in_keys=[("agent", "obs")], out_keys=["action", "raw", "fm_noise"],
                                   **SMALL)
     _, critic2 = make_student(DS, DA, hidden_sizes=(32, 32), observation_key=("agent", "obs"))
-    q2 = make_action_value_network(DS, DA, observation_key=("agent", "obs"), action_key="raw") if algo == "fm_a2c" else None
+    q2 = (make_action_value_network(DS, DA, observation_key=("agent", "obs"), action_key="raw")
+          if algo == "fm_a2c" else None)
     loss2 = make_fm_policy_loss(algo, actor2, critic2, q2)
     loss2.set_keys(observation=("agent", "obs"), action="raw", value_target="ret")
     assert ("agent", "obs") in loss2.in_keys and "raw" in loss2.in_keys and "ret" in loss2.in_keys
@@ -202,7 +203,8 @@ def test_fm_a2c_objective_is_minus_q_of_the_reparameterised_action():
     out = loss(td)
     torch.manual_seed(3)  # the loss draws ξ ~ N(0, I) with the same generator state
     xi = torch.randn(B, DA)
-    q_in = TensorDict({"observation": td["observation"], "fm_action": actor.model.integrate(td["observation"], xi)}, [B])
+    q_in = TensorDict({"observation": td["observation"],
+                       "fm_action": actor.model.integrate(td["observation"], xi)}, [B])
     assert torch.allclose(out["loss_objective"], -qvalue(q_in)["state_action_value"].mean(), atol=1e-6)
     bad_q = make_action_value_network(DS, DA, action_key="other")
     with pytest.raises(ValueError, match="lacks the loss's action key"):
@@ -246,7 +248,8 @@ def test_recipe_smoke_pointmaze(algo, reward, tmp_path):
     run_dir = tmp_path / f"{algo}_{reward}"
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     args = [f"algo={algo}", *TINY, *(LEARNED if reward == "learned" else ["reward=true"])]
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "fm_policy_rl.py"), *args, f"hydra.run.dir={run_dir}"],
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "fm_policy_rl.py"), *args,
+                           f"hydra.run.dir={run_dir}"],
                           capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for name in ("checkpoint.pt", "metrics.json", "learning_curve.png", "hydra/config.yaml"):

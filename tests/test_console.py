@@ -10,7 +10,8 @@ def test_final_line_rounds_and_does_not_repeat_the_return():
     assert success == ("final eval (20 episodes, deterministic policy): success 0.850 ± 0.357 | return 0.850 | "
                        "untrained 0.100 | demonstrations 1.000")
     ret = final_line({"eval/return_mean": 3030.123, "eval/return_std": 20.5}, "return", 20, 12.3, None)
-    assert ret == "final eval (20 episodes, deterministic policy): return 3,030.1 ± 20.5 | untrained 12.3 | demonstrations —"
+    assert ret == ("final eval (20 episodes, deterministic policy): return 3,030.1 ± 20.5 | untrained 12.3 "
+                   "| demonstrations —")
 
 
 def test_progress_line_shows_frames_speed_score_and_d():

@@ -11,7 +11,8 @@ from torchrl_fmirl.training import evaluate_policy
 def _policy(env):
     torch.manual_seed(0)
     obs, act = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
-    return TensorDictModule(torch.nn.Sequential(torch.nn.Linear(obs, act), torch.nn.Tanh()), ["observation"], ["action"])
+    return TensorDictModule(torch.nn.Sequential(torch.nn.Linear(obs, act), torch.nn.Tanh()),
+                            ["observation"], ["action"])
 
 
 @pytest.mark.parametrize("task, steps", [("hopper", 200), ("pointmaze", 40)])

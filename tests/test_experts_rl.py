@@ -123,7 +123,8 @@ def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):
     import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location("export_suboptimal", ROOT / "recipes" / "tools" / "export_suboptimal_experts.py")
+    spec = importlib.util.spec_from_file_location("export_suboptimal",
+                                                  ROOT / "recipes" / "tools" / "export_suboptimal_experts.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     snaps = tmp_path / "run" / "snapshots"
@@ -144,7 +145,8 @@ def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):
         info = json.loads((tmp_path / "out" / f"walker2d_sac_id{k}.json").read_text())
         assert info["level_id"] == k and (tmp_path / "out" / f"walker2d_sac_id{k}.pt").is_file()
     with pytest.raises(SystemExit, match="--levels"):
-        mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "9", "--export-dir", str(tmp_path / "o")])
+        mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "9",
+                  "--export-dir", str(tmp_path / "o")])
 
 
 @pytest.mark.parametrize("kind", ["sac", "sac_id1", "sac_id5"])
@@ -156,5 +158,6 @@ def test_shipped_walker2d_experts_load_and_act(kind):
     assert isinstance(expert, SACExpert) and expert.info["task"] == "walker2d"
     td = env.rollout(20, expert)
     assert td["action"].shape[-1] == 6 and torch.isfinite(td["action"]).all()
-    returns = [json.loads((CHECKPOINT_DIR / f"walker2d_sac_id{k}.json").read_text())["eval_return_mean"] for k in range(1, 6)]
+    returns = [json.loads((CHECKPOINT_DIR / f"walker2d_sac_id{k}.json").read_text())["eval_return_mean"]
+               for k in range(1, 6)]
     assert returns == sorted(returns)  # IDs 1..5 in ascending return

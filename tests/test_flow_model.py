@@ -210,11 +210,13 @@ def test_fm_loss_gradients_reach_only_the_vector_field():
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda d: d.distance(torch.randn(4, OBS + 1), torch.randn(4, ACT)), "observation must have trailing dimension"),
+        (lambda d: d.distance(torch.randn(4, OBS + 1), torch.randn(4, ACT)),
+         "observation must have trailing dimension"),
         (lambda d: d.distance(torch.randn(4, OBS), torch.randn(4, ACT + 1)), "action must have trailing dimension"),
         (lambda d: d.distance(torch.randn(4, OBS), torch.randn(5, ACT)), "batch shapes differ"),
         (lambda d: d.distance(torch.full((4, OBS), float("nan")), torch.randn(4, ACT)), "non-finite"),
-        (lambda d: d.distance(torch.randn(4, OBS), torch.randn(4, ACT), torch.tensor([0, 1, 2, 1])), "labels must be 0"),
+        (lambda d: d.distance(torch.randn(4, OBS), torch.randn(4, ACT), torch.tensor([0, 1, 2, 1])),
+         "labels must be 0"),
         (lambda d: d.distance(torch.randn(4, OBS), torch.randn(4, ACT), torch.tensor([0, 1])), "label shape"),
         (lambda d: d.distance(torch.randn(4, OBS), torch.randn(4, ACT), num_samples=0), "num_samples"),
         (lambda d: d.logit(torch.randn(4, OBS), torch.randn(4, ACT), temperature=0.0), "temperature"),

@@ -46,7 +46,8 @@ def test_every_recipe_and_tool_is_a_console_command():
     files = {p.relative_to(ROOT).as_posix() for p in [*ROOT.glob("recipes/*.py"), *ROOT.glob("recipes/tools/*.py")]
              if p.name != "__init__.py"}
     assert set(targets) == files
-    assert targets["recipes/fmirl_ppo.py"] == "fmirl-ppo" and targets["recipes/tools/train_expert.py"] == "fmirl-train-expert"
+    assert targets["recipes/fmirl_ppo.py"] == "fmirl-ppo"
+    assert targets["recipes/tools/train_expert.py"] == "fmirl-train-expert"
 
 
 # ----------------------------------------------------------------------------- installed from a wheel
@@ -65,7 +66,8 @@ def installed(tmp_path_factory):
             return False
 
     if not (at_least("setuptools", (70, 1)) and at_least("pip", (22, 3))):
-        pytest.skip("building and installing the wheel offline needs setuptools >= 70.1 (the dev extra) and pip >= 22.3")
+        pytest.skip("building and installing the wheel offline needs setuptools >= 70.1 (the dev extra) "
+                    "and pip >= 22.3")
     base = tmp_path_factory.mktemp("install")
     assert not base.resolve().is_relative_to(ROOT)  # run outside the checkout: nothing found through the cwd
     src = base / "src"  # a copy, so the build writes nothing into the checkout (build/, *.egg-info)
@@ -107,6 +109,7 @@ def _command(venv: Path, work: Path, *args, timeout=600):
 def test_installed_commands_train_the_default_and_a_user_task(installed):
     import yaml
     from omegaconf import OmegaConf
+
     from test_recipes import TINY
 
     venv, work = installed

@@ -58,7 +58,8 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
     png = docs / "img" / "learning_pointmaze.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = json.loads((docs / "results.json").read_text())
-    assert {(r["task"], r["method"], r["frames"]) for r in rows} == {("pointmaze", "fmirl", 256), ("pointmaze", "gail", 256)}
+    assert ({(r["task"], r["method"], r["frames"]) for r in rows}
+            == {("pointmaze", "fmirl", 256), ("pointmaze", "gail", 256)})
     for r in rows:
         assert r["seeds"] == [0, 1] and r["metric"] == "success" and 0.0 <= r["mean"] <= 1.0 and r["std"] >= 0.0
         assert len(r["command"]) == 2 and all("recipes/fmirl_ppo.py" in c for c in r["command"])
@@ -111,7 +112,8 @@ def test_a_failing_cell_is_recorded_and_the_grid_goes_on(tmp_path, monkeypatch):
     log = (out / "grid.log").read_text()
     assert "grid finished: 1 failed cell(s)" in log and "ok seed0: finished" in log
     assert learning.main(args) == 1  # a rerun retries the failed cell, skips the finished one
-    assert len(json.loads((out / "pointmaze" / "broken" / "default" / "seed0" / "cell.json").read_text())["attempts"]) == 2
+    cell = out / "pointmaze" / "broken" / "default" / "seed0" / "cell.json"
+    assert len(json.loads(cell.read_text())["attempts"]) == 2
     assert "ok seed0: done before, skipped" in (out / "grid.log").read_text()
 
 

@@ -78,4 +78,5 @@ def test_sac_student_with_baseline_discriminators(tmp_path, method):
     run_dir = tmp_path / method
     run_sac([f"method={method}", "task=pointmaze", "collector.total_frames=300"], run_dir)
     metrics = check_sac_run(run_dir, "success", 300)
-    assert [r for r in metrics["history"] if "train/loss_fm_regularization" in r][-1]["train/loss_fm_regularization"] == 0
+    rows = [r for r in metrics["history"] if "train/loss_fm_regularization" in r]
+    assert rows[-1]["train/loss_fm_regularization"] == 0

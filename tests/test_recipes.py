@@ -198,7 +198,8 @@ def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
     from torchrl_fmirl.training.run import NonFiniteLossError, guarded_total_loss
 
     saved = []
-    ok = TensorDict({"loss_a": torch.tensor(1.0), "loss_b": torch.tensor(2.0), "entropy": torch.tensor(float("nan"))}, [])
+    ok = TensorDict({"loss_a": torch.tensor(1.0), "loss_b": torch.tensor(2.0),
+                     "entropy": torch.tensor(float("nan"))}, [])
     assert float(guarded_total_loss(ok, "ppo", 3, lambda: saved.append(1))) == 3.0 and not saved
     bad = TensorDict({"loss_a": torch.tensor(1.0), "loss_fm_regularization": torch.tensor(float("nan"))}, [])
     with pytest.raises(NonFiniteLossError, match=r"ppo: loss_fm_regularization = nan at iteration 7"):
@@ -217,7 +218,8 @@ def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
     assert metrics["history"][1]["train/loss_fm_regularization"] == 0.0
     assert (run_dir / "logs" / f"{method}_ppo_pointmaze_s0").exists()
     row = metrics["history"][1]
-    expected = {"wail": "disc/loss_gradient_penalty", "vail": "disc/loss_bottleneck"}.get(method, "disc/loss_discriminator")
+    expected = {"wail": "disc/loss_gradient_penalty",
+                "vail": "disc/loss_bottleneck"}.get(method, "disc/loss_discriminator")
     assert expected in row and all(torch.isfinite(torch.tensor(v)) for k, v in row.items() if k.startswith("disc/"))
 
 
@@ -231,7 +233,8 @@ def test_every_task_profile_method_combination_composes_and_validates():
         for profile in ("paper", "reference_code", "fast"):
             for method in ("fmirl", "gail", "drail", "airl", "wail", "vail", "survival"):
                 cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
-                assert cfg.task.name == task and cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
+                assert cfg.task.name == task
+                assert cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
                 if method != "fmirl":
                     assert cfg.fm.coeff == 0
     paper = compose("profile=paper")
@@ -242,7 +245,8 @@ def test_every_task_profile_method_combination_composes_and_validates():
     fast = {t: compose(f"task={t}").reward.type for t in ("hopper", "walker2d", "pointmaze", "fetch_pick")}
     assert fast == {"hopper": "airl_positive", "walker2d": "airl_positive", "pointmaze": "airl", "fetch_pick": "airl"}
     assert compose("task=hopper", "method=gail").reward.type == "gail"
-    assert [compose(f"task={t}", "method=drail").reward.type for t in ("hopper", "pointmaze")] == ["airl_positive", "airl"]
+    assert ([compose(f"task={t}", "method=drail").reward.type for t in ("hopper", "pointmaze")]
+            == ["airl_positive", "airl"])
     assert (paper.fm.coeff, paper.fm.reduction, ref.fm.coeff, ref.fm.reduction) == (2.0, "sum", 0.5, "mean")
 
 
@@ -252,7 +256,8 @@ def test_multirun_gives_each_job_its_own_run_directory(tmp_path):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     proc = subprocess.run([sys.executable, str(RECIPE), "-m", "seed=0,1", *TINY, "collector.total_frames=256",
                            "eval.interval_frames=256", "task.max_episode_steps=20", "discriminator.pretrain_steps=5",
-                           f"hydra.sweep.dir={tmp_path}"], capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+                           f"hydra.sweep.dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for job, seed in ((0, 0), (1, 1)):
         metrics = json.loads((tmp_path / f"{job}_seed{seed}" / "metrics.json").read_text())

@@ -45,7 +45,8 @@ def test_losses_and_rewards_finite_under_adversarial_weights(scale):
     for key, value in out.items():
         assert torch.isfinite(value).all(), key
     for kind in ("airl", "gail", "airl_positive", "raw"):
-        r = FMRewardTransform(disc, reward_type=kind, num_samples=3).reward(1e6 * torch.randn(16, 4), torch.randn(16, 2))
+        r = FMRewardTransform(disc, reward_type=kind, num_samples=3).reward(1e6 * torch.randn(16, 4),
+                                                                            torch.randn(16, 2))
         assert torch.isfinite(r).all(), kind
 
 
@@ -106,7 +107,8 @@ def test_checkpoint_rotation_falls_back_to_the_backup_naming_both(tmp_path):
     assert load_checkpoint(tmp_path / "checkpoint.prev.pt")["frames"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.prev.pt", "checkpoint.pt"]
     path.write_bytes(path.read_bytes()[:50])  # the newest is truncated
-    with pytest.warns(UserWarning, match=f"checkpoint {path} could not be used .* backup {tmp_path / 'checkpoint.prev.pt'}"):
+    with pytest.warns(UserWarning,
+                      match=f"checkpoint {path} could not be used .* backup {tmp_path / 'checkpoint.prev.pt'}"):
         state, used = load_checkpoint_with_fallback(path)
     assert state["frames"] == 2 and used.name == "checkpoint.prev.pt"
     (tmp_path / "checkpoint.prev.pt").write_bytes(b"")
@@ -229,8 +231,9 @@ def test_student_with_a_pickle_or_code_is_refused_and_the_payload_does_not_run(t
     with pytest.raises(UnsafeStudentError, match=f"{bad}: refused"):
         load_student(bad)
     assert not marker.exists()
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "tools" / "evaluate.py"), "--policy", str(bad), "--task",
-                           "pointmaze", "--episodes", "1"], capture_output=True, text=True, timeout=120, cwd=ROOT) \
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "tools" / "evaluate.py"), "--policy", str(bad),
+                           "--task", "pointmaze", "--episodes", "1"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT) \
         if payload == "weight_use_pickle" else None
     if proc is not None:
         assert proc.returncode != 0 and f"{bad}: refused" in proc.stderr
@@ -346,14 +349,16 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
         rewrite_resume_flag([cli, "--resume", str(run), "--cfg", "job"], recipe="fmirl_ppo")
     # the recorded folder is gone: said, not silently dropped (Hydra would not find task=my_task)
     tasks.rename(tmp_path / "moved")
-    with pytest.raises(SystemExit, match=rf"started with --config-dir {tasks} \(hydra/hydra.yaml\), which is not a folder"):
+    with pytest.raises(SystemExit,
+                       match=rf"started with --config-dir {tasks} \(hydra/hydra.yaml\), which is not a folder"):
         rewrite_resume_flag([cli, "--resume", str(run)], recipe="fmirl_ppo")
 
     # a run started without --config-dir resumes without one, and refuses one given now
     plain = tmp_path / "plain"
     _config_dir_run(plain, tmp_path / "x", ["seed=2"])
     (plain / "hydra" / "hydra.yaml").unlink()
-    assert rewrite_resume_flag([cli, "--resume", str(plain)], recipe="fmirl_ppo") == [cli, "seed=2", f"hydra.run.dir={plain}"]
+    assert (rewrite_resume_flag([cli, "--resume", str(plain)], recipe="fmirl_ppo")
+            == [cli, "seed=2", f"hydra.run.dir={plain}"])
     with pytest.raises(SystemExit, match="the run was started without --config-dir"):
         rewrite_resume_flag([cli, "--resume", str(plain), "--config-dir", "other"], recipe="fmirl_ppo")
 
@@ -493,8 +498,8 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 
 
 def test_replay_buffer_save_swaps_whole_folders_and_survives_a_killed_swap(tmp_path):
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
     from torchrl_fmirl.training import load_replay_buffer, save_replay_buffer
 
@@ -535,7 +540,8 @@ def test_killed_at_random_moments_then_resumed(tmp_path):
     ckpt = run_dir / "checkpoint.pt"
     last_frames = 0
     for attempt in range(3):
-        cmd = [sys.executable, str(RECIPE), *args] if attempt == 0 else [sys.executable, str(RECIPE), "--resume", str(run_dir)]
+        cmd = ([sys.executable, str(RECIPE), *args] if attempt == 0
+               else [sys.executable, str(RECIPE), "--resume", str(run_dir)])
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.time() + 180
         while time.time() < deadline and proc.poll() is None:

@@ -273,7 +273,8 @@ def load_train_expert():
     import importlib.util
 
     root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("train_expert_under_test", root / "recipes" / "tools" / "train_expert.py")
+    spec = importlib.util.spec_from_file_location("train_expert_under_test",
+                                                  root / "recipes" / "tools" / "train_expert.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

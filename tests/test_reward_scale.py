@@ -73,7 +73,8 @@ def test_reference_code_profile_is_the_authors_formula():
     n, D = x1.shape
 
     def by_hand(generator):
-        t = sample_times((2 * n, 1), "antithetic", jitter=disc.jitter, grid_size=100, generator=generator).reshape(2, n, 1)
+        t = sample_times((2 * n, 1), "antithetic", jitter=disc.jitter, grid_size=100,
+                         generator=generator).reshape(2, n, 1)
         x0 = torch.randn((2, n, 1, D), generator=generator)
         errs = []
         for c in (0, 1):
@@ -252,8 +253,8 @@ def test_regularizer_sample_action_trains_the_log_std_and_mean_does_not():
         torch.manual_seed(0)
         actor, critic = make_student(3, 2, hidden_sizes=(16,))
         pairs = TensorDict({"observation": torch.randn(64, 3), "action": torch.randn(64, 2)}, [64])
-        loss = FMRegularizedPPOLoss(actor, critic, fm_coeff=1.0, generator=lambda n: pairs[:n], num_generated=64,
-                                    fm_action=action)
+        loss = FMRegularizedPPOLoss(actor, critic, fm_coeff=1.0, num_generated=64, fm_action=action,
+                                    generator=lambda n: pairs[:n])  # noqa: B023  (called in this iteration)
         loss.regularization(TensorDict({}, [])).backward()
         log_std = [p for n, p in actor.named_parameters() if "log_std" in n or "scale" in n]
         assert log_std, [n for n, _ in actor.named_parameters()]

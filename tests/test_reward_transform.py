@@ -3,8 +3,6 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
-from torch.nn import functional as F
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
@@ -149,7 +147,7 @@ def _manual_discounted_norm(rewards, dones, gamma, eps=1e-8):
         ret = torch.where(dones[:, t], torch.zeros_like(ret), ret)
     allr = torch.stack(seen).reshape(-1)
     count = 1e-4 + allr.numel()
-    mean = allr.mean() * allr.numel() / count
+    mean = allr.mean() * allr.numel() / count  # noqa: F841  (for reference: only the scale is used)
     var = (allr.var(unbiased=False) * allr.numel() + allr.mean() ** 2 * (1e-4 * allr.numel() / count)
            + 1e-4) / count
     return rewards / (var + eps).sqrt()

@@ -26,8 +26,14 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from torchrl_fmirl.experts.rl import (CHECKPOINT_DIR, FastSACUpdate, make_expert_sac, make_sac_actor, make_sac_qvalue,
-                                     sac_step)
+from torchrl_fmirl.experts.rl import (
+    CHECKPOINT_DIR,
+    FastSACUpdate,
+    make_expert_sac,
+    make_sac_actor,
+    make_sac_qvalue,
+    sac_step,
+)
 
 LOSS_KEYS = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
 

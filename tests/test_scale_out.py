@@ -135,7 +135,8 @@ def test_paper_scale_config_per_task():
     from bad_input_cases import compose
 
     expected = {"hopper": (25_000_000, 4096), "walker2d": (8_000_000, 4096), "antgoal": (5_000_000, 16_000),
-                "pointmaze": (5_000_000, 16_000), "fetch_pick": (10_000_000, 16_000), "hand_rotate": (3_000_000, 16_000)}
+                "pointmaze": (5_000_000, 16_000), "fetch_pick": (10_000_000, 16_000),
+                "hand_rotate": (3_000_000, 16_000)}
     for task, (frames, per_batch) in expected.items():
         cfg = compose(f"task={task}", "scale=paper", "profile=reference_code", "collector.backend=ray",
                       "collector.num_workers=8", "env.num_envs=4")

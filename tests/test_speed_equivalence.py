@@ -193,7 +193,8 @@ def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
         # the paper's logit scale (T = 0.1, summed squared errors): the separated batches saturate the sigmoid
         cfg = compose("fmirl_ppo", overrides=["task=hopper", "discriminator.temperature=0.1",
-                                              "discriminator.dim_reduction=sum", "discriminator.time_sampling=stratified"])
+                                              "discriminator.dim_reduction=sum",
+                                              "discriminator.time_sampling=stratified"])
     demos = load_demonstrations("hopper")[:4096]
     with _float_mode(flush):
         torch.manual_seed(0)
@@ -279,7 +280,8 @@ def test_lean_env_with_the_recipe_transforms():
     serial = TaskEnvFactory("hopper", {}, 4, 9, loc, scale, "serial")()
     lean = TaskEnvFactory("hopper", {}, 4, 9, loc, scale, "lean")()
     _assert_same_specs(serial, lean)
-    wild = TensorDictModule(lambda o: 3 * torch.randn(o.shape[0], ACT), in_keys=["observation_norm"], out_keys=["action"])
+    wild = TensorDictModule(lambda o: 3 * torch.randn(o.shape[0], ACT), in_keys=["observation_norm"],
+                            out_keys=["action"])
     a, b = _rollout(serial, 120, wild), _rollout(lean, 120, wild)
     _assert_same_rollouts(a, b)
     assert (a["action"].abs() > 1).any()  # the clip mattered: the envs saw clipped actions, the data keeps the raw ones
@@ -344,5 +346,6 @@ def test_recipe_logs_the_same_losses_with_and_without_the_speed_switches(tmp_pat
     from recipe_compare import assert_same_logs
 
     assert_same_logs(tmp_path, ["discriminator.updates_per_batch=2", "checkpoint.interval_batches=1"], PLAIN,
-                     ("train/env_reward_mean", "disc/loss_discriminator", "train/fm_reward_mean", "train/loss_objective",
-                      "train/loss_critic", "train/loss_entropy", "train/loss_fm_regularization", "train/kl_approx"))
+                     ("train/env_reward_mean", "disc/loss_discriminator", "train/fm_reward_mean",
+                      "train/loss_objective", "train/loss_critic", "train/loss_entropy",
+                      "train/loss_fm_regularization", "train/kl_approx"))

@@ -11,7 +11,7 @@
 The subpackages import one way only (``[tool.importlinter]`` in pyproject.toml, checked in CI);
 this root only re-exports, and no subpackage imports it.
 """
-from torchrl_fmirl._version import __version__
+from torchrl_fmirl._version import __version__  # noqa: F401  (torchrl_fmirl.__version__)
 from torchrl_fmirl.modules import (
     AIRLDiscriminator,
     DRAILDiscriminator,

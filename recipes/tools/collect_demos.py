@@ -42,7 +42,8 @@ def main(argv=None) -> dict:
     knobs = dict(user_knobs)
     if args.coverage is not None:
         if args.task != "pointmaze":
-            raise SystemExit(f"--coverage is defined for the pointmaze task (maze start/goal cells), not {args.task!r}.")
+            raise SystemExit("--coverage is defined for the pointmaze task (maze start/goal cells), "
+                             f"not {args.task!r}.")
         if "cell_pairs" in knobs:
             raise SystemExit("--coverage chooses the cell pairs itself; drop --knob cell_pairs=...")
         probe = make_env(args.task, **user_knobs)

@@ -59,7 +59,8 @@ def main(argv=None) -> list[dict]:
 
 
 def cli() -> None:
-    """The ``fmirl-export-suboptimal-experts`` command (``python recipes/tools/export_suboptimal_experts.py`` from a checkout)."""
+    """The ``fmirl-export-suboptimal-experts`` command (``python recipes/tools/export_suboptimal_experts.py``
+    from a checkout)."""
     main()
 
 

@@ -48,8 +48,15 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.envs import TASKS, make_env
 from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
-from torchrl_fmirl.training import (find_paired_replay_buffer, load_checkpoint_with_fallback, load_replay_buffer,
-                                   rng_state, save_checkpoint, save_checkpoint_and_replay_buffer, set_rng_state)
+from torchrl_fmirl.training import (
+    find_paired_replay_buffer,
+    load_checkpoint_with_fallback,
+    load_replay_buffer,
+    rng_state,
+    save_checkpoint,
+    save_checkpoint_and_replay_buffer,
+    set_rng_state,
+)
 from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY, backup_path
 
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
@@ -86,7 +93,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="torch.compile the fast update's gradient computation (~20%% faster on CPU, 5-30 s "
                         "of compilation at the first update); needs --fast-update")
     p.add_argument("--resume", action="store_true",
-                   help="continue from OUTPUT/checkpoint.pt (or checkpoint.prev.pt) and the replay buffer saved with it")
+                   help="continue from OUTPUT/checkpoint.pt (or checkpoint.prev.pt) "
+                        "and the replay buffer saved with it")
     p.add_argument("--save-buffer", action=argparse.BooleanOptionalAction, default=True,
                    help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size; the "
                         "buffers of the newest checkpoint and of its backup are kept)")
@@ -179,8 +187,9 @@ def main(argv=None) -> dict:
         load_replay_buffer(rb, saved_buffer)  # pickle-free: prefetch.pkl, non-tensor leaves... are refused
         log(f"replay buffer: {len(rb)} transitions restored from {saved_buffer} (saved with the checkpoint)")
     elif resumed:
-        log("replay buffer starts empty (" + ("the checkpoint was saved without one)" if state.get(REPLAY_BUFFER_KEY, ()) is None
-                                              else "--allow-empty-buffer)"))
+        log("replay buffer starts empty ("
+            + ("the checkpoint was saved without one)" if state.get(REPLAY_BUFFER_KEY, ()) is None
+               else "--allow-empty-buffer)"))
     warmup = max(args.batch_size, args.init_random_frames)
     log(f"train_expert: {command}")
     update = ("fast+compiled" if args.compile_update else "fast") if args.fast_update else "torchrl SACLoss"

@@ -121,7 +121,7 @@ class _ActionModel(nn.Module):
         self.register_buffer("action_high", high)
 
     @torch.no_grad()
-    def fit_normalization(self, observation: torch.Tensor, *, eps: float = 1e-6) -> "_ActionModel":
+    def fit_normalization(self, observation: torch.Tensor, *, eps: float = 1e-6) -> _ActionModel:
         """Store mean/std of the (expert) observations; dimensions with std < ``eps`` keep scale 1."""
         observation = observation.reshape(-1, observation.shape[-1]).float()
         check_last_dim(observation, self.observation_dim, "observation")
@@ -186,7 +186,8 @@ class FlowMatchingActionModel(_ActionModel):
 
 
 def make_beta_schedule(num_steps: int, schedule: Schedule = "cosine", *, beta_start: float | None = None,
-                       beta_end: float | None = None, cosine_offset: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
+                       beta_end: float | None = None, cosine_offset: float = 0.008,
+                       max_beta: float = 0.999) -> torch.Tensor:
     """``β_1..β_T`` (float64).
 
     - ``"linear"``: ``linspace(β_start, β_end, T)``; the defaults are DDPM's 1e-4 → 0.02 for
@@ -251,7 +252,8 @@ class DiffusionActionModel(_ActionModel):
         abar = self.alphas_cumprod[k].unsqueeze(-1)
         return abar.sqrt() * action + (1 - abar).sqrt() * noise
 
-    def predict_noise(self, noisy_action: torch.Tensor, observation_norm: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    def predict_noise(self, noisy_action: torch.Tensor, observation_norm: torch.Tensor,
+                      k: torch.Tensor) -> torch.Tensor:
         return self.field(noisy_action, observation_norm, self.network_time(k))
 
     def forward(self, observation: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
@@ -420,7 +422,8 @@ class DiffusionBCLoss(_BCLossBase):
         return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
 
 
-def make_bc_policy(kind: str, observation_dim: int, action_dim: int, *, low=-1.0, high=1.0, **kwargs) -> TensorDictModule:
+def make_bc_policy(kind: str, observation_dim: int, action_dim: int, *, low=-1.0, high=1.0,
+                   **kwargs) -> TensorDictModule:
     """``"fp"`` → :class:`FlowMatchingBCPolicy`, ``"dp"`` → :class:`DiffusionBCPolicy` (kwargs passed on)."""
     if kind == "fp":
         return FlowMatchingBCPolicy(observation_dim, action_dim, low=low, high=high, **kwargs)

@@ -201,7 +201,8 @@ def flow_log_prob(model: FlowMatchingActionModel, observation: torch.Tensor, act
     check_last_dim(action, model.action_dim, "action")
     batch, da = action.shape[:-1], model.action_dim
     if observation.shape[:-1] != batch:
-        raise ValueError(f"observation and action batch shapes differ: {tuple(observation.shape[:-1])} vs {tuple(batch)}.")
+        raise ValueError(f"observation and action batch shapes differ: {tuple(observation.shape[:-1])} "
+                         f"vs {tuple(batch)}.")
     if probes is None:
         probes = torch.eye(da, device=action.device).expand(*batch, da, da)
         scale = float(da)  # Σ_i e_iᵀ J e_i = tr J
@@ -339,7 +340,8 @@ class _FMPolicyLoss(LossModule):
     def _critic_loss(self, tensordict: TensorDictBase, batch: torch.Size) -> torch.Tensor:
         """``critic_coeff · mean (V_ψ(s) − G^λ)²`` (PPO's value regression)."""
         target = self._target(tensordict, self.tensor_keys.value_target, batch)
-        value = self._evaluate(self.critic_network, tensordict.select(*self.critic_network.in_keys), self.tensor_keys.value)
+        value = self._evaluate(self.critic_network, tensordict.select(*self.critic_network.in_keys),
+                               self.tensor_keys.value)
         return self.critic_coeff * (_per_sample(value, batch, "critic output") - target).pow(2).mean()
 
     @staticmethod
@@ -570,7 +572,8 @@ class FPOLoss(_ClippedRatioLoss):
         new = self.cfm_losses(tensordict)
         old = get_key(tensordict, self.tensor_keys.cfm_loss_old, type(self).__name__).detach()
         if old.shape != new.shape:
-            raise ValueError(f"{self.tensor_keys.cfm_loss_old!r} must have shape {tuple(new.shape)}, got {tuple(old.shape)}.")
+            raise ValueError(f"{self.tensor_keys.cfm_loss_old!r} must have shape {tuple(new.shape)}, "
+                             f"got {tuple(old.shape)}.")
         log_ratio = (old - new).mean(-1)  # FPO: log r̂ = L̂_old(ε, t) − L̂_θ(ε, t), same (ε, t)
         out = self._clipped_objective(log_ratio, self._advantage(tensordict, batch))
         out["loss_critic"] = self._critic_loss(tensordict, batch)
@@ -630,7 +633,8 @@ class FMA2CLoss(_FMPolicyLoss):
         key = self.tensor_keys.action
         if key not in self.qvalue_network.in_keys:
             raise ValueError(f"qvalue_network reads {self.qvalue_network.in_keys}, which lacks the loss's action key "
-                             f"{key!r}; build it with make_action_value_network(action_key=...) or set_keys(action=...).")
+                             f"{key!r}; build it with make_action_value_network(action_key=...) "
+                             "or set_keys(action=...).")
         others = [k for k in self.qvalue_network.in_keys if k != key]
         td = tensordict.select(*others).copy()
         td.set(key, action)

@@ -1,5 +1,6 @@
 """Expert demonstrations: one on-disk format (tensordict memmap + JSON metadata)."""
 from torchrl_fmirl.data.collect import collect_episodes
+from torchrl_fmirl.data.coverage import coverage_scenarios, subset_by_coverage
 from torchrl_fmirl.data.demonstrations import (
     OPTIONAL_KEYS,
     REQUIRED_KEYS,
@@ -13,7 +14,6 @@ from torchrl_fmirl.data.demonstrations import (
     subset_options,
     validate_demonstrations,
 )
-from torchrl_fmirl.data.coverage import coverage_scenarios, subset_by_coverage
 
 __all__ = [
     "collect_episodes",

@@ -44,7 +44,7 @@ def collect_episodes(env, policy, num_episodes: int, *, max_steps: int | None = 
             td = td.select(*keys)
             td["episode"] = torch.full((td.shape[0],), i, dtype=torch.int64)
             parts.append(td)
-    return torch.cat(parts, 0)
+    return torch.cat(parts, 0)  # type: ignore[return-value]  # TensorDict's torch.cat (__torch_function__)
 
 
 def _horizon(env) -> int | None:

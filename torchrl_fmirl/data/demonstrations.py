@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 from torchrl_fmirl._safe_files import UnsafeFileError, read_tensordict  # noqa: F401  (re-exported)
 from torchrl_fmirl._version import __version__ as _PACKAGE_VERSION
 
-REQUIRED_KEYS = (
+REQUIRED_KEYS: tuple[str | tuple[str, ...], ...] = (
     "observation",
     "action",
     ("next", "observation"),
@@ -163,7 +163,7 @@ def episode_final_success(td: TensorDictBase) -> torch.Tensor:
 
 def _summary(td: TensorDictBase) -> dict:
     episode = td["episode"]
-    out = {
+    out: dict[str, float] = {
         "num_transitions": int(td.shape[0]),
         "num_episodes": int(torch.unique_consecutive(episode).numel()),
         "obs_dim": int(td["observation"].shape[-1]),

@@ -95,6 +95,6 @@ def from_minari(dataset_id: str) -> TensorDictBase:
         }, batch_size=[n]))
     if not parts:
         raise ValueError(f"Minari dataset {dataset_id!r} has no episodes.")
-    td = torch.cat(parts, 0)
+    td: TensorDictBase = torch.cat(parts, 0)  # type: ignore[arg-type,assignment]  # TensorDict's torch.cat
     validate_demonstrations(td)
     return td

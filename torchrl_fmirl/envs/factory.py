@@ -1,9 +1,9 @@
 """``make_env``: the torchrl env of a task (one factory per paper task)."""
 from __future__ import annotations
 
+import gymnasium as gym
 import torch
 from torchrl.data import Categorical
-import gymnasium as gym
 from torchrl.envs import (
     Compose,
     DoubleToFloat,

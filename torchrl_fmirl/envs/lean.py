@@ -74,8 +74,8 @@ class LeanVectorEnv(EnvBase):
         self.norm = None
         if observation_norm is not None:
             loc, scale, key = observation_norm
-            self.norm = (loc.detach().to(device, torch.float32).clone(), scale.detach().to(device, torch.float32).clone(),
-                         key)
+            self.norm = (loc.detach().to(device, torch.float32).clone(),
+                         scale.detach().to(device, torch.float32).clone(), key)
         self.action_clip = None if action_clip is None else (float(action_clip[0]), float(action_clip[1]))
         self._envs = [_gym_single(task, knobs) for _ in range(num_envs)]
         self._obs = np.zeros((num_envs, *self.full_observation_spec["observation"].shape[1:]), dtype=np.float64)

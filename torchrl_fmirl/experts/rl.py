@@ -23,8 +23,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 __all__ = ["CHECKPOINT_DIR", "FastSACUpdate", "SACExpert", "TanhMeanNetwork", "list_snapshots", "load_sac_expert",
            "make_expert_sac", "make_sac_actor", "make_sac_qvalue", "sac_step"]
@@ -74,7 +74,8 @@ class TanhMeanNetwork(nn.Module):
         if not nets:
             raise ValueError("actor was not built by make_sac_actor: no (network, NormalParamExtractor) pair.")
         self.net = nets[0][0]
-        kwargs = actor.distribution_kwargs if hasattr(actor, "distribution_kwargs") else actor.module[-1].distribution_kwargs
+        kwargs = (actor.distribution_kwargs if hasattr(actor, "distribution_kwargs")
+                  else actor.module[-1].distribution_kwargs)
         self.register_buffer("low", torch.as_tensor(kwargs["low"], dtype=torch.float32).clone())
         self.register_buffer("high", torch.as_tensor(kwargs["high"], dtype=torch.float32).clone())
 
@@ -222,7 +223,7 @@ def _sac_core(aw, ab, qw, qb, tw, tb, obs, act, next_obs, reward, terminated, ep
 
     Returns ``(actor grads [w..., b...], critic grads [w..., b...], d/dlog_alpha,
     (loss_actor, loss_qvalue, loss_alpha, alpha, entropy))``."""
-    B, O = obs.shape
+    B, O = obs.shape  # noqa: E741  (the docstring's shape letters)
     A = act.shape[-1]
     K = qw[0].shape[0]
     alpha = log_alpha.exp()

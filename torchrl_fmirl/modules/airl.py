@@ -2,7 +2,7 @@
 ``D = exp f / (exp f + π(a | s))``, i.e. ``logit = f − log π(a | s)``."""
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -49,6 +49,9 @@ class AIRLDiscriminator(StateActionDiscriminator):
 
     transition_inputs = ("next_observation", "done", "log_prob")
 
+    # buffers (registered in __init__), declared for the type checker
+    gamma: torch.Tensor
+
     def __init__(
         self,
         observation_dim: int,
@@ -88,7 +91,8 @@ class AIRLDiscriminator(StateActionDiscriminator):
     def f_normalized(self, x: torch.Tensor, next_state: torch.Tensor, not_done: torch.Tensor) -> torch.Tensor:
         """``f`` on model-space inputs; ``not_done`` ``(*B,)`` is ``1 − done``."""
         # Eq. 45: f = g(s, a) + γ h(s′) − h(s), h(s′) masked at terminal transitions
-        return self.g_normalized(x) + self.gamma * not_done * self.h_normalized(next_state) - self.h_normalized(self.split(x)[0])
+        return (self.g_normalized(x) + self.gamma * not_done * self.h_normalized(next_state)
+                - self.h_normalized(self.split(x)[0]))
 
     # ------------------------------------------------------------------ raw inputs
     def g(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -135,7 +139,7 @@ class AIRLDiscriminator(StateActionDiscriminator):
         # Eq. 45: D = exp f / (exp f + π(a|s)) ⇔ logit D = f − log π(a|s)
         return self.f(observation, action, next_observation, done) - log_prob.float()
 
-    def logit(
+    def logit(  # type: ignore[override]  # its own options, passed by name (transition_inputs)
         self,
         observation: torch.Tensor,
         action: torch.Tensor,
@@ -144,13 +148,14 @@ class AIRLDiscriminator(StateActionDiscriminator):
         log_prob: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The shared interface's logit: :meth:`airl_logit`; all inputs are required."""
-        missing = [n for n, v in (("next_observation", next_observation), ("done", done), ("log_prob", log_prob)) if v is None]
+        missing = [n for n, v in (("next_observation", next_observation), ("done", done), ("log_prob", log_prob))
+                   if v is None]
         if missing:
             raise ValueError(
                 f"AIRLDiscriminator.logit needs {missing}: its logit is f(s, a, s′) − log π(a | s). Pass "
                 "next_observation, done and the policy's log_prob (or use g()/f() for rewards without them)."
             )
-        return self.airl_logit(observation, action, next_observation, done, log_prob)
+        return self.airl_logit(observation, action, next_observation, done, log_prob)  # type: ignore[arg-type]
 
 
 def _per_transition(value: torch.Tensor, batch: torch.Size, name: str) -> torch.Tensor:

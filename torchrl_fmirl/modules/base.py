@@ -28,6 +28,14 @@ class StateActionDiscriminator(nn.Module):
     transition_inputs: tuple[str, ...] = ()
     logit_is_probability: bool = True
 
+    # buffers (registered in __init__), declared for the type checker
+    observation_loc: torch.Tensor
+    observation_scale: torch.Tensor
+    action_loc: torch.Tensor
+    action_scale: torch.Tensor
+    action_low: torch.Tensor
+    action_high: torch.Tensor
+
     def __init__(
         self,
         observation_dim: int,
@@ -77,7 +85,7 @@ class StateActionDiscriminator(nn.Module):
 
     # ------------------------------------------------------------------ normalization
     @torch.no_grad()
-    def set_action_bounds(self, low=None, high=None) -> "StateActionDiscriminator":
+    def set_action_bounds(self, low=None, high=None) -> StateActionDiscriminator:
         """Clip actions to ``[low, high]`` (scalars or ``(action_dim,)``) before scoring."""
         if low is not None:
             self.action_low.copy_(torch.as_tensor(low, dtype=torch.float32).expand(self.action_dim))
@@ -90,7 +98,7 @@ class StateActionDiscriminator(nn.Module):
     @torch.no_grad()
     def fit_normalization(
         self, observation: torch.Tensor, action: torch.Tensor | None = None, *, eps: float = 1e-6
-    ) -> "StateActionDiscriminator":
+    ) -> StateActionDiscriminator:
         """Store mean/std of (expert) data; dimensions with std < ``eps`` keep scale 1."""
         observation = observation.reshape(-1, observation.shape[-1])
         if observation.shape[0] == 0:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Literal, Mapping
+from typing import Literal
 
 import torch
 from tensordict import TensorDict
-from torch import nn
 
 from torchrl_fmirl._validation import check_labels
 from torchrl_fmirl.modules.base import StateActionDiscriminator
@@ -137,6 +137,9 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
             executes (torchrl's ``ClipTransform`` clips only the env's copy).
     """
 
+    # buffers (registered in __init__), declared for the type checker
+    expert_fit_steps: torch.Tensor
+
     def __init__(
         self,
         observation_dim: int,
@@ -227,7 +230,8 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         """``x_t`` on the straight path (Eq. 25/28); subclasses may use another path."""
         return interpolate(x0, x1, t)
 
-    def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor,
+                         t: torch.Tensor) -> torch.Tensor:
         """Per-sample ``‖v_θ − (x1 − x0)‖²`` (Eq. 27/31), reduced over dimensions by ``dim_reduction``."""
         return fm_regression_error(output, x0, x1, self.dim_reduction)
 
@@ -447,7 +451,8 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
             x1 = self._integrate_biased(x0, int(label), steps, solver)
         else:
             # every row shares the step's time and the label: embed them once per step
-            velocity = field.forward_shared if hasattr(field, "forward_shared") else lambda x, t, c: field(x, t, c.expand(x.shape[0]))
+            velocity = (field.forward_shared if hasattr(field, "forward_shared")
+                        else lambda x, t, c: field(x, t, c.expand(x.shape[0])))
             x1 = integrate(lambda x, t: velocity(x, t, c), x0, steps=steps, solver=solver)
         obs, act = self.split(x1)
         raw_obs, raw_act = self.denormalize(x1)

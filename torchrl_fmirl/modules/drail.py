@@ -33,7 +33,8 @@ class DRAILDiscriminator(FlowMatchingDiscriminator):
         a = cosine_alpha_bar(t).unsqueeze(-1)
         return a.sqrt() * x1 + (1.0 - a).sqrt() * x0
 
-    def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    def regression_error(self, output: torch.Tensor, x0: torch.Tensor, x1: torch.Tensor,
+                         t: torch.Tensor) -> torch.Tensor:
         """``‖ε_φ(x_t, t | c) − ε‖²`` per sample (Eq. 46)."""
         # fm_regression_error(v, x0, x1) is ‖v − (x1 − x0)‖²; with x1 = 0 and x0 = −ε it is ‖v − ε‖²
         return fm_regression_error(output, -x0, torch.zeros_like(x1), self.dim_reduction)

@@ -1,7 +1,7 @@
 """GAIL's discriminator (Ho & Ermon, 2016): an MLP logit over the normalized (state, action)."""
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -38,7 +38,7 @@ class GAILDiscriminator(StateActionDiscriminator):
             num_cells=list(hidden_sizes), activation_class=activation,
         )
 
-    def logit(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def logit(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         """``(*batch,)`` logits for raw ``(*batch, ds)`` observations and ``(*batch, da)`` actions."""
         self.check_inputs(observation, action)
         return self.net(self.normalize(observation, action)).squeeze(-1)

@@ -1,7 +1,8 @@
 """Fixed-step ODE solvers for sampling from a conditional vector field (Eq. 4 / Eq. 11's G_θ)."""
 from __future__ import annotations
 
-from typing import Callable, Literal
+from collections.abc import Callable
+from typing import Literal
 
 import torch
 

@@ -2,7 +2,7 @@
 learnable log-std, and an MLP value network."""
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from tensordict.utils import NestedKey

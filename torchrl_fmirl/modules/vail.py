@@ -2,7 +2,7 @@
 ``z ~ q(z | s, a)`` in front of the logit."""
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -44,6 +44,9 @@ class VAILDiscriminator(StateActionDiscriminator):
         beta_init: initial ``β`` >= 0 (Peng et al.: 0).
         **kwargs: normalization and action-bound options of :class:`StateActionDiscriminator`.
     """
+
+    # buffers (registered in __init__), declared for the type checker
+    beta: torch.Tensor
 
     def __init__(
         self,
@@ -94,7 +97,8 @@ class VAILDiscriminator(StateActionDiscriminator):
             z = mu + log_std.exp() * eps  # Eq. 40: z ~ q(z | s, a), reparameterized
         return self.head(z).squeeze(-1), mu, log_std
 
-    def logit(self, observation: torch.Tensor, action: torch.Tensor, *, sample: bool = False) -> torch.Tensor:
+    def logit(  # type: ignore[override]  # its own estimator option
+            self, observation: torch.Tensor, action: torch.Tensor, *, sample: bool = False) -> torch.Tensor:
         """``(*B,)`` logits, from ``z = μ`` unless ``sample``."""
         return self.latent_logit(observation, action, sample=sample)[0]
 

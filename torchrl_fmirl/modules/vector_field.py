@@ -16,6 +16,9 @@ class SinusoidalTimeEmbedding(nn.Module):
     and the fast variation of the field over ``t`` are representable.
     """
 
+    # buffers (registered in __init__), declared for the type checker
+    frequencies: torch.Tensor
+
     def __init__(self, out_dim: int, num_frequencies: int = 32, max_frequency: float = 100.0):
         super().__init__()
         if num_frequencies < 1:
@@ -136,7 +139,7 @@ class ConditionalVectorField(nn.Module):
         h = base.unsqueeze(0) + emb
         if not share_first_linear:
             return self._finish_from(h, 0, inplace)
-        first = self.blocks[0]
+        first: ResidualBlock = self.blocks[0]  # type: ignore[assignment]  # nn.Sequential's items are typed Module
         z = first.linear(base).unsqueeze(0) + F.linear(emb, first.linear.weight)
         h = h.add_(F.silu(first.norm(z), inplace=True)) if inplace else h + F.silu(first.norm(z))
         return self._finish_from(h, 1, inplace)
@@ -148,13 +151,13 @@ class ConditionalVectorField(nn.Module):
         stream: one new tensor per block instead of three, which matters once the rows outgrow
         the cache."""
         if not inplace:
-            for block in self.blocks[start:]:
+            for block in self.blocks[start:]:  # type: ignore[attr-defined]  # a slice is a Sequential
                 h = block(h)
             return self.head(h)
         if torch.is_grad_enabled():
             raise RuntimeError("ConditionalVectorField: in-place blocks need torch.no_grad() (autograd would lose "
                                "the residual stream)")
-        for block in self.blocks[start:]:
+        for block in self.blocks[start:]:  # type: ignore[attr-defined]  # a slice is a Sequential
             h = h.add_(F.silu(block.norm(block.linear(h)), inplace=True))
         return self.head(h)
 

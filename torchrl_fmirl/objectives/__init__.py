@@ -1,4 +1,9 @@
 """TorchRL loss modules of FM-IRL and of the adversarial baselines."""
+from torchrl_fmirl.objectives.adversarial_baselines import (
+    AIRLDiscriminatorLoss,
+    VAILDiscriminatorLoss,
+    WAILDiscriminatorLoss,
+)
 from torchrl_fmirl.objectives.discriminator_loss import (
     AdversarialDiscriminatorLoss,
     FlowMatchingDiscriminatorLoss,
@@ -6,13 +11,7 @@ from torchrl_fmirl.objectives.discriminator_loss import (
     interpolate_gradient_penalty,
     logit_gradient_penalty,
 )
-from torchrl_fmirl.objectives.adversarial_baselines import (
-    AIRLDiscriminatorLoss,
-    VAILDiscriminatorLoss,
-    WAILDiscriminatorLoss,
-)
 from torchrl_fmirl.objectives.ppo_loss import FMRegularizedPPOLoss
-from torchrl_fmirl.objectives.sac_loss import FMRegularizedSACLoss
 from torchrl_fmirl.objectives.regularization import (
     FMRegularizerMixin,
     GeneratedPairPool,
@@ -21,6 +20,7 @@ from torchrl_fmirl.objectives.regularization import (
     fm_regularization,
     policy_deterministic_action,
 )
+from torchrl_fmirl.objectives.sac_loss import FMRegularizedSACLoss
 
 __all__ = [
     "AIRLDiscriminatorLoss",

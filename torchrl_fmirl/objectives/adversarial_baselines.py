@@ -161,7 +161,7 @@ class WAILDiscriminatorLoss(AdversarialDiscriminatorLoss):
         # Eq. 43 (critic side): min_f E_π[f] − E_E[f], each expectation a mean over its batch
         return critic_a.mean() - critic_e.mean()
 
-    def _diagnostics(self, critic_e: torch.Tensor, critic_a: torch.Tensor) -> dict:
+    def _diagnostics(self, critic_e: torch.Tensor, critic_a: torch.Tensor) -> dict:  # type: ignore[override]
         out = super()._diagnostics(critic_e, critic_a)
         out["wasserstein_estimate"] = (critic_e.mean() - critic_a.mean()).detach()
         return out

@@ -1,8 +1,8 @@
 """``FlowMatchingDiscriminatorLoss``: trains the FM-enhanced discriminator (Eq. 5 on Eq. 10)."""
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -100,7 +100,8 @@ class AdversarialDiscriminatorLoss(LossModule):
     tensor_keys: _AcceptedKeys
     _schedulable_buffers = frozenset({"gp_coeff"})
 
-    def __init__(self, discriminator: StateActionDiscriminator, *, gp_coeff: float = 0.0, logit_kwargs: dict | None = None):
+    def __init__(self, discriminator: StateActionDiscriminator, *, gp_coeff: float = 0.0,
+                 logit_kwargs: dict | None = None):
         super().__init__()
         if gp_coeff < 0:
             raise ValueError(f"gp_coeff must be >= 0, got {gp_coeff}.")
@@ -169,7 +170,7 @@ class AdversarialDiscriminatorLoss(LossModule):
         return TensorDict(out, batch_size=[])
 
     @staticmethod
-    def make_input(expert: TensorDictBase, agent: TensorDictBase) -> TensorDict:
+    def make_input(expert: TensorDictBase | Mapping, agent: TensorDictBase | Mapping) -> TensorDict:
         """Pack an expert batch and an agent batch (any batch sizes) into one input tensordict
         under the default ``"expert"`` / ``"agent"`` keys."""
         return TensorDict({"expert": expert, "agent": agent}, batch_size=[])
@@ -206,6 +207,7 @@ class FlowMatchingDiscriminatorLoss(AdversarialDiscriminatorLoss):
     """
 
     _schedulable_buffers = frozenset({"fm_bc_coeff", "fm_agent_coeff", "gp_coeff"})
+    discriminator: FlowMatchingDiscriminator  # narrower than the base's StateActionDiscriminator
 
     def __init__(
         self,

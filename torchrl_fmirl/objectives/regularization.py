@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import contextlib
-from typing import Callable, Literal
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -112,7 +113,7 @@ def policy_deterministic_action(
     td = TensorDict({observation_key: observation}, batch_size=observation.shape[:-1])
     ctx = params.to_module(actor) if params is not None else contextlib.nullcontext()
     with ctx:
-        dist = actor.get_dist(td)
+        dist = actor.get_dist(td)  # type: ignore[operator]  # a probabilistic actor's (not on the base class)
     return regularizer_action(dist, action)
 
 
@@ -150,8 +151,15 @@ class FMRegularizerMixin:
 
     _schedulable_buffers = frozenset({"fm_coeff"})
 
+    if TYPE_CHECKING:  # provided by the torchrl loss this is mixed into (not in __annotations__ at run time)
+        fm_coeff: torch.Tensor  # the buffer registered by _init_fm_regularizer
+        tensor_keys: Any
+        actor_network: TensorDictModuleBase
+        actor_network_params: TensorDictBase | None
+        register_coeff_buffer: Callable[[str, float], None]
+
     def _init_fm_regularizer(self, fm_coeff: float, generator: Generator | None, num_generated: int,
-                             fm_reduction: str, generator_keys: tuple[NestedKey, NestedKey],
+                             fm_reduction: Literal["sum", "mean"], generator_keys: tuple[NestedKey, NestedKey],
                              fm_action: RegularizerAction = "mean") -> None:
         if fm_coeff < 0:
             raise ValueError(f"fm_coeff must be >= 0, got {fm_coeff}.")
@@ -177,7 +185,7 @@ class FMRegularizerMixin:
         self._out_keys = values
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td_out = super().forward(tensordict)
+        td_out = super().forward(tensordict)  # type: ignore[misc]  # the loss class after this mixin
         if float(self.fm_coeff) == 0.0:
             td_out.set("loss_fm_regularization", torch.zeros((), device=self.fm_coeff.device))
             return td_out
@@ -190,8 +198,10 @@ class FMRegularizerMixin:
         return actor_fm_regularization(
             self.actor_network, tensordict, observation_key=k.observation,
             generated_observation_key=k.generated_observation, generated_action_key=k.generated_action,
-            generator=self.generator, num_generated=self.num_generated, generator_keys=self.generator_keys,
-            reduction=self.fm_reduction, params=self.actor_network_params if getattr(self, "functional", True) else None,
+            generator=self.generator, num_generated=self.num_generated,
+            generator_keys=self.generator_keys,  # type: ignore[arg-type]  # the pair, as a tuple() of unknown length
+            reduction=self.fm_reduction,
+            params=self.actor_network_params if getattr(self, "functional", True) else None,
             action=self.fm_action,
         )
 
@@ -226,5 +236,6 @@ class GeneratedPairPool:
     def __call__(self, num: int) -> TensorDictBase:
         if self._pool is None:
             self.refresh()
-        idx = torch.randint(self._pool.shape[0], (num,), device=self._pool.device)
-        return self._pool[idx]
+        # refresh() has set the pool
+        idx = torch.randint(self._pool.shape[0], (num,), device=self._pool.device)  # type: ignore[union-attr]
+        return self._pool[idx]  # type: ignore[index]

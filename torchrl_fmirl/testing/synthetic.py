@@ -9,7 +9,7 @@ Use them to unit-test your own pipeline::
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict

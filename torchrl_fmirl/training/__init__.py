@@ -28,7 +28,13 @@ from torchrl_fmirl.training.components import (
     policy_log_prob,
 )
 from torchrl_fmirl.training.evaluation import evaluate_policy
-from torchrl_fmirl.training.export import DeployedPolicy, UnsafeStudentError, check_student_file, export_student, load_student
+from torchrl_fmirl.training.export import (
+    DeployedPolicy,
+    UnsafeStudentError,
+    check_student_file,
+    export_student,
+    load_student,
+)
 from torchrl_fmirl.training.loggers import make_logger, plot_learning_curve
 
 __all__ = [

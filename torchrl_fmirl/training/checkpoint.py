@@ -20,6 +20,7 @@ import tempfile
 import warnings
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -37,7 +38,8 @@ def rng_state() -> dict:
     py_version, py_state, py_gauss = random.getstate()
     return {
         "torch": torch.get_rng_state(),
-        "numpy": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+        # get_state() returns the legacy tuple (its default); numpy's stub unions it with the dict form
+        "numpy": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),  # type: ignore[attr-defined]
                   "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
         "python": {"version": int(py_version), "state": torch.tensor(py_state, dtype=torch.int64),
                    "gauss": py_gauss},
@@ -47,7 +49,8 @@ def rng_state() -> dict:
 def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
-    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
     p = state["python"]
     random.setstate((p["version"], tuple(int(v) for v in p["state"].tolist()), p["gauss"]))
 
@@ -293,7 +296,8 @@ def _record_key(checkpoint: dict):
 
     pair_id = str(record.get("id")) if isinstance(record, dict) else ""
     if not isinstance(record, dict) or not re.fullmatch(r"[0-9a-f]{1,64}", pair_id):
-        raise CheckpointLoadError(f"the checkpoint's replay-buffer record {record!r} is not {{'frames': int, 'id': hex}}")
+        raise CheckpointLoadError(f"the checkpoint's replay-buffer record {record!r} "
+                                  "is not {'frames': int, 'id': hex}")
     return int(record["frames"]), pair_id
 
 
@@ -340,7 +344,7 @@ def save_checkpoint_and_replay_buffer(state: dict, path: str | os.PathLike, buff
 
     path, buffer_path = Path(path), Path(buffer_path)
     frames = int(state["frames"])
-    record = None
+    record: dict[str, Any] | None = None
     if buffer is not None:
         record = {"frames": frames, "id": secrets.token_hex(8)}
         folder = paired_replay_buffer_path(buffer_path, frames, record["id"])

@@ -15,7 +15,8 @@ contracts in pyproject.toml).
 from __future__ import annotations
 
 import inspect
-from typing import Any, Callable, Mapping, NamedTuple
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 import torch
 from tensordict import TensorDictBase
@@ -34,7 +35,7 @@ from torchrl_fmirl.objectives.adversarial_baselines import (
     WAILDiscriminatorLoss,
 )
 from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
-from torchrl_fmirl.transforms.fm_reward import FMRewardTransform
+from torchrl_fmirl.transforms.fm_reward import FMRewardTransform, RewardType
 
 # subclasses before their bases (DRAIL is an FM discriminator, WAIL's critic a GAIL MLP)
 DISCRIMINATORS: dict[str, type[StateActionDiscriminator]] = {
@@ -55,7 +56,8 @@ LOSSES: dict[str, type[AdversarialDiscriminatorLoss]] = {
     "wail": WAILDiscriminatorLoss,
     "vail": VAILDiscriminatorLoss,
 }
-DEFAULT_REWARD_TYPES = {"fm": "airl", "drail": "airl", "gail": "gail", "airl": "airl", "wail": "wail", "vail": "gail"}
+DEFAULT_REWARD_TYPES: dict[str, RewardType] = {"fm": "airl", "drail": "airl", "gail": "gail", "airl": "airl",
+                                                "wail": "wail", "vail": "gail"}
 
 
 class DiscriminatorComponents(NamedTuple):
@@ -149,7 +151,8 @@ def build_discriminator_loss(discriminator: StateActionDiscriminator, **options)
     return cls(discriminator, **options)
 
 
-def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_type: str | None = None, **options) -> FMRewardTransform:
+def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_type: RewardType | None = None,
+                           **options) -> FMRewardTransform:
     """:class:`FMRewardTransform` for ``discriminator``; ``reward_type=None`` takes the kind's
     default (fm/drail/airl ``"airl"``, gail/vail ``"gail"``, wail ``"wail"``). ``num_samples``
     is passed only to ``fm``/``drail`` (the others have no Monte Carlo estimate). AIRL's
@@ -176,7 +179,8 @@ def config_options(cfg: Mapping) -> dict[str, Any]:
     d, r = cfg["discriminator"], cfg["reward"]
     kind = d["kind"]
     _check_kind(kind)
-    disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"], normalize_actions=d["normalize_actions"])
+    disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"],
+                                normalize_actions=d["normalize_actions"])
     loss: dict[str, Any] = dict(gp_coeff=float(d["gp_coeff"]))
     if kind in GENERATIVE_KINDS:
         disc.update(
@@ -213,7 +217,8 @@ def check_generator_fitted(cfg: Mapping) -> None:
         raise ValueError(
             "config: fm.coeff > 0 regularizes the student towards the c = 1 generator, but nothing fits that "
             "generator to the demonstrations (discriminator.fm_bc_coeff = 0 and discriminator.pretrain_steps = 0; "
-            "the BCE alone leaves it arbitrary). Set discriminator.fm_bc_coeff > 0 or discriminator.pretrain_steps > 0, "
+            "the BCE alone leaves it arbitrary). Set discriminator.fm_bc_coeff > 0 or "
+            "discriminator.pretrain_steps > 0, "
             "or fm.allow_unfitted_generator=true to run anyway."
         )
 
@@ -247,7 +252,8 @@ def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int) 
     opts = config_options(cfg)
     disc = build_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])
     return DiscriminatorComponents(
-        opts["kind"], disc, build_discriminator_loss(disc, **opts["loss"]), build_reward_transform(disc, **opts["reward"])
+        opts["kind"], disc, build_discriminator_loss(disc, **opts["loss"]),
+        build_reward_transform(disc, **opts["reward"]),
     )
 
 
@@ -300,6 +306,7 @@ def discriminator_input(
                 raise ValueError(f"discriminator_input: AIRL needs {key!r} (log π of the action under the current "
                                  "policy); pass policy=actor (and observation_transform) to compute it.")
             if not (isinstance(key, tuple) and len(key) > 1):
-                raise ValueError(f"discriminator_input: the log-prob key {key!r} must lie inside a batch's sub-tensordict.")
+                raise ValueError(f"discriminator_input: the log-prob key {key!r} must lie inside a batch's "
+                                 "sub-tensordict.")
             td.set(key, policy_log_prob(policy, td.get(key[:-1]), observation_transform=observation_transform))
     return td.select(*loss.in_keys)

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -422,7 +423,8 @@ def _check_free(key: str, value) -> None:
     ok = value is None or isinstance(value, (bool, str, int)) or (isinstance(value, float) and math.isfinite(value))
     if not ok:
         if isinstance(value, (list, tuple)) and all(
-                v is None or isinstance(v, (bool, str, int)) or (isinstance(v, float) and math.isfinite(v)) for v in value):
+                v is None or isinstance(v, (bool, str, int)) or (isinstance(v, float) and math.isfinite(v))
+                for v in value):
             return
         _fail(key, "a bool, string, number or null", value)
 
@@ -474,4 +476,5 @@ def _cross_checks(data: dict, recipe: str) -> None:
             "the collector would still run a full batch. Set collector.total_frames >= collector.frames_per_batch.")
     num_envs = _get(data, "env.num_envs")
     if batch % num_envs:
-        raise ValueError(f"config: collector.frames_per_batch ({batch}) must be a multiple of env.num_envs ({num_envs})")
+        raise ValueError(f"config: collector.frames_per_batch ({batch}) must be a multiple of "
+                         f"env.num_envs ({num_envs})")

@@ -98,7 +98,8 @@ def _dec(e, arrays: list[torch.Tensor], existing: Any = None):
         return np.frombuffer(bytes.fromhex(e[2]), dtype=np.dtype(e[1]))[0]
     if tag == "g":
         state = _dec(e[1], arrays)
-        if isinstance(existing, np.random.Generator) and type(existing.bit_generator).__name__ == state["bit_generator"]:
+        if (isinstance(existing, np.random.Generator)
+                and type(existing.bit_generator).__name__ == state["bit_generator"]):
             existing.bit_generator.state = state
             return existing
         return _new_generator(state)
@@ -179,7 +180,8 @@ def gym_state(env) -> dict:
             spec = mujoco.mjtState.mjSTATE_INTEGRATION
             physics = np.empty(mujoco.mj_stateSize(model, spec), dtype=np.float64)
             mujoco.mj_getState(model, data, physics, spec)
-            sims.append([path, _enc(physics, arrays), _enc({k: v.copy() for k, v in _mj_data_arrays(data).items()}, arrays),
+            sims.append([path, _enc(physics, arrays),
+                         _enc({k: v.copy() for k, v in _mj_data_arrays(data).items()}, arrays),
                          ["f", float.hex(float(data.time))]])
     return {"version": VERSION, "json": json.dumps({"objects": objects, "mujoco": sims}), "arrays": arrays}
 
@@ -291,7 +293,8 @@ def collector_state(collector) -> dict:
     entries = {}
     for key, value in flat.items():
         if not isinstance(value, torch.Tensor):
-            raise NotImplementedError(f"collector state: carrier entry {key!r} is not a tensor ({type(value).__name__})")
+            raise NotImplementedError(f"collector state: carrier entry {key!r} is not a tensor "
+                                      f"({type(value).__name__})")
         entries[key] = value.detach().clone().cpu()
     return {
         "carrier": entries,

@@ -62,7 +62,9 @@ def _sequential_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int
 
 def _batched_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int):
     (b,) = env.batch_size
-    returns, lengths, successes = [], [], []
+    returns: list[float] = []
+    lengths: list[int] = []
+    successes: list[bool] = []
     has_success = False
     while len(returns) < num_episodes:
         td = env.reset()

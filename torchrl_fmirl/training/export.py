@@ -20,6 +20,12 @@ class DeployedPolicy(nn.Module):
     """Raw observation ``(*batch, ds)`` → deterministic action ``(*batch, da)``: normalizes
     with the training statistics, runs the student's mean network, clips to the bounds."""
 
+    # buffers (registered in __init__), declared for the type checker
+    obs_loc: torch.Tensor
+    obs_scale: torch.Tensor
+    action_low: torch.Tensor
+    action_high: torch.Tensor
+
     def __init__(self, mean_net: nn.Module, obs_loc, obs_scale, action_low, action_high):
         super().__init__()
         self.mean_net = mean_net

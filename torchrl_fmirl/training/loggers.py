@@ -68,8 +68,8 @@ def wandb_mode(mode: str = "auto") -> str:
     import netrc
 
     try:
-        logged_in = any(netrc.netrc().authenticators(host) for host in ("api.wandb.ai",
-                                                                       os.environ.get("WANDB_BASE_URL", "api.wandb.ai")))
+        logged_in = any(netrc.netrc().authenticators(host)
+                        for host in ("api.wandb.ai", os.environ.get("WANDB_BASE_URL", "api.wandb.ai")))
     except (OSError, netrc.NetrcParseError):
         logged_in = False
     return "online" if logged_in else "offline"

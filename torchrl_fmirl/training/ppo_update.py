@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -185,7 +185,8 @@ class FusedPPOUpdate:
             a_pi = loc_all[n:]
             if noise is not None:  # fm.action: sample, IndependentNormal.rsample with the eager noise
                 a_pi = a_pi + noise * scale_all[n:]
-            losses["loss_fm_regularization"] = fm_coeff * fm_regularization(a_pi, gen_act, reduction=self.loss.fm_reduction)
+            losses["loss_fm_regularization"] = fm_coeff * fm_regularization(a_pi, gen_act,
+                                                                            reduction=self.loss.fm_reduction)
         total = 0
         for key in _LOSS_ORDER:
             total = total + losses[key]
@@ -260,7 +261,8 @@ class FusedPPOUpdate:
         if not torch.isfinite(total):
             if self.total_loss is None:
                 raise FloatingPointError(f"PPO loss is not finite: {float(total)}")
-            self.total_loss(TensorDict({k: v.detach() for k, v in losses.items()}, []), "ppo")  # raises, naming the term
+            # raises, naming the term
+            self.total_loss(TensorDict({k: v.detach() for k, v in losses.items()}, []), "ppo")
         self.optimizer.zero_grad()
         total.backward()
         self._step()

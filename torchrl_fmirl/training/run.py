@@ -12,8 +12,9 @@ import os
 import random
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,8 +36,14 @@ from torchrl_fmirl.training.checkpoint import (
 )
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
-from torchrl_fmirl.training.loggers import (SentLedger, log_run_artifacts, logger_options, make_logger,
-                                           plot_learning_curve, truncate_csv_logs)
+from torchrl_fmirl.training.loggers import (
+    SentLedger,
+    log_run_artifacts,
+    logger_options,
+    make_logger,
+    plot_learning_curve,
+    truncate_csv_logs,
+)
 
 NORM_KEY = "observation_norm"  # what the student sees: (obs - loc) / scale, expert statistics
 COLLECTOR_BACKENDS = ("direct", "process", "ray")
@@ -77,7 +84,8 @@ def progress_line(row: dict, total_frames: int, metric: str) -> str:
         parts.append(f"{row['time/fps']:,.0f} fps")
     key = f"eval/{metric}_mean"
     if key in row:
-        parts.append(f"eval {metric} {format_value(row[key], metric)} ± {format_value(row.get(f'eval/{metric}_std'), metric)}")
+        parts.append(f"eval {metric} {format_value(row[key], metric)} "
+                     f"± {format_value(row.get(f'eval/{metric}_std'), metric)}")
     if "disc/d_expert" in row:
         parts.append(f"D_expert {row['disc/d_expert']:.2f} D_agent {row.get('disc/d_agent', float('nan')):.2f}")
     if "time/elapsed_s" in row:
@@ -210,7 +218,8 @@ def make_collector(
     ray = require_optional("ray", "ray", "collector.backend=ray")
 
     collector = Collector(
-        [create_env_fn] * num_workers, policy, backend="ray", weight_updater=_object_store_weight_updater(), num_collectors=num_workers, sync=True,
+        [create_env_fn] * num_workers, policy, backend="ray", weight_updater=_object_store_weight_updater(),
+        num_collectors=num_workers, sync=True,
         backend_options={
             # joins RAY_ADDRESS's cluster if set, else starts a local instance
             "ray_init_config": None if ray.is_initialized() else {
@@ -370,7 +379,8 @@ class TrainingRun:
         # None: as the command line asked (--resume RUN_DIR, see rewrite_resume_flag)
         self.allow_resume = _key(run_dir) in _RESUME_REQUESTED if allow_resume is None else allow_resume
         self.replay_buffer = replay_buffer
-        self.replay_buffer_dir = Path(replay_buffer_dir) if replay_buffer_dir is not None else self.run_dir / "replay_buffer"
+        self.replay_buffer_dir = (Path(replay_buffer_dir) if replay_buffer_dir is not None
+                                  else self.run_dir / "replay_buffer")
         self.allow_empty_buffer = (_key(run_dir) in _EMPTY_BUFFER_ALLOWED if allow_empty_buffer is None
                                    else allow_empty_buffer)
         acquire_run_lock(self.run_dir)
@@ -420,7 +430,8 @@ class TrainingRun:
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
                                                    set_aside_unusable=True)
         buffer_from = None
-        if self.replay_buffer is not None:  # the loaded checkpoint's own buffer (or a refusal), before any state changes
+        # the loaded checkpoint's own buffer (or a refusal), before any state changes
+        if self.replay_buffer is not None:
             buffer_from = load_paired_replay_buffer(self.replay_buffer, self.replay_buffer_dir, ckpt,
                                                     allow_empty=self.allow_empty_buffer)
         for name, obj in self.state.items():
@@ -448,7 +459,8 @@ class TrainingRun:
         self.resumed = True
         dropped = truncate_csv_logs(self.run_dir, self.frames)
         log.info(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
-              + (f"; replay buffer: {len(self.replay_buffer)} transitions from {buffer_from.name}" if buffer_from else "")
+              + (f"; replay buffer: {len(self.replay_buffer)} transitions from {buffer_from.name}"
+                 if buffer_from else "")
               + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         return True
 
@@ -726,7 +738,8 @@ def recorded_config_dir(run_dir) -> str | None:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
-        raise SystemExit(f"--resume: {path}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
+        raise SystemExit(  # noqa: B904  (the message carries the YAML error; no traceback is shown)
+            f"--resume: {path}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
     sources = data
     for key in ("hydra", "runtime", "config_sources"):
         sources = sources.get(key) if isinstance(sources, dict) else None
@@ -834,7 +847,8 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
         try:
             data = yaml.safe_load(saved.read_text())
         except yaml.YAMLError as err:
-            raise SystemExit(f"--resume: {saved}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
+            raise SystemExit(  # noqa: B904  (the message carries the YAML error; no traceback is shown)
+                f"--resume: {saved}: not plain YAML data ({' '.join(str(err).split())[:200]}); refused")
         if not isinstance(data, list):
             raise SystemExit(f"--resume: {saved}: expected a list of overrides, got {type(data).__name__}; refused")
         for o in data:

@@ -2,7 +2,7 @@
 teacher pre-training, discriminator updates, and the env's own episode metrics of a batch."""
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase

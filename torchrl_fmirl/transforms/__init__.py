@@ -8,4 +8,5 @@ from torchrl_fmirl.transforms.fm_reward import (
 )
 from torchrl_fmirl.transforms.reward_normalization import DiscountedReturnNormalization
 
-__all__ = ["DiscountedReturnNormalization", "FMRewardTransform", "airl_reward", "gail_reward", "raw_reward", "wail_reward"]
+__all__ = ["DiscountedReturnNormalization", "FMRewardTransform", "airl_reward", "gail_reward", "raw_reward",
+           "wail_reward"]

@@ -2,7 +2,8 @@
 of any adversarial baseline's discriminator (GAIL, DRAIL, AIRL, WAIL, VAIL)."""
 from __future__ import annotations
 
-from typing import Callable, Literal
+from collections.abc import Callable
+from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -40,6 +41,10 @@ class RunningMeanSquare(torch.nn.Module):
     """Running mean of ``x²`` over batches (an exponential moving average with weight
     ``momentum`` per batch; the first batch sets it), as buffers ``mean_square`` and ``batches``
     so that a checkpoint of this module alone restores it."""
+
+    # buffers (registered in __init__), declared for the type checker
+    mean_square: torch.Tensor
+    batches: torch.Tensor
 
     def __init__(self, momentum: float = 0.1):
         super().__init__()
@@ -199,6 +204,7 @@ class FMRewardTransform(Transform):
         self.logit_clip = float(logit_clip)
         self.logit_stats = RunningMeanSquare(logit_momentum)
         self.distance_kwargs = distance_kwargs
+        names: tuple[str, ...]
         if reward_type == "constant":
             names = ()
         elif reward_type in COMPONENT_REWARDS:
@@ -220,7 +226,8 @@ class FMRewardTransform(Transform):
         if self.reward_type == "constant":
             return torch.full(observation.shape[:-1], self.offset, dtype=torch.float32, device=observation.device)
         if self.reward_type in COMPONENT_REWARDS:
-            return getattr(self.discriminator, COMPONENT_REWARDS[self.reward_type][0])(observation, action, **transition)
+            component = getattr(self.discriminator, COMPONENT_REWARDS[self.reward_type][0])
+            return component(observation, action, **transition)
         options = dict(self.distance_kwargs, **transition)
         if self.num_samples is not None:
             options["num_samples"] = self.num_samples
