@@ -302,20 +302,30 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------------- aggregate
 # config paths that do not change what a run learns: where it runs, how fast, what it logs
+# config paths that do not change what a run learns: where it runs, how fast, what it logs; and
+# task.demo_episodes, a default of demos.num_episodes, which holds the value used
 NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
-                "collector.backend", "collector.num_workers")
+                "collector.backend", "collector.num_workers", "task.demo_episodes")
 
 
 def run_settings(run_dir: Path) -> str | None:
-    """A short fingerprint of the run's composed config (``hydra/config.yaml``) without
-    :data:`NOT_SETTINGS`: two runs with the same fingerprint differ only in seed and plumbing,
-    so their scores may be pooled. ``None`` when the run directory has no config."""
+    """A short fingerprint of the run's composed config (``hydra/config.yaml``, interpolations
+    resolved where they can be) without :data:`NOT_SETTINGS`: two runs with the same fingerprint
+    differ only in seed and plumbing, so their scores may be pooled. ``None`` when the run
+    directory has no config."""
     import yaml
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
 
     path = run_dir / "hydra" / "config.yaml"
     if not path.is_file():
         return None
-    cfg = yaml.safe_load(path.read_text()) or {}
+    raw = yaml.safe_load(path.read_text()) or {}
+    raw.pop("hydra", None)
+    try:  # e.g. demos.num_episodes: ${oc.select:task.demo_episodes,null} -> its value
+        cfg = OmegaConf.to_container(OmegaConf.create(raw), resolve=True)
+    except OmegaConfBaseException:  # a recipe's own resolver (fm_policy_rl's `lower`): as written
+        cfg = raw
     for dotted in NOT_SETTINGS:
         *parents, leaf = dotted.split(".")
         node = cfg
