@@ -539,8 +539,8 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
             lines.append(f"- {PAPER_TASK_LABELS.get(row['task'], row['task'])}, "
                          f"{METHODS[row['method']].label if row['method'] in METHODS else row['method']}: "
                          f"{fmt(row['mean'], metric)} ± {fmt(row.get('std', 0.0), metric)} (n={n}), {budget} "
-                         f"(aggregated at `{row.get('commit')}`, {row.get('date')}; recorded before per-run "
-                         "settings were: earlier profiles, see the sections below)")
+                         f"(aggregated at `{row.get('commit')}`, {row.get('date')}; recorded without per-run "
+                         "settings, i.e. before 2026-12-16: earlier profiles and data, see the sections below)")
     lines += [""] + [f"![learning curves {t}]({img_rel}/learning_{t}.png)" for t in tasks] + [END]
     return "\n".join(lines)
 

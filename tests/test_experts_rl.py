@@ -59,7 +59,8 @@ def test_shipped_rl_expert_demos(task):
     assert meta["task"] == task and meta["env_id"] == TASKS[task].env_id
     assert meta["expert"] == "sac"
     # the command that collected the shipped set (recipes/tools/ since the tools moved there)
-    assert meta["command"].split(" --task")[0] in ("python recipes/collect_demos.py", "python recipes/tools/collect_demos.py")
+    script = meta["command"].split(" --task")[0]
+    assert script in ("python recipes/collect_demos.py", "python recipes/tools/collect_demos.py")
     assert f"--task {task} --expert sac" in meta["command"]
     assert meta["num_episodes"] == td["episode"].unique().numel() >= 20
     assert (td["action"].abs() <= 1).all()
