@@ -54,7 +54,9 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
     assert "| FM-IRL |" in section and "0.8731 ± 0.0331" in section and "(n=2)" in section
     assert "| GAIL |" in section and "0.6902 ± 0.0826" in section
     assert "benchmarks/learning.py run --tasks pointmaze" in section  # the command that produced it
-    assert re.search(r"FM-IRL: 256 frames \(runs at `[0-9a-f]{7,}(\+dirty)?`, \d{4}-\d\d-\d\d\)", section)  # per entry
+    # per entry: budget, commit, date and the settings fingerprint its seeds were pooled under
+    entry = r"FM-IRL: 256 frames \(runs at `[0-9a-f]{7,}(\+dirty)?`, \d{4}-\d\d-\d\d, settings `[0-9a-f]{8}`\)"
+    assert re.search(entry, section)
     png = docs / "img" / "learning_pointmaze.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = json.loads((docs / "results.json").read_text())
