@@ -186,8 +186,10 @@ def hopper_demos(tmp: Path) -> str:
 def run_recipe(overrides: list[str], run_dir: Path, recipe_root: Path) -> list[dict]:
     """recipes/fmirl_ppo.py of ``recipe_root`` (its own package first on the path) on Hopper, no
     evaluation inside the timed loop; returns the history rows of the training iterations."""
+    fm_teacher = not any(o.startswith("method=") and o not in ("method=fmirl", "method=survival") for o in overrides)
+    no_pretraining = ["discriminator.pretrain_steps=0"] if fm_teacher else []  # the other kinds have no such key
     cmd = [sys.executable, str(recipe_root / "recipes" / "fmirl_ppo.py"), "task=hopper", "eval.episodes=1",
-           "eval.final_episodes=1", "task.max_episode_steps=50", "discriminator.pretrain_steps=0", "logger.backend=",
+           "eval.final_episodes=1", "task.max_episode_steps=50", *no_pretraining, "logger.backend=",
            "checkpoint.interval_batches=1000", *overrides, f"hydra.run.dir={run_dir}"]
     env = {**os.environ, "WANDB_MODE": "offline", "PYTHONPATH": os.pathsep.join(
         [str(recipe_root), *filter(None, [os.environ.get("PYTHONPATH")])])}

@@ -19,15 +19,13 @@ initial noise fixed to zeros).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
-import random
 import sys
 import time
-from pathlib import Path
 
 import hydra
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -45,38 +43,10 @@ from torchrl_fmirl.training import (
     set_rng_state,
 )
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
-from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
-from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries
+from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries, start_recipe
 
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def validate_config(cfg: DictConfig) -> None:
-    check_config(cfg, "bc")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
-    if cfg.policy not in ("fp", "dp"):
-        raise ValueError(f"config: policy must be 'fp' or 'dp', got {cfg.policy!r}")
-    positive = {
-        "train.steps": cfg.train.steps, "train.batch_size": cfg.train.batch_size, "train.lr": cfg.train.lr,
-        "fp.steps": cfg.fp.steps, "dp.num_steps": cfg.dp.num_steps, "network.hidden_dim": cfg.network.hidden_dim,
-        "network.num_layers": cfg.network.num_layers, "eval.interval_steps": cfg.eval.interval_steps,
-        "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
-        "checkpoint.interval_steps": cfg.checkpoint.interval_steps,
-        "task.max_episode_steps": cfg.task.max_episode_steps,
-    }
-    for key, value in positive.items():
-        if not value > 0:
-            raise ValueError(f"config: {key} must be > 0, got {value}")
-    if cfg.train.lr_schedule not in ("cosine", "constant"):
-        raise ValueError(f"config: train.lr_schedule must be 'cosine' or 'constant', got {cfg.train.lr_schedule!r}")
-    if cfg.dp.schedule not in ("cosine", "linear"):
-        raise ValueError(f"config: dp.schedule must be 'cosine' or 'linear', got {cfg.dp.schedule!r}")
-    if cfg.task.metric not in ("success", "return"):
-        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
+log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recipe>.log) and the console
 
 
 def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
@@ -89,11 +59,7 @@ def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
 
 
 def train(cfg: DictConfig) -> dict:
-    validate_config(cfg)
-    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    seed_everything(cfg.seed)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
+    run_dir, _ = start_recipe(cfg, "bc")  # config checked, seeded, threads
 
     probe = make_env(cfg.task.name)
     # checked against the task's env (dims, dtypes, actions inside the action space) first
@@ -139,7 +105,7 @@ def train(cfg: DictConfig) -> dict:
         step, history, train_s, eval_s = ckpt["step"], ckpt["history"], ckpt["train_s"], ckpt["eval_s"]
         set_rng_state(ckpt["rng"])
         dropped = truncate_csv_logs(run_dir, step)
-        print(f"resumed {run_dir} at step {step} from {used.name}"
+        log.info(f"resumed {run_dir} at step {step} from {used.name}"
               + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         if step >= total:
             raise SystemExit(f"{run_dir} is already complete ({step} steps)")
@@ -224,12 +190,12 @@ def train(cfg: DictConfig) -> dict:
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
     log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])
     mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
-    print(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
+    log.info(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
           f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "
           f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; "
           f"return = {final.get('eval/return_mean', float('nan')):.2f}; "
           f"demonstrations: {demo_score}; training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min")
-    print(f"run directory: {run_dir}")
+    log.info(f"run directory: {run_dir}")
     return summary
 
 

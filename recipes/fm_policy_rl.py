@@ -22,11 +22,8 @@ and learning_curve.png.
 from __future__ import annotations
 
 import functools
-import os
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import hydra
 import torch
@@ -35,26 +32,21 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import ObservationNorm
 from torchrl.objectives.value import GAE
-from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
 from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.envs import make_env
-from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.run import (
-    COLLECTOR_BACKENDS,
     NORM_KEY,
     TrainingRun,
     env_factory,
     load_task_demonstrations,
-    rewrite_resume_flag,
-    seed_everything,
-    select_device,
+    recipe_cli,
+    start_recipe,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 
-OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)
 ALGOS = ("fm_ppo", "fm_a2c", "fpo")
 
 
@@ -64,63 +56,6 @@ def reward_mode(cfg: DictConfig) -> str:
     if mode not in ("true", "learned"):
         raise ValueError(f"config: reward must be 'true' (env reward) or 'learned' (FM-IRL reward), got {cfg.reward!r}")
     return mode
-
-
-def validate_config(cfg: DictConfig) -> None:
-    """Fail early, naming the key (Hydra itself rejects unknown keys and preset names)."""
-    check_config(cfg, "fm_policy_rl")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
-    if cfg.algorithm not in ALGOS:
-        raise ValueError(f"config: algorithm must be one of {ALGOS} (set it with algo=...), got {cfg.algorithm!r}")
-    mode = reward_mode(cfg)
-    positive = {
-        "collector.total_frames": cfg.collector.total_frames,
-        "collector.frames_per_batch": cfg.collector.frames_per_batch,
-        "env.num_envs": cfg.env.num_envs, "policy.steps": cfg.policy.steps, "policy.hidden_dim": cfg.policy.hidden_dim,
-        "policy.num_layers": cfg.policy.num_layers, "policy.num_time_frequencies": cfg.policy.num_time_frequencies,
-        "optim.lr": cfg.optim.lr, "optim.epochs": cfg.optim.epochs, "optim.num_minibatches": cfg.optim.num_minibatches,
-        "optim.max_grad_norm": cfg.optim.max_grad_norm, "eval.interval_frames": cfg.eval.interval_frames,
-        "eval.episodes": cfg.eval.episodes, "eval.final_episodes": cfg.eval.final_episodes,
-        "checkpoint.interval_batches": cfg.checkpoint.interval_batches,
-        "task.max_episode_steps": cfg.task.max_episode_steps,
-        "fm_ppo.num_probes": cfg.fm_ppo.num_probes, "fpo.num_samples": cfg.fpo.num_samples,
-    }
-    if mode == "learned":
-        d = cfg.discriminator
-        positive.update({"discriminator.lr": d.lr, "discriminator.batch_size": d.batch_size,
-                         "discriminator.num_samples": d.num_samples, "discriminator.hidden_dim": d.hidden_dim,
-                         "discriminator.num_layers": d.num_layers,
-                         "learned_reward.num_samples": cfg.learned_reward.num_samples})
-    for key, value in positive.items():
-        if not value > 0:
-            raise ValueError(f"config: {key} must be > 0, got {value}")
-    for key in ("optim.critic_coeff", "fm_ppo.entropy_coeff", "discriminator.updates_per_batch",
-                "discriminator.pretrain_steps"):
-        if not OmegaConf.select(cfg, key) >= 0:
-            raise ValueError(f"config: {key} must be >= 0, got {OmegaConf.select(cfg, key)}")
-    for key in ("optim.gamma", "optim.lmbda"):
-        if not 0 <= OmegaConf.select(cfg, key) <= 1:
-            raise ValueError(f"config: {key} must lie in [0, 1], got {OmegaConf.select(cfg, key)}")
-    for key in ("fm_ppo.clip_epsilon", "fpo.clip_epsilon"):
-        if not 0 < OmegaConf.select(cfg, key) < 1:
-            raise ValueError(f"config: {key} must lie in (0, 1), got {OmegaConf.select(cfg, key)}")
-    if cfg.optim.num_minibatches > cfg.collector.frames_per_batch:
-        raise ValueError("config: optim.num_minibatches must not exceed collector.frames_per_batch "
-                         f"({cfg.optim.num_minibatches} > {cfg.collector.frames_per_batch})")
-    if cfg.collector.frames_per_batch % cfg.env.num_envs:
-        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
-                         f"multiple of env.num_envs ({cfg.env.num_envs})")
-    if cfg.collector.backend not in COLLECTOR_BACKENDS:
-        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, "
-                         f"got {cfg.collector.backend!r}")
-    if cfg.normalization not in ("demos", "none"):
-        raise ValueError(f"config: normalization must be 'demos' or 'none', got {cfg.normalization!r}")
-    if cfg.fm_ppo.trace_estimator not in ("hutchinson", "exact"):
-        raise ValueError("config: fm_ppo.trace_estimator must be 'hutchinson' or 'exact', "
-                         f"got {cfg.fm_ppo.trace_estimator!r}")
-    if cfg.fpo.cfm_reduction not in ("mean", "sum"):
-        raise ValueError(f"config: fpo.cfm_reduction must be 'mean' or 'sum', got {cfg.fpo.cfm_reduction!r}")
-    if cfg.task.metric not in ("success", "return"):
-        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
 
 
 def expert_normalization(observation: torch.Tensor | None, obs_dim: int, eps: float = 1e-6) -> ObservationNorm:
@@ -149,12 +84,7 @@ def loss_kwargs(cfg: DictConfig) -> dict:
 
 
 def train(cfg: DictConfig) -> dict:
-    validate_config(cfg)
-    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    seed_everything(cfg.seed)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    device = select_device(cfg.device)
+    run_dir, device = start_recipe(cfg, "fm_policy_rl")  # config checked, seeded, threads, device
     mode, algo = reward_mode(cfg), cfg.algorithm
     learned = mode == "learned"
 
@@ -206,7 +136,7 @@ def train(cfg: DictConfig) -> dict:
     o = cfg.optim
     gae = GAE(gamma=o.gamma, lmbda=o.lmbda, value_network=critic, average_gae=False)
     opt = torch.optim.Adam(loss.parameters(), lr=o.lr, eps=o.adam_eps)
-    frames_per_batch, total_frames = cfg.collector.frames_per_batch, cfg.collector.total_frames
+    frames_per_batch = cfg.collector.frames_per_batch
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=device),
                           sampler=SamplerWithoutReplacement(),
                           batch_size=max(1, frames_per_batch // o.num_minibatches))
@@ -227,7 +157,6 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- loop
     collector = run.make_collector(make_train_env, actor, device=device)
     run.start()
-    bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:
         batch = batch.to(device)
         row = run.begin_iteration(batch.numel())
@@ -271,13 +200,7 @@ def train(cfg: DictConfig) -> dict:
         row["time/updates_s"] = sum(step_times)
         collector.update_policy_weights_()
 
-        run.end_iteration(row)
-        bar.update(batch.numel())
-        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}",
-                         "loss_obj": f"{row['train/loss_objective']:.3g}"})
-    bar.close()
-    if collector is not None:
-        collector.shutdown()
+        run.end_iteration(row, show={"loss_obj": "train/loss_objective"})
 
     steps = [r["time/update_step_s"] for r in run.history if "time/update_step_s" in r]
     summary = run.finish(f"{algo} (reward={mode}, K={p.steps}) on {cfg.task.name}", extra_summary={
@@ -286,18 +209,8 @@ def train(cfg: DictConfig) -> dict:
     return summary
 
 
-@hydra.main(config_path="config", config_name="fm_policy_rl", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    train(cfg)
-
-
-def cli() -> None:
-    """The ``fmirl-fm-policy`` command (``python recipes/fm_policy_rl.py`` from a checkout): ``--resume RUN_DIR``
-    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
-    os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv, recipe="fm_policy_rl")
-    main()
-
+main = hydra.main(config_path="config", config_name="fm_policy_rl", version_base="1.3")(train)
+cli = functools.partial(recipe_cli, main, "fm_policy_rl")  # `fmirl-fm-policy`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":
     cli()

@@ -20,19 +20,16 @@ observations to actions), metrics.json and learning_curve.png.
 from __future__ import annotations
 
 import functools
+import logging
 import math
-import os
-import sys
-from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.objectives.value import GAE
-from tqdm import tqdm
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
 from torchrl_fmirl.data import load_metadata, subset_options
@@ -40,19 +37,15 @@ from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.collection import collector_policy
-from torchrl_fmirl.training.components import KINDS, check_generator_fitted
-from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
 from torchrl_fmirl.training.run import (
-    COLLECTOR_BACKENDS,
     NORM_KEY,
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
     env_factory,
     load_task_demonstrations,
-    rewrite_resume_flag,
-    seed_everything,
-    select_device,
+    recipe_cli,
+    start_recipe,
 )
 from torchrl_fmirl.training.steps import (
     episode_metrics,
@@ -62,6 +55,8 @@ from torchrl_fmirl.training.steps import (
     sample_rows,
     update_discriminator,
 )
+
+log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recipe>.log) and the console
 
 
 def fm_sizes(cfg: DictConfig, minibatch: int) -> tuple[int, int]:
@@ -74,98 +69,13 @@ def fm_sizes(cfg: DictConfig, minibatch: int) -> tuple[int, int]:
     return num, pool
 
 
-def validate_config(cfg: DictConfig) -> None:
-    """Fail early, with the key's name, on values that make no sense (Hydra itself rejects
-    unknown keys and unknown task/profile names)."""
-    check_config(cfg, "fmirl_ppo")
-    positive = {
-        "collector.total_frames": cfg.collector.total_frames,
-        "collector.frames_per_batch": cfg.collector.frames_per_batch,
-        "env.num_envs": cfg.env.num_envs, "discriminator.lr": cfg.discriminator.lr,
-        "discriminator.batch_size": cfg.discriminator.batch_size,
-        "discriminator.num_samples": cfg.discriminator.num_samples,
-        "discriminator.hidden_dim": cfg.discriminator.hidden_dim,
-        "discriminator.num_layers": cfg.discriminator.num_layers,
-        "discriminator.noise_scale": cfg.discriminator.noise_scale,
-        "discriminator.temperature": cfg.discriminator.temperature,
-        "reward.num_samples": cfg.reward.num_samples, "fm.steps": cfg.fm.steps,
-        "ppo.lr": cfg.ppo.lr, "ppo.epochs": cfg.ppo.epochs, "ppo.num_minibatches": cfg.ppo.num_minibatches,
-        "ppo.clip_epsilon": cfg.ppo.clip_epsilon, "ppo.max_grad_norm": cfg.ppo.max_grad_norm,
-        "eval.interval_frames": cfg.eval.interval_frames, "eval.episodes": cfg.eval.episodes,
-        "eval.final_episodes": cfg.eval.final_episodes, "checkpoint.interval_batches": cfg.checkpoint.interval_batches,
-        "task.max_episode_steps": cfg.task.max_episode_steps,
-    }
-    non_negative = {
-        "discriminator.updates_per_batch": cfg.discriminator.updates_per_batch,
-        "discriminator.fm_bc_coeff": cfg.discriminator.fm_bc_coeff,
-        "discriminator.fm_agent_coeff": cfg.discriminator.fm_agent_coeff,
-        "discriminator.gp_coeff": cfg.discriminator.gp_coeff,
-        "discriminator.pretrain_steps": cfg.discriminator.pretrain_steps, "fm.coeff": cfg.fm.coeff,
-        "ppo.entropy_coeff": cfg.ppo.entropy_coeff, "ppo.critic_coeff": cfg.ppo.critic_coeff,
-    }
-    if cfg.fm.num_generated != "minibatch":
-        positive["fm.num_generated"] = cfg.fm.num_generated
-    if cfg.fm.pool_size != "epoch":
-        non_negative["fm.pool_size"] = cfg.fm.pool_size
-    for key, value in {**positive, **non_negative}.items():
-        if isinstance(value, str):
-            raise ValueError(f"config: {key} must be a number, got {value!r}")
-    for key, value in positive.items():
-        if not value > 0:
-            raise ValueError(f"config: {key} must be > 0, got {value}")
-    for key, value in non_negative.items():
-        if not value >= 0:
-            raise ValueError(f"config: {key} must be >= 0, got {value}")
-    for key in ("ppo.gamma", "ppo.lmbda"):
-        value = OmegaConf.select(cfg, key)
-        if not 0 <= value <= 1:
-            raise ValueError(f"config: {key} must lie in [0, 1], got {value}")
-    if cfg.ppo.minibatch_sampler not in ("slice", "replay_buffer"):
-        raise ValueError("config: ppo.minibatch_sampler must be 'slice' or 'replay_buffer', "
-                         f"got {cfg.ppo.minibatch_sampler!r}")
-    if cfg.ppo.num_minibatches > cfg.collector.frames_per_batch:
-        raise ValueError("config: ppo.num_minibatches must not exceed collector.frames_per_batch "
-                         f"({cfg.ppo.num_minibatches} > {cfg.collector.frames_per_batch})")
-    if cfg.collector.frames_per_batch % cfg.env.num_envs:
-        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
-                         f"multiple of env.num_envs ({cfg.env.num_envs})")
-    if cfg.discriminator.kind not in KINDS:
-        raise ValueError(f"config: discriminator.kind must be one of {KINDS}, got {cfg.discriminator.kind!r}")
-    if cfg.discriminator.kind != "fm" and cfg.fm.coeff > 0:
-        raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
-                         f"{cfg.discriminator.kind!r}; use method={cfg.discriminator.kind} or set fm.coeff=0")
-    choices = {"update_order": ("authors", "paper"), "discriminator.dim_reduction": ("sum", "mean"),
-               "fm.action": ("mean", "sample"), "reward.logit_normalization": ("none", "rms")}
-    for key, allowed in choices.items():
-        if OmegaConf.select(cfg, key) not in allowed:
-            raise ValueError(f"config: {key} must be one of {allowed}, got {OmegaConf.select(cfg, key)!r}")
-    if cfg.update_order == "paper" and cfg.discriminator.kind == "airl":
-        raise ValueError("config: update_order=paper updates the discriminator after PPO, but AIRL's loss needs the "
-                         "log-probs of the policy that collected the batch; use update_order=authors with method=airl")
-    check_generator_fitted(cfg)
-    if cfg.collector.backend not in COLLECTOR_BACKENDS:
-        raise ValueError(f"config: collector.backend must be one of {COLLECTOR_BACKENDS}, "
-                         f"got {cfg.collector.backend!r}")
-    if not cfg.collector.num_workers >= 1:
-        raise ValueError(f"config: collector.num_workers must be >= 1, got {cfg.collector.num_workers}")
-    if cfg.device not in ("cpu", "cuda", "auto") and not str(cfg.device).startswith("cuda:"):
-        raise ValueError(f"config: device must be cpu, cuda, cuda:N or auto, got {cfg.device!r}")
-    if cfg.task.metric not in ("success", "return"):
-        raise ValueError(f"config: task.metric must be 'success' or 'return', got {cfg.task.metric!r}")
-
-
 def train(cfg: DictConfig) -> dict:
-    validate_config(cfg)
-    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    seed_everything(cfg.seed)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    device = select_device(cfg.device)
+    run_dir, device = start_recipe(cfg, "fmirl_ppo")  # config checked, seeded, threads, device
 
     # ---------------------------------------------------------------- data and models
     demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env
     demo_meta = load_metadata(cfg.demos.name)
-    print(f"demonstrations {cfg.demos.name}: {demos.shape[0]} transitions, "
+    log.info(f"demonstrations {cfg.demos.name}: {demos.shape[0]} transitions, "
           f"{torch.unique(demos['episode']).numel()} episodes ({subset_options(cfg.demos) or 'all'})")
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     d = cfg.discriminator
@@ -221,7 +131,7 @@ def train(cfg: DictConfig) -> dict:
     )
     run.resume()  # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step
 
-    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
+    if parts.generative and run.frames == 0 and d.pretrain_steps > 0:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
@@ -252,7 +162,6 @@ def train(cfg: DictConfig) -> dict:
         disc.configure_speed(cfg.get("speed"), disc_opt)  # cfg.speed's fm_* switches
     fused_ppo = make_ppo_update(cfg, ppo_loss, ppo_opt, run.total_loss)  # cfg.speed's PPO switches (after resume)
     run.start()
-    bar = tqdm(total=total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     for batch in collector if collector is not None else []:
         batch = batch.to(device)
         row = run.begin_iteration(batch.numel())
@@ -284,14 +193,7 @@ def train(cfg: DictConfig) -> dict:
             row.update(teacher_update(flat))
         collector.update_policy_weights_()  # workers (process/Ray backends) get the new student
 
-        run.end_iteration(row)
-        bar.update(batch.numel())
-        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}",
-                         "D_exp": f"{row.get('disc/d_expert', float('nan')):.2f}",
-                         "D_agent": f"{row.get('disc/d_agent', float('nan')):.2f}"})
-    bar.close()
-    if collector is not None:
-        collector.shutdown()
+        run.end_iteration(row, show={"D_exp": "disc/d_expert", "D_agent": "disc/d_agent"})
 
     # ---------------------------------------------------------------- final artefacts
     norm = disc.observation_norm()  # the expert statistics the student was trained behind
@@ -302,18 +204,8 @@ def train(cfg: DictConfig) -> dict:
     return run.finish(f"{cfg.algorithm} (PPO) on {cfg.task.name}", student=student)
 
 
-@hydra.main(config_path="config", config_name="fmirl_ppo", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    train(cfg)
-
-
-def cli() -> None:
-    """The ``fmirl-ppo`` command (``python recipes/fmirl_ppo.py`` from a checkout): ``--resume RUN_DIR``
-    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
-    os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv, recipe="fmirl_ppo")
-    main()
-
+main = hydra.main(config_path="config", config_name="fmirl_ppo", version_base="1.3")(train)
+cli = functools.partial(recipe_cli, main, "fmirl_ppo")  # `fmirl-ppo`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":
     cli()

@@ -29,31 +29,25 @@ The run directory has the same layout as fmirl_ppo.py's.
 from __future__ import annotations
 
 import functools
-import os
-from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
-from tqdm import tqdm
 
 from torchrl_fmirl import components_from_config
 from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import FMRegularizedSACLoss, GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
-from torchrl_fmirl.training.components import check_generator_fitted
-from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.run import (
     NORM_KEY,
     TrainingRun,
     env_factory,
     load_task_demonstrations,
-    rewrite_resume_flag,
-    seed_everything,
-    select_device,
+    recipe_cli,
+    start_recipe,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 
@@ -62,32 +56,8 @@ KEEP = (NORM_KEY, "observation", "action", "action_log_prob", ("next", NORM_KEY)
         ("next", "reward"), ("next", "done"), ("next", "terminated"))
 
 
-def validate_sac_config(cfg: DictConfig) -> None:
-    check_config(cfg, "fmirl_sac")  # every key: type and range (torchrl_fmirl/training/config_schema.py)
-    s = cfg.sac
-    for key in ("lr", "batch_size", "buffer_size", "utd", "tau"):
-        if not s[key] > 0:
-            raise ValueError(f"config: sac.{key} must be > 0, got {s[key]}")
-    if not 0 <= s.gamma <= 1:
-        raise ValueError(f"config: sac.gamma must lie in [0, 1], got {s.gamma}")
-    if s.init_random_frames < 0 or cfg.discriminator.updates_per_batch < 0 or cfg.fm.coeff < 0:
-        raise ValueError("config: sac.init_random_frames, discriminator.updates_per_batch and fm.coeff must be >= 0")
-    if cfg.collector.frames_per_batch % cfg.env.num_envs:
-        raise ValueError(f"config: collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a "
-                         f"multiple of env.num_envs ({cfg.env.num_envs})")
-    if cfg.discriminator.kind not in ("fm",) and cfg.fm.coeff > 0:
-        raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is "
-                         f"{cfg.discriminator.kind!r}; use fm.coeff=0")
-    check_generator_fitted(cfg)
-
-
 def train(cfg: DictConfig) -> dict:
-    validate_sac_config(cfg)
-    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    seed_everything(cfg.seed)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    device = select_device(cfg.device)
+    run_dir, device = start_recipe(cfg, "fmirl_sac")  # config checked, seeded, threads, device
     s, d = cfg.sac, cfg.discriminator
 
     # ---------------------------------------------------------------- data and models
@@ -139,7 +109,7 @@ def train(cfg: DictConfig) -> dict:
     # train envs and their pending step
     run.resume()
 
-    if run.frames == 0 and d.pretrain_steps > 0 and parts.generative:  # Eq. 27, c = 1, before the first rollout
+    if parts.generative and run.frames == 0 and d.pretrain_steps > 0:  # Eq. 27, c = 1, before the first rollout
         fm_loss = pretrain_teacher(disc, disc_opt, demos, d.pretrain_steps, d.pretrain_batch_size)
         run.history.append({"frames": 0, "iteration": 0, "pretrain/fm_loss": fm_loss})
 
@@ -147,7 +117,6 @@ def train(cfg: DictConfig) -> dict:
     collector = run.make_collector(make_train_env, actor, device=device,
         init_random_frames=max(0, s.init_random_frames - run.frames))  # the rest of them on resume
     run.start()
-    bar = tqdm(total=cfg.collector.total_frames, initial=run.frames, unit="frames", dynamic_ncols=True, disable=None)
     warmup = max(s.batch_size, s.init_random_frames)
     for batch in collector if collector is not None else []:
         batch = batch.to(device)
@@ -180,31 +149,14 @@ def train(cfg: DictConfig) -> dict:
             row.update({f"train/{k}": v / max(1, n) for k, v in sums.items()})
         collector.update_policy_weights_()
         run.end_iteration(row)  # the checkpoint when due, with the buffer as its pair
-        bar.update(batch.numel())
-        bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{cfg.task.metric}": f"{run.last_eval:.3g}"})
-    bar.close()
-    if collector is not None:
-        collector.shutdown()
 
     norm = disc.observation_norm()
     student = DeployedPolicy(TanhMeanNetwork(actor), norm.loc, norm.scale, low, high).cpu()
     return run.finish(f"{cfg.algorithm} (SAC) on {cfg.task.name}", student=student)
 
 
-@hydra.main(config_path="config", config_name="fmirl_sac", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    train(cfg)
-
-
-def cli() -> None:
-    """The ``fmirl-sac`` command (``python recipes/fmirl_sac.py`` from a checkout): ``--resume RUN_DIR``
-    rewritten into the run's overrides (and its ``--config-dir``), then Hydra."""
-    import sys
-
-    os.environ.setdefault("WANDB_SILENT", "true")
-    sys.argv = rewrite_resume_flag(sys.argv, recipe="fmirl_sac")
-    main()
-
+main = hydra.main(config_path="config", config_name="fmirl_sac", version_base="1.3")(train)
+cli = functools.partial(recipe_cli, main, "fmirl_sac")  # `fmirl-sac`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":
     cli()

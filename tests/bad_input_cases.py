@@ -7,7 +7,6 @@ recorded in docs/reliability.md (the messages there are the real ones, not parap
 from __future__ import annotations
 
 import functools
-import sys
 from pathlib import Path
 
 import torch
@@ -77,12 +76,11 @@ def compose(*overrides):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    sys.path.insert(0, str(RECIPES))
-    import fmirl_ppo
+    from torchrl_fmirl.training.config_schema import check_config
 
     with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
         cfg = hydra_compose(config_name="fmirl_ppo", overrides=list(overrides))
-    fmirl_ppo.validate_config(cfg)
+    check_config(cfg, "fmirl_ppo")
     return cfg
 
 
@@ -95,11 +93,9 @@ def compose_cfg(*overrides, recipe="fmirl_ppo"):
 
 
 def schema(*overrides, recipe="fmirl_ppo"):
-    from omegaconf import OmegaConf
 
     from torchrl_fmirl.training.config_schema import check_config
 
-    OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)  # fm_policy_rl's
 
     check_config(compose_cfg(*overrides, recipe=recipe), recipe)
 
@@ -273,6 +269,14 @@ CASES = [
      lambda: compose("task=no_such_task"), _hydra_errors, "no_such_task"),
     ("recipe config", "unknown profile",
      lambda: compose("profile=fastest"), _hydra_errors, "fastest"),
+    ("recipe config", "a key of another discriminator kind",
+     lambda: compose("method=gail", "discriminator.temperature=1.0"), _hydra_errors,
+     "Could not override 'discriminator.temperature'"),  # Hydra adds: Key 'temperature' not in 'GAIL...'
+    ("recipe config", "a discriminator value of the wrong type",
+     lambda: compose("discriminator.lr=abc"), _hydra_errors, "Error merging override discriminator.lr=abc"),
+    ("recipe config", "discriminator kind changed by hand",
+     lambda: compose("discriminator.kind=gail"), V,
+     "config: discriminator.kind='gail' but the section holds the 'fm' discriminator's keys"),
     ("recipe config", "negative learning rate",
      lambda: compose("ppo.lr=-1e-4"), V, r"config: ppo.lr must be a finite number > 0, got -0.0001"),
     ("recipe config", "zero frames per batch",

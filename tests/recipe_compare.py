@@ -17,6 +17,26 @@ TINY = ["collector.total_frames=512", "collector.frames_per_batch=256", "env.num
         "task.max_episode_steps=20", "logger.backend="]
 
 
+METHOD_KINDS = {"fmirl": "fm", "survival": "fm", "drail": "drail", "gail": "gail", "airl": "airl", "wail": "wail",
+                "vail": "vail"}
+
+
+def for_method(overrides: list[str], args: list[str]) -> list[str]:
+    """``overrides`` fitted to the discriminator kind ``args`` select (``method=...``): each kind's
+    section refuses another kind's keys, so the FM teacher's size keys become a small MLP
+    (``discriminator.hidden_sizes=[32]``) for the MLP kinds and its other own keys are dropped."""
+    from dataclasses import fields
+
+    from torchrl_fmirl.training import DISCRIMINATOR_CONFIGS
+
+    method = next((a.split("=", 1)[1] for a in args if a.startswith("method=")), "fmirl")
+    own = {f.name for f in fields(DISCRIMINATOR_CONFIGS[METHOD_KINDS[method]])}
+    kept = [o for o in overrides if not o.startswith("discriminator.") or o.split("=")[0].split(".", 1)[1] in own]
+    if "hidden_sizes" in own and len(kept) < len(overrides):
+        kept.append("discriminator.hidden_sizes=[32]")
+    return kept
+
+
 def training_rows(run_dir: Path, overrides: list[str]) -> list[dict]:
     """The history rows with PPO losses of one tiny recipe run in ``run_dir``."""
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}

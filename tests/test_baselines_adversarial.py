@@ -365,8 +365,14 @@ def test_factory_builds_every_method_from_its_config(method):
     cfg = _compose(method)
     kind = {"fmirl": "fm"}.get(method, method)
     assert cfg.discriminator.kind == kind and (method == "fmirl" or cfg.fm.coeff == 0)
-    cfg.discriminator.hidden_dim, cfg.discriminator.num_layers = 16, 1  # small and fast
-    cfg.discriminator.mlp_hidden_sizes, cfg.reward.num_samples = [16], 4
+    # each kind's section holds its own keys only (small and fast networks)
+    if kind in ("fm", "drail"):
+        cfg.discriminator.hidden_dim, cfg.discriminator.num_layers = 16, 1
+        assert "hidden_sizes" not in cfg.discriminator
+    else:
+        cfg.discriminator.hidden_sizes = [16]
+        assert "temperature" not in cfg.discriminator and "hidden_dim" not in cfg.discriminator
+    cfg.reward.num_samples = 4
     parts = components_from_config(cfg, OBS, ACT)
     assert parts.kind == kind and discriminator_kind(parts.discriminator) == kind
     assert parts.loss.discriminator is parts.discriminator is parts.reward_transform.discriminator

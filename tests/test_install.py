@@ -41,7 +41,9 @@ def test_every_recipe_and_tool_is_a_console_command():
         assert name.startswith("fmirl-") and module.startswith("torchrl_fmirl.recipes.") and func == "cli", target
         path = ROOT / "recipes" / Path(*module.split(".")[2:]).with_suffix(".py")
         tree = ast.parse(path.read_text())
-        assert any(isinstance(n, ast.FunctionDef) and n.name == "cli" for n in tree.body), f"{path}: no cli()"
+        assert any((isinstance(n, ast.FunctionDef) and n.name == "cli")
+                   or (isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "cli" for t in n.targets))
+                   for n in tree.body), f"{path}: no cli"
         targets[path.relative_to(ROOT).as_posix()] = name
     files = {p.relative_to(ROOT).as_posix() for p in [*ROOT.glob("recipes/*.py"), *ROOT.glob("recipes/tools/*.py")]
              if p.name != "__init__.py"}

@@ -13,8 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "learning.py"
 TINY = [  # tests/test_recipes.py's TINY, plus no teacher pre-training and short eval episodes
     "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
-    "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
-    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=0",
+    "ppo.hidden_sizes=[32,32]", "fmirl:discriminator.hidden_dim=32", "fmirl:discriminator.num_layers=2",
+    "gail:discriminator.hidden_sizes=[32]",  # each kind's section has its own size keys
+    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "fmirl:discriminator.pretrain_steps=0",
     "reward.num_samples=4", "fm.steps=4", "fm.num_generated=64", "fm.pool_size=256", "eval.episodes=1",
     "eval.final_episodes=1", "eval.interval_frames=256", "task.max_episode_steps=30", "logger.backend=",
 ]

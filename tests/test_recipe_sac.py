@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from recipe_compare import for_method
+
 pytestmark = pytest.mark.slow  # subprocess smokes: `python -m pytest -m slow` (.ci/run's second step)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,7 +26,7 @@ TINY = [
 
 def run_sac(args, run_dir, timeout=300):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    cmd = [sys.executable, str(RECIPE), *TINY, *args]
+    cmd = [sys.executable, str(RECIPE), *for_method(TINY, args), *args]
     if not any(a == "--resume" for a in args):
         cmd.append(f"hydra.run.dir={run_dir}")
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)

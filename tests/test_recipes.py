@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from recipe_compare import for_method
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_ppo.py"
 TINY = [
@@ -23,7 +25,7 @@ TINY = [
 def run_recipe(args, run_dir, *, timeout=300, env_extra=None):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", **(env_extra or {})}
     proc = subprocess.run(
-        [sys.executable, str(RECIPE), *TINY, *args, f"hydra.run.dir={run_dir}"],
+        [sys.executable, str(RECIPE), *for_method(TINY, args), *args, f"hydra.run.dir={run_dir}"],
         capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

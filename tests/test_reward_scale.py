@@ -3,7 +3,6 @@ where the paper and the authors' code differ (reduction over dimensions, tempera
 regularizer's action, the update order)."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +12,7 @@ from tensordict import TensorDict
 from torchrl_fmirl import FlowMatchingDiscriminator, FMRewardTransform, components_from_config, make_student
 from torchrl_fmirl.modules.flow_path import sample_times
 from torchrl_fmirl.objectives import FMRegularizedPPOLoss
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.steps import pretrain_teacher, update_discriminator
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
@@ -28,10 +28,7 @@ def compose(*overrides):
 
 
 def validate(cfg):
-    sys.path.insert(0, str(RECIPES))
-    import fmirl_ppo
-
-    fmirl_ppo.validate_config(cfg)
+    check_config(cfg, "fmirl_ppo")
 
 
 def batch(n=64, obs_dim=11, act_dim=3, seed=0):

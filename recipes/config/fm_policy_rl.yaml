@@ -3,7 +3,9 @@
 #   python recipes/fm_policy_rl.py algo=fpo reward=learned     # FM-IRL discriminator reward (Table 5)
 #   python recipes/fm_policy_rl.py algo=fm_a2c policy.steps=20 collector.total_frames=100000 seed=1
 defaults:
-  - _self_                   # first, so the task and algo presets below override it
+  - discriminator: fm        # reward=learned only: the FM-IRL discriminator (its typed section,
+                             # torchrl_fmirl/training/discriminator_configs.py), with the values below
+  - _self_                   # then this file, so the task and algo presets below override it
   - task: pointmaze          # the SAME presets as fmirl_ppo (pointmaze | hopper | walker2d | fetch_pick | ...)
   - algo: fm_ppo             # fm_ppo | fm_a2c | fpo
 
@@ -67,25 +69,13 @@ fpo:
 
 fm_a2c: {}                   # no extra settings: pathwise objective -Q(s, Φθ(ξ; s)), Q on the λ-returns
 
-# reward=learned only: the FM-IRL discriminator, as recipes/fmirl_ppo.py's fast profile
+# reward=learned only: the FM-IRL discriminator (Appendix F.4's settings; keys not set here keep
+# the FM discriminator's defaults)
 discriminator:
-  hidden_dim: 128
-  num_layers: 4
   lr: 1e-3
-  batch_size: 256
   updates_per_batch: 16
-  num_samples: 1
-  time_sampling: stratified
-  noise_scale: 0.5
-  temperature: 0.1
-  common_random_numbers: true
   fm_bc_coeff: 1.0
-  fm_agent_coeff: 0.0
-  gp_coeff: 0.0
-  normalize_observations: true
-  normalize_actions: false
   pretrain_steps: 1000
-  pretrain_batch_size: 512
 
 learned_reward:
   type: airl                 # airl | gail | airl_positive | raw

@@ -4,6 +4,9 @@
 defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
+  - discriminator: fm        # fm | gail | drail | airl | wail | vail: one typed section per kind
+                             # (torchrl_fmirl/training/discriminator_configs.py); set by the method group
+  - optional discriminator_profile@discriminator: ${discriminator}_${profile}  # the profile's FM teacher
   - profile: fast            # paper | reference_code (the authors' public code) | fast
   - scale: laptop           # laptop (task presets) | paper (the authors' frames, envs, batches)
   - method: fmirl            # fmirl | gail | drail | airl | wail | vail (baselines: same envs, PPO and budget)
@@ -40,36 +43,6 @@ collector:
                              # | ray (RayCollector; RAY_ADDRESS selects a cluster)
   num_workers: 1             # collector workers of the process/ray backends, each with
                              # env.num_envs envs; frames_per_batch is the total over workers
-
-discriminator:
-  kind: fm                   # fm | gail | drail | airl | wail | vail (set by the method group)
-  mlp_hidden_sizes: [256, 256]   # the MLP discriminators: GAIL's, WAIL's critic, AIRL's g, VAIL's encoder
-  airl_state_only: false     # AIRL: g(s) instead of g(s, a) (Fu et al.'s disentangled reward)
-  airl_shaping_hidden_sizes: null  # AIRL's shaping potential h(s) (null: mlp_hidden_sizes); γ = ppo.gamma
-  vail_latent_dim: 32        # VAIL: size of the bottleneck z
-  vail_information_constraint: 0.5  # VAIL: I_c of β (KL − I_c) (Peng et al.)
-  vail_beta_lr: 1e-5         # VAIL: α_β of β ← max(0, β + α_β (KL − I_c)) (Peng et al.)
-  vail_beta_init: 0.0        # VAIL: initial β (a discriminator buffer, checkpointed)
-  hidden_dim: 128
-  num_layers: 4
-  lr: 1e-4
-  adam_betas: [0.9, 0.999]   # WAIL's WGAN-GP critic: [0.5, 0.9] (set by method=wail)
-  batch_size: 256            # expert and agent minibatch size of each update
-  updates_per_batch: 8       # discriminator steps per collected batch
-  num_samples: 1             # S inside the BCE (S = 1 is unbiased and cheap)
-  time_sampling: stratified  # stratified | antithetic | uniform
-  time_grid_size: 100        # antithetic: t on a grid of this many steps (the authors' 100; not fm.steps)
-  noise_scale: 0.5
-  temperature: 0.1           # T of logit = (Dist0 - Dist1) / T (paper 0.1; authors' code: none, i.e. 1)
-  dim_reduction: sum         # squared error over the D inputs of Eq. 27/31: sum (paper's norm) | mean (authors' code)
-  common_random_numbers: true
-  fm_bc_coeff: 0.0           # + coeff × FM loss on expert data (c = 1); authors' code: 1.0
-  fm_agent_coeff: 0.0
-  gp_coeff: 0.0              # gradient penalty λ (WAIL's WGAN-GP: 10, set by method=wail)
-  normalize_observations: true
-  normalize_actions: false
-  pretrain_steps: 0          # FM steps on the demonstrations (c = 1) before the first rollout
-  pretrain_batch_size: 512
 
 reward:
   type: airl                 # airl | gail | airl_positive | raw | wail (critic value) | airl_f | airl_g (AIRL's f, g)

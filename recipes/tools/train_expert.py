@@ -44,11 +44,11 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.envs import TASKS, make_env
 from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
 from torchrl_fmirl.training import (
+    evaluate_policy,
     find_paired_replay_buffer,
     load_checkpoint_with_fallback,
     load_replay_buffer,
@@ -102,16 +102,6 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="with --resume: if the checkpoint's replay buffer is missing, continue with an empty one "
                         "(the run then differs from an uninterrupted one) instead of stopping")
     return p.parse_args(argv)
-
-
-def evaluate(env, actor, episodes: int) -> list[float]:
-    """Deterministic-policy returns of ``episodes`` full episodes."""
-    out = []
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            td = env.rollout(100_000, actor, break_when_any_done=True)
-            out.append(float(td["next", "reward"].sum()))
-    return out
 
 
 def main(argv=None) -> dict:
@@ -248,8 +238,8 @@ def main(argv=None) -> dict:
             final = frames_done >= args.total_frames or timeout
             if frames_done >= next_eval or final:
                 next_eval += args.eval_every
-                rets = evaluate(eval_env, actor, args.eval_episodes)
-                mean, std = float(np.mean(rets)), float(np.std(rets))
+                res = evaluate_policy(eval_env, actor, args.eval_episodes, max_steps=100_000)  # the env's own limit
+                mean, std = res["return_mean"], res["return_std"]
                 history.append({"frames": frames_done, "return_mean": mean, "return_std": std,
                                 "minutes": round((time.time() - start) / 60, 2)})
                 (out_dir / "eval.json").write_text(json.dumps(history, indent=2) + "\n")

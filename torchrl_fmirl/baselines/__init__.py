@@ -13,19 +13,14 @@ from torchrl_fmirl.baselines.bc import (
     make_bc_policy,
     make_beta_schedule,
 )
+from torchrl_fmirl.baselines.fm_density import cfm_losses, flow_log_prob, rademacher_probes
 from torchrl_fmirl.baselines.fm_policy import (
     FlowMatchingActionSampler,
     FlowMatchingRLPolicy,
-    FMA2CLoss,
-    FMPPOLoss,
-    FPOLoss,
-    cfm_losses,
-    flow_log_prob,
     flow_model_of,
     make_action_value_network,
-    make_fm_policy_loss,
-    rademacher_probes,
 )
+from torchrl_fmirl.baselines.fm_policy_losses import FMA2CLoss, FMPPOLoss, FPOLoss, make_fm_policy_loss
 
 __all__ = [
     "DiffusionActionModel",

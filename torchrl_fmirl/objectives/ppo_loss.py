@@ -7,7 +7,7 @@ from typing import Literal
 from tensordict.utils import NestedKey
 from torchrl.objectives import ClipPPOLoss
 
-from torchrl_fmirl.objectives.regularization import FMRegularizerMixin, Generator
+from torchrl_fmirl.objectives.regularization import FMRegularizerKeys, FMRegularizerMixin, Generator
 
 
 class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
@@ -47,19 +47,9 @@ class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
     """
 
     @dataclass
-    class _AcceptedKeys(ClipPPOLoss._AcceptedKeys):
-        """ClipPPOLoss keys plus:
-
-        Attributes:
-            observation: actor input key the generated state is fed under. Defaults to
-                ``"observation"``.
-            generated_observation: defaults to ``("generated", "observation")``.
-            generated_action: defaults to ``("generated", "action")``.
-        """
-
-        observation: NestedKey = "observation"
-        generated_observation: NestedKey = ("generated", "observation")
-        generated_action: NestedKey = ("generated", "action")
+    class _AcceptedKeys(ClipPPOLoss._AcceptedKeys, FMRegularizerKeys):
+        """ClipPPOLoss keys plus :class:`~torchrl_fmirl.objectives.regularization.FMRegularizerKeys`
+        (``observation``, ``generated_observation``, ``generated_action``)."""
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys

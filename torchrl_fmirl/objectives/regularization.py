@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
@@ -142,12 +143,28 @@ def actor_fm_regularization(
     return fm_regularization(a_pi, act, reduction=reduction)
 
 
+@dataclass
+class FMRegularizerKeys:
+    """The regularizer's keys, mixed into a loss's ``_AcceptedKeys``.
+
+    Attributes:
+        observation: actor input key the generated state is fed under. Defaults to
+            ``"observation"``.
+        generated_observation: defaults to ``("generated", "observation")``.
+        generated_action: defaults to ``("generated", "action")``.
+    """
+
+    observation: NestedKey = "observation"
+    generated_observation: NestedKey = ("generated", "observation")
+    generated_action: NestedKey = ("generated", "action")
+
+
 class FMRegularizerMixin:
     """Adds ``loss_fm_regularization = β · E ‖μ_π(s_G) − a_G‖²`` (Eq. 11) to a torchrl actor
     loss (``class L(FMRegularizerMixin, ClipPPOLoss)``, ``... SACLoss``): the subclass's
-    ``_AcceptedKeys`` must define ``observation``, ``generated_observation`` and
-    ``generated_action``; its ``__init__`` calls :meth:`_init_fm_regularizer` after the base
-    loss's. With ``fm_coeff = 0`` every base output is unchanged and the generator is not called."""
+    ``_AcceptedKeys`` adds :class:`FMRegularizerKeys` to the base loss's keys; its ``__init__``
+    calls :meth:`_init_fm_regularizer` after the base loss's. With ``fm_coeff = 0`` every base
+    output is unchanged and the generator is not called."""
 
     _schedulable_buffers = frozenset({"fm_coeff"})
 

@@ -7,7 +7,7 @@ from typing import Literal
 from tensordict.utils import NestedKey
 from torchrl.objectives import SACLoss
 
-from torchrl_fmirl.objectives.regularization import FMRegularizerMixin, Generator
+from torchrl_fmirl.objectives.regularization import FMRegularizerKeys, FMRegularizerMixin, Generator
 
 
 class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
@@ -35,19 +35,9 @@ class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
     """
 
     @dataclass
-    class _AcceptedKeys(SACLoss._AcceptedKeys):
-        """SACLoss keys plus:
-
-        Attributes:
-            observation: actor input key the generated state is fed under. Defaults to
-                ``"observation"``.
-            generated_observation: defaults to ``("generated", "observation")``.
-            generated_action: defaults to ``("generated", "action")``.
-        """
-
-        observation: NestedKey = "observation"
-        generated_observation: NestedKey = ("generated", "observation")
-        generated_action: NestedKey = ("generated", "action")
+    class _AcceptedKeys(SACLoss._AcceptedKeys, FMRegularizerKeys):
+        """SACLoss keys plus :class:`~torchrl_fmirl.objectives.regularization.FMRegularizerKeys`
+        (``observation``, ``generated_observation``, ``generated_action``)."""
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys

@@ -1,6 +1,7 @@
 """Recipe plumbing shared by the training scripts: checkpoints, evaluation, logging, export, and
 the config-driven builders of the discriminator, its loss and reward transform
-(:mod:`torchrl_fmirl.training.components`). The top layer of the package: nothing below imports it."""
+(:mod:`torchrl_fmirl.training.components`) and their typed config sections
+(:mod:`torchrl_fmirl.training.discriminator_configs`). The top layer of the package: nothing below imports it."""
 from torchrl_fmirl.training.checkpoint import (
     CheckpointLoadError,
     ReplayBufferMismatchError,
@@ -27,6 +28,18 @@ from torchrl_fmirl.training.components import (
     discriminator_kind,
     policy_log_prob,
 )
+from torchrl_fmirl.training.config_schema import register_config_resolvers
+from torchrl_fmirl.training.discriminator_configs import (
+    DISCRIMINATOR_CONFIGS,
+    AIRLDiscriminatorConfig,
+    DiscriminatorConfig,
+    DRAILDiscriminatorConfig,
+    FMDiscriminatorConfig,
+    GAILDiscriminatorConfig,
+    VAILDiscriminatorConfig,
+    WAILDiscriminatorConfig,
+    register_discriminator_configs,
+)
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.export import (
     DeployedPolicy,
@@ -37,7 +50,18 @@ from torchrl_fmirl.training.export import (
 )
 from torchrl_fmirl.training.loggers import make_logger, plot_learning_curve
 
+register_discriminator_configs()  # the recipes' `discriminator=<kind>` options (Hydra's ConfigStore)
+register_config_resolvers()  # ${lower:...} of the recipes' yaml
+
 __all__ = [
+    "DISCRIMINATOR_CONFIGS",
+    "AIRLDiscriminatorConfig",
+    "DiscriminatorConfig",
+    "DRAILDiscriminatorConfig",
+    "FMDiscriminatorConfig",
+    "GAILDiscriminatorConfig",
+    "VAILDiscriminatorConfig",
+    "WAILDiscriminatorConfig",
     "CheckpointLoadError",
     "DeployedPolicy",
     "ReplayBufferMismatchError",

@@ -12,6 +12,7 @@ replay buffer saved with it (:func:`save_checkpoint_and_replay_buffer`,
 """
 from __future__ import annotations
 
+import logging
 import os
 import pickle
 import random
@@ -26,6 +27,8 @@ import numpy as np
 import torch
 
 from torchrl_fmirl._safe_files import UnsafeFileError, check_tensordict_dir
+
+log = logging.getLogger("torchrl_fmirl")
 
 
 class CheckpointLoadError(ValueError):
@@ -165,7 +168,7 @@ def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[st
                 os.replace(path, aside)
                 msg += f"; the unusable file is kept as {aside}"
             warnings.warn(msg, stacklevel=2)
-            print(f"WARNING: {msg}")
+            log.warning(msg)  # also where warnings are filtered: the run log and the console
         return state, candidate
     raise CheckpointLoadError("no usable checkpoint: " + "; ".join(errors))
 
@@ -413,7 +416,7 @@ def find_paired_replay_buffer(buffer_path: str | os.PathLike, checkpoint: dict, 
                                         "--allow-empty-buffer (allow_empty=True)")
     msg += "; continuing with an empty replay buffer (allow_empty=True)"
     warnings.warn(msg, stacklevel=2)
-    print(f"WARNING: {msg}")
+    log.warning(msg)
     return None
 
 

@@ -12,6 +12,7 @@ actor's forward was 27 % of a collector step, the mean network itself 5 %.
 """
 from __future__ import annotations
 
+import logging
 import math
 
 import torch
@@ -72,5 +73,5 @@ def collector_policy(cfg, actor):
     try:
         return LeanGaussianPolicy(actor)
     except ValueError as err:
-        print(f"speed.lean_policy: the collector runs the actor ({err})")
+        logging.getLogger("torchrl_fmirl").info(f"speed.lean_policy: the collector runs the actor ({err})")
         return actor

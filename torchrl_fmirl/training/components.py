@@ -14,6 +14,7 @@ contracts in pyproject.toml).
 """
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
@@ -35,6 +36,7 @@ from torchrl_fmirl.objectives.adversarial_baselines import (
     WAILDiscriminatorLoss,
 )
 from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
+from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS
 from torchrl_fmirl.transforms.fm_reward import FMRewardTransform, RewardType
 
 # subclasses before their bases (DRAIL is an FM discriminator, WAIL's critic a GAIL MLP)
@@ -169,16 +171,28 @@ def _tuple(value):
     return None if value is None else tuple(int(v) for v in value)
 
 
+def discriminator_section(cfg: Mapping) -> dict[str, Any]:
+    """The config's ``discriminator`` section completed with its kind's defaults
+    (:mod:`~torchrl_fmirl.training.discriminator_configs`); a ``ValueError`` names a key the
+    kind does not have (e.g. ``temperature`` for ``gail``)."""
+    d = dict(cfg["discriminator"])
+    kind = d.get("kind", "fm")
+    _check_kind(kind)
+    defaults = dataclasses.asdict(DISCRIMINATOR_CONFIGS[kind]())
+    _check_options(f"the {kind!r} discriminator config", d, set(defaults))
+    return {**defaults, **d}
+
+
 def config_options(cfg: Mapping) -> dict[str, Any]:
     """Map the recipe's config (``recipes/config/fmirl_ppo.yaml``: the ``discriminator``,
-    ``reward``, ``fm`` and ``ppo`` sections; an OmegaConf ``DictConfig`` or nested dicts) to
+    ``reward`` and ``ppo`` sections; an OmegaConf ``DictConfig`` or nested dicts) to
     ``{"kind", "discriminator": ..., "loss": ..., "reward": ...}``, the keyword options of
     :func:`build_discriminator`, :func:`build_discriminator_loss` and
-    :func:`build_reward_transform` for ``discriminator.kind``. Keys of other kinds are ignored;
-    the AIRL/VAIL keys are optional (defaults as in the yaml)."""
-    d, r = cfg["discriminator"], cfg["reward"]
+    :func:`build_reward_transform` for ``discriminator.kind``. The ``discriminator`` section
+    holds the keys of its kind's dataclass (missing keys take its defaults, see
+    :func:`discriminator_section`)."""
+    d, r = discriminator_section(cfg), cfg["reward"]
     kind = d["kind"]
-    _check_kind(kind)
     disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"],
                                 normalize_actions=d["normalize_actions"])
     loss: dict[str, Any] = dict(gp_coeff=float(d["gp_coeff"]))
@@ -186,19 +200,18 @@ def config_options(cfg: Mapping) -> dict[str, Any]:
         disc.update(
             hidden_dim=d["hidden_dim"], num_layers=d["num_layers"], num_samples=r["num_samples"],
             time_sampling=d["time_sampling"], noise_scale=d["noise_scale"], temperature=d["temperature"],
-            common_random_numbers=d["common_random_numbers"], fm_num_steps=int(d.get("time_grid_size", 100)),
-            dim_reduction=d.get("dim_reduction", "sum"),
+            common_random_numbers=d["common_random_numbers"], fm_num_steps=int(d["time_grid_size"]),
+            dim_reduction=d["dim_reduction"],
         )
         loss.update(num_samples=d["num_samples"], fm_bc_coeff=d["fm_bc_coeff"], fm_agent_coeff=d["fm_agent_coeff"])
     else:
-        disc["hidden_sizes"] = _tuple(d["mlp_hidden_sizes"])
+        disc["hidden_sizes"] = _tuple(d["hidden_sizes"])
     if kind == "airl":
-        disc.update(gamma=float(cfg["ppo"]["gamma"]), state_only=bool(d.get("airl_state_only", False)),
-                    shaping_hidden_sizes=_tuple(d.get("airl_shaping_hidden_sizes", None)))
+        disc.update(gamma=float(cfg["ppo"]["gamma"]), state_only=bool(d["state_only"]),
+                    shaping_hidden_sizes=_tuple(d["shaping_hidden_sizes"]))
     if kind == "vail":
-        disc.update(latent_dim=int(d.get("vail_latent_dim", 32)), beta_init=float(d.get("vail_beta_init", 0.0)))
-        loss.update(information_constraint=float(d.get("vail_information_constraint", 0.5)),
-                    beta_lr=float(d.get("vail_beta_lr", 1e-5)))
+        disc.update(latent_dim=int(d["latent_dim"]), beta_init=float(d["beta_init"]))
+        loss.update(information_constraint=float(d["information_constraint"]), beta_lr=float(d["beta_lr"]))
     reward = dict(reward_type=r["type"], num_samples=r["num_samples"], offset=float(r["offset"]),
                   logit_normalization=r.get("logit_normalization", "none"), logit_clip=float(r.get("logit_clip", 5.0)),
                   logit_momentum=float(r.get("logit_momentum", 0.1)))
@@ -212,7 +225,7 @@ def check_generator_fitted(cfg: Mapping) -> None:
     or ``discriminator.pretrain_steps`` must be > 0, unless ``fm.allow_unfitted_generator`` is set.
     Raises a ``ValueError`` naming the keys."""
     d, fm = cfg["discriminator"], cfg["fm"]
-    unfitted = d["kind"] == "fm" and fm["coeff"] > 0 and d["fm_bc_coeff"] == 0 and d["pretrain_steps"] == 0
+    unfitted = d.get("kind", "fm") == "fm" and fm["coeff"] > 0 and d["fm_bc_coeff"] == 0 and d["pretrain_steps"] == 0
     if unfitted and not fm.get("allow_unfitted_generator", False):
         raise ValueError(
             "config: fm.coeff > 0 regularizes the student towards the c = 1 generator, but nothing fits that "

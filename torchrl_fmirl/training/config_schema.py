@@ -1,6 +1,6 @@
 """One schema for the recipes' configs: every key with its type and its range.
 
-``check_config(cfg, recipe)`` (called first by each recipe's ``validate_config``) walks the
+``check_config(cfg, recipe)`` (the first thing each recipe does) walks the
 resolved config and raises ``ValueError("config: <key> ...")`` for a key the schema does not
 know, a value of the wrong type (``ppo.epochs=1.5``, ``ppo.lr=abc``), or a value out of range
 (``threads=-1``, ``discriminator.temperature=inf``, ``ppo.hidden_sizes=[0]``,
@@ -12,200 +12,35 @@ against the same schema.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-__all__ = ["check_config", "is_known_key", "SCHEMAS", "FREE_SECTIONS", "GROUPS"]
+from torchrl_fmirl.training.components import check_generator_fitted
+from torchrl_fmirl.training.config_specs import (
+    ANY_NUMBER,
+    NONNEG,
+    NONNEG_INT,
+    POS,
+    POS_INT,
+    SIZES,
+    UNIT,
+    Bool,
+    Choice,
+    Device,
+    Float,
+    Label,
+    List,
+    Nullable,
+    OneOf,
+    Spec,
+    Str,
+    fail,
+)
+from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
 
+__all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SECTIONS", "GROUPS"]
 
-class Spec:
-    def check(self, key: str, value: Any) -> None:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def describe(self) -> str:  # pragma: no cover - interface
-        raise NotImplementedError
-
-
-def _fail(key: str, what: str, value: Any) -> None:
-    raise ValueError(f"config: {key} must be {what}, got {value!r}")
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-@dataclass(frozen=True)
-class Int(Spec):
-    lo: int | None = None
-    hi: int | None = None
-
-    def describe(self):
-        if self.lo is not None and self.hi is not None:
-            return f"an integer in [{self.lo}, {self.hi}]"
-        if self.lo is not None:
-            return f"an integer >= {self.lo}"
-        return "an integer"
-
-    def check(self, key, value):
-        if not _is_int(value) or (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
-            _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class Float(Spec):
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def describe(self):
-        lo = "-inf" if self.lo is None else f"{self.lo:g}"
-        hi = "inf" if self.hi is None else f"{self.hi:g}"
-        if self.lo is not None and self.hi is None:
-            return f"a finite number {'>' if self.lo_open else '>='} {lo}"
-        if self.lo is None and self.hi is None:
-            return "a finite number"
-        return f"a number in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
-
-    def check(self, key, value):
-        if not _is_number(value) or not math.isfinite(value):
-            _fail(key, self.describe(), value)
-        if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
-            _fail(key, self.describe(), value)
-        if self.hi is not None and (value > self.hi or (self.hi_open and value == self.hi)):
-            _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class Bool(Spec):
-    def describe(self):
-        return "true or false"
-
-    def check(self, key, value):
-        if not isinstance(value, bool):
-            _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class Str(Spec):
-    nonempty: bool = True
-
-    def describe(self):
-        return "a non-empty string" if self.nonempty else "a string"
-
-    def check(self, key, value):
-        if not isinstance(value, str) or (self.nonempty and not value):
-            _fail(key, self.describe(), value)
-
-
-_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-
-
-class Label(Spec):
-    """A name that ends up in paths and logger names (``algorithm``: ``fmirl``, ``fmirl_beta0``,
-    ...): letters, digits, ``_``, ``.``, ``-``, no path separators."""
-
-    def describe(self):
-        return "a name of letters, digits, '_', '.' or '-'"
-
-    def check(self, key, value):
-        if not isinstance(value, str) or not _LABEL.match(value):
-            _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class Choice(Spec):
-    values: tuple
-
-    def describe(self):
-        return "one of " + ", ".join(repr(v) for v in self.values)
-
-    def check(self, key, value):
-        if isinstance(value, bool) and not any(isinstance(v, bool) for v in self.values):
-            _fail(key, self.describe(), value)
-        if value not in self.values:
-            _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class Nullable(Spec):
-    inner: Spec
-
-    def describe(self):
-        return f"null or {self.inner.describe()}"
-
-    def check(self, key, value):
-        if value is not None:
-            try:
-                self.inner.check(key, value)
-            except ValueError:
-                _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class OneOf(Spec):
-    options: tuple
-
-    def describe(self):
-        return " or ".join(o.describe() for o in self.options)
-
-    def check(self, key, value):
-        for option in self.options:
-            try:
-                option.check(key, value)
-                return
-            except ValueError:
-                pass
-        _fail(key, self.describe(), value)
-
-
-@dataclass(frozen=True)
-class List(Spec):
-    item: Spec
-    min_len: int = 1
-    length: int | None = None
-
-    def describe(self):
-        n = f"{self.length} " if self.length is not None else ("a non-empty list of " if self.min_len else "a list of ")
-        return (f"a list of {n}" if self.length is not None else n) + f"values each {self.item.describe()}"
-
-    def check(self, key, value):
-        if not isinstance(value, (list, tuple)) or len(value) < self.min_len or (
-                self.length is not None and len(value) != self.length):
-            _fail(key, self.describe(), value)
-        for i, v in enumerate(value):
-            try:
-                self.item.check(f"{key}[{i}]", v)
-            except ValueError:
-                _fail(key, self.describe(), value)
-
-
-_DEVICE = re.compile(r"^(cpu|cuda|auto|cuda:\d+)$")
-
-
-@dataclass(frozen=True)
-class Device(Spec):
-    def describe(self):
-        return "cpu, cuda, cuda:N or auto"
-
-    def check(self, key, value):
-        if not isinstance(value, str) or not _DEVICE.match(value):
-            _fail(key, self.describe(), value)
-
-
-POS_INT, NONNEG_INT = Int(1), Int(0)
-POS, NONNEG = Float(0, lo_open=True), Float(0)
-UNIT = Float(0, 1)
-SIZES = List(POS_INT)
-ANY_NUMBER = Float()
 
 # ---------------------------------------------------------------- shared sections
 COMMON = {
@@ -249,41 +84,11 @@ COLLECTOR = {
     "eval.final_episodes": POS_INT,
     "checkpoint.interval_batches": POS_INT,
 }
-DISCRIMINATOR = {
-    "discriminator.hidden_dim": POS_INT,
-    "discriminator.num_layers": POS_INT,
-    "discriminator.lr": POS,
-    "discriminator.batch_size": POS_INT,
-    "discriminator.updates_per_batch": NONNEG_INT,
-    "discriminator.num_samples": POS_INT,
-    "discriminator.time_sampling": Choice(("stratified", "antithetic", "uniform")),
-    "discriminator.noise_scale": POS,
-    "discriminator.temperature": POS,
-    "discriminator.common_random_numbers": Bool(),
-    "discriminator.fm_bc_coeff": NONNEG,
-    "discriminator.fm_agent_coeff": NONNEG,
-    "discriminator.gp_coeff": NONNEG,
-    "discriminator.normalize_observations": Bool(),
-    "discriminator.normalize_actions": Bool(),
-    "discriminator.pretrain_steps": NONNEG_INT,
-    "discriminator.pretrain_batch_size": POS_INT,
-}
 FMIRL_PPO = {
-    **COMMON, **COLLECTOR, **DISCRIMINATOR,
+    **COMMON, **COLLECTOR,
     "algorithm": Label(),  # set by the method group; the grid labels ablations (fmirl_beta0)
     "compile": Bool(),
     "update_order": Choice(("authors", "paper")),
-    "discriminator.kind": Choice(("fm", "gail", "drail", "airl", "wail", "vail")),
-    "discriminator.mlp_hidden_sizes": SIZES,
-    "discriminator.airl_state_only": Bool(),
-    "discriminator.airl_shaping_hidden_sizes": Nullable(SIZES),
-    "discriminator.vail_latent_dim": POS_INT,
-    "discriminator.vail_information_constraint": NONNEG,
-    "discriminator.vail_beta_lr": NONNEG,
-    "discriminator.vail_beta_init": NONNEG,
-    "discriminator.adam_betas": List(Float(0, 1, hi_open=True), length=2),
-    "discriminator.dim_reduction": Choice(("sum", "mean")),
-    "discriminator.time_grid_size": POS_INT,
     "reward.type": Choice(("airl", "gail", "airl_positive", "raw", "wail", "airl_f", "airl_g", "constant")),
     "reward.num_samples": POS_INT,
     "reward.offset": ANY_NUMBER,
@@ -353,7 +158,7 @@ BC = {
     "checkpoint.interval_steps": POS_INT,
 }
 FM_POLICY_RL = {
-    **COMMON, **COLLECTOR, **DISCRIMINATOR,
+    **COMMON, **COLLECTOR,
     "algorithm": Choice(("fm_ppo", "fm_a2c", "fpo")),
     "reward": OneOf((Choice((True,)), Choice(("true", "learned", "True", "Learned")))),
     "normalization": Choice(("demos", "none")),
@@ -381,6 +186,10 @@ FM_POLICY_RL = {
     "learned_reward.num_samples": POS_INT,
     "learned_reward.offset": ANY_NUMBER,
 }
+# the discriminator kinds a recipe's `discriminator` section may be; its keys are those of the
+# kind's dataclass (discriminator_configs.py)
+DISCRIMINATOR_KINDS = {"fmirl_ppo": tuple(DISCRIMINATOR_CONFIGS), "fmirl_sac": tuple(DISCRIMINATOR_CONFIGS),
+                       "fm_policy_rl": ("fm",)}
 SCHEMAS: dict[str, dict[str, Spec]] = {
     "fmirl_ppo": FMIRL_PPO, "fmirl_sac": FMIRL_SAC, "bc": BC, "fm_policy_rl": FM_POLICY_RL,
 }
@@ -391,10 +200,10 @@ FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
 OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes")
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
-    "fmirl_ppo": ("task", "profile", "scale", "method"),
-    "fmirl_sac": ("task", "profile", "scale", "method"),
+    "fmirl_ppo": ("task", "profile", "scale", "method", "discriminator"),
+    "fmirl_sac": ("task", "profile", "scale", "method", "discriminator"),
     "bc": ("task",),
-    "fm_policy_rl": ("task", "algo"),
+    "fm_policy_rl": ("task", "algo", "discriminator"),
 }
 
 
@@ -406,7 +215,45 @@ def is_known_key(recipe: str, key: str) -> bool:
     """Whether ``key`` (dotted) is a key of ``recipe``'s schema, a config group it selects, or
     lies under a free section."""
     schema = SCHEMAS[recipe]
+    if key.startswith("discriminator.") and recipe in DISCRIMINATOR_KINDS:
+        return any(key in discriminator_specs(kind) for kind in DISCRIMINATOR_KINDS[recipe])
     return key in schema or key in GROUPS.get(recipe, ()) or _free_section(key) is not None
+
+
+def recipe_schema(recipe: str, data: Mapping, section_kind: str | None = None) -> dict[str, Spec]:
+    """The schema of ``recipe`` for this config: :data:`SCHEMAS` plus the ``discriminator``
+    section of the kind the config selected. ``section_kind``: the kind whose dataclass the
+    composed section is (:func:`composed_section_kind`), when known; a ``kind`` that differs
+    from it was changed by hand and is refused."""
+    schema = SCHEMAS[recipe]
+    if recipe not in DISCRIMINATOR_KINDS:
+        return schema
+    kinds = DISCRIMINATOR_KINDS[recipe]
+    section = data.get("discriminator")
+    kind = section.get("kind") if isinstance(section, Mapping) else None
+    if kind not in kinds:
+        fail("discriminator.kind", "one of " + ", ".join(repr(k) for k in kinds)
+             + " (select the kind with discriminator=<kind> or method=<method>, not discriminator.kind=)", kind)
+    if section_kind is not None and section_kind != kind:
+        raise ValueError(f"config: discriminator.kind={kind!r} but the section holds the {section_kind!r} "
+                         f"discriminator's keys; select the kind with discriminator={kind} or method=<method>, "
+                         "not discriminator.kind=")
+    return {**schema, **discriminator_specs(kind)}
+
+
+def composed_section_kind(cfg) -> str | None:
+    """The kind whose dataclass a composed config's ``discriminator`` section is (Hydra keeps the
+    type), or ``None`` for a plain mapping (e.g. a saved ``config.yaml``)."""
+    if not isinstance(cfg, DictConfig) or "discriminator" not in cfg:
+        return None
+    section_type = OmegaConf.get_type(cfg, "discriminator")
+    return next((k for k, c in DISCRIMINATOR_CONFIGS.items() if section_type is c), None)
+
+
+def register_config_resolvers() -> None:
+    """OmegaConf resolvers the recipes' yaml files use: ``${lower:...}`` (fm_policy_rl's run
+    names)."""
+    OmegaConf.register_new_resolver("lower", lambda value: str(value).lower(), replace=True)
 
 
 def _leaves(value, prefix=""):
@@ -426,7 +273,7 @@ def _check_free(key: str, value) -> None:
                 v is None or isinstance(v, (bool, str, int)) or (isinstance(v, float) and math.isfinite(v))
                 for v in value):
             return
-        _fail(key, "a bool, string, number or null", value)
+        fail(key, "a bool, string, number or null", value)
 
 
 def check_config(cfg, recipe: str) -> None:
@@ -434,12 +281,12 @@ def check_config(cfg, recipe: str) -> None:
     ``fm_policy_rl``): every key known, typed and in range; raises ``ValueError("config: ...")``."""
     if recipe not in SCHEMAS:
         raise ValueError(f"check_config: unknown recipe {recipe!r}; expected one of {sorted(SCHEMAS)}")
-    schema = SCHEMAS[recipe]
     if isinstance(cfg, (DictConfig, ListConfig)):
         data = OmegaConf.to_container(cfg, resolve=True)
     else:
         data = dict(cfg)
     data.pop("hydra", None)
+    schema = recipe_schema(recipe, data, composed_section_kind(cfg))
     seen = set()
     for key, value in _leaves(data):
         if _free_section(key) is not None:
@@ -467,6 +314,7 @@ def _get(data, key):
 
 
 def _cross_checks(data: dict, recipe: str) -> None:
+    """What no single key's type can say: relations between keys."""
     if recipe == "bc":
         return
     total, batch = _get(data, "collector.total_frames"), _get(data, "collector.frames_per_batch")
@@ -478,3 +326,17 @@ def _cross_checks(data: dict, recipe: str) -> None:
     if batch % num_envs:
         raise ValueError(f"config: collector.frames_per_batch ({batch}) must be a multiple of "
                          f"env.num_envs ({num_envs})")
+    minibatches_key = {"fmirl_ppo": "ppo.num_minibatches", "fm_policy_rl": "optim.num_minibatches"}.get(recipe)
+    if minibatches_key is not None and _get(data, minibatches_key) > batch:
+        raise ValueError(f"config: {minibatches_key} must not exceed collector.frames_per_batch "
+                         f"({_get(data, minibatches_key)} > {batch})")
+    if recipe not in ("fmirl_ppo", "fmirl_sac"):
+        return
+    kind = _get(data, "discriminator.kind")
+    if kind != "fm" and _get(data, "fm.coeff") > 0:
+        raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is {kind!r}; "
+                         f"use method={kind} (it sets fm.coeff=0) or set fm.coeff=0")
+    if recipe == "fmirl_ppo" and _get(data, "update_order") == "paper" and kind == "airl":
+        raise ValueError("config: update_order=paper updates the discriminator after PPO, but AIRL's loss needs the "
+                         "log-probs of the policy that collected the batch; use update_order=authors with method=airl")
+    check_generator_fitted(data)

@@ -4,8 +4,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from torchrl.record.loggers import Logger
-from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_fmirl._validation import require_optional
 
@@ -13,24 +12,24 @@ from torchrl_fmirl._validation import require_optional
 def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, project: str = "torchrl_fmirl",
                 config: dict | None = None, *, mode: str = "auto", group: str | None = None,
                 tags: list[str] | tuple[str, ...] = ()) -> Logger | None:
-    """``"csv"`` → torchrl ``CSVLogger`` under ``run_dir/logs``; ``"wandb"`` → ``WandbLogger``
-    (:func:`wandb_mode` picks online, offline or disabled from ``mode``), in ``group`` with
-    ``tags``, its files under ``run_dir`` and its run id kept in ``run_dir/wandb_run_id`` so
-    that every process of a resumed run logs to the same wandb run; ``""``/``None`` → no
-    logger."""
+    """torchrl's logger of ``backend`` (``torchrl.record.loggers.get_logger``): ``"csv"`` →
+    ``CSVLogger`` under ``run_dir/logs``; ``"wandb"`` → ``WandbLogger`` (:func:`wandb_mode`
+    picks online, offline or disabled from ``mode``), in ``group`` with ``tags``, its files
+    under ``run_dir`` and its run id kept in ``run_dir/wandb_run_id`` so that every process
+    of a resumed run logs to the same wandb run; ``""``/``None`` → no logger."""
     if not backend:
         return None
     run_dir = Path(run_dir)
     if backend == "csv":
-        logger = CSVLogger(exp_name=exp_name, log_dir=str(run_dir / "logs"))
+        logger = get_logger("csv", str(run_dir / "logs"), exp_name)
     elif backend == "wandb":
         require_optional("wandb", "wandb", "logger.backend=wandb")
-        from torchrl.record.loggers.wandb import WandbLogger
-
         resolved = wandb_mode(mode)
-        extra = {"mode": "disabled"} if resolved == "disabled" else {}
-        logger = WandbLogger(exp_name=exp_name, save_dir=str(run_dir), project=project, offline=resolved == "offline",
-                             id=wandb_run_id(run_dir), group=group or None, tags=list(tags) or None, **extra)
+        wandb_kwargs = dict(project=project, offline=resolved == "offline", id=wandb_run_id(run_dir),
+                            group=group or None, tags=list(tags) or None)
+        if resolved == "disabled":
+            wandb_kwargs["mode"] = "disabled"
+        logger = get_logger("wandb", str(run_dir), exp_name, wandb_kwargs=wandb_kwargs)
     else:
         raise ValueError(f"Unknown logger backend {backend!r}; expected 'csv', 'wandb' or ''.")
     if config is not None:

@@ -26,6 +26,7 @@ batch takes the plain path).
 """
 from __future__ import annotations
 
+import logging
 import math
 import warnings
 from collections.abc import Callable
@@ -348,7 +349,7 @@ def make_ppo_update(cfg, ppo_loss, optimizer: torch.optim.Optimizer, total_loss:
         return None
     why = fused_supported(ppo_loss)
     if why is not None:
-        print(f"speed.fused_ppo: plain PPO path ({why})")
+        logging.getLogger("torchrl_fmirl").info(f"speed.fused_ppo: plain PPO path ({why})")
         return None
     compile_ppo = speed.get("compile_ppo", False)
     if compile_ppo == "auto":

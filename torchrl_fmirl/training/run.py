@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, ObservationNorm
+from tqdm import tqdm
 
 from torchrl_fmirl._validation import require_optional
 from torchrl_fmirl.envs import make_env
@@ -34,6 +36,7 @@ from torchrl_fmirl.training.checkpoint import (
     save_checkpoint_and_replay_buffer,
     set_rng_state,
 )
+from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.loggers import (
@@ -107,6 +110,30 @@ def select_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"config: device={name!r} but torch sees no CUDA device; use device=cpu or auto")
     return device
+
+
+def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
+    """What every recipe does first, in this order: check the whole config (every key typed
+    and in range, and the cross-key rules: :func:`~torchrl_fmirl.training.config_schema.check_config`),
+    seed Python, NumPy and torch with ``cfg.seed``, set torch's intra-op threads to
+    ``cfg.threads`` (when set) and pick ``cfg.device`` (CPU when the config has none); the
+    ``torchrl_fmirl`` logger reaches the console (:func:`console_logging`). Returns the Hydra run
+    directory and the device."""
+    console_logging()
+    check_config(cfg, recipe)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    seed_everything(cfg.seed)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    return run_dir, select_device(cfg.get("device", "cpu"))
+
+
+def recipe_cli(main: Callable[[], Any], recipe: str) -> None:
+    """A recipe's console command (``fmirl-ppo`` ...): ``--resume RUN_DIR`` rewritten into the
+    run's saved overrides (and its ``--config-dir``), then the recipe's Hydra ``main``."""
+    os.environ.setdefault("WANDB_SILENT", "true")
+    sys.argv = rewrite_resume_flag(sys.argv, recipe=recipe)
+    main()
 
 
 @dataclasses.dataclass
@@ -401,6 +428,8 @@ class TrainingRun:
         self._sent = SentLedger(self.run_dir / "logs" / "wandb_sent.tsv") if cfg.logger.backend == "wandb" else None
         self._last_good = (0, 0)
         self._collector = None  # the direct backend's collector, whose state goes into checkpoints
+        self._collectors: list = []  # every collector made here, shut down by finish()
+        self._bar = None  # the progress bar of the loop (start() to finish())
         self._resumed_rng = None  # the checkpoint's RNG states, put back again right before the loop
         self._resumed_collector = None  # the checkpoint's collector state, for make_collector
         self.resumed = False
@@ -524,7 +553,7 @@ class TrainingRun:
     def make_collector(self, create_env_fn: Callable, policy, *, device="cpu", **kwargs):
         """The collector for the frames still to collect (``cfg.collector``: ``frames_per_batch``,
         ``total_frames``, ``backend``, ``num_workers``), or ``None`` when a resumed run has
-        collected them all (it only writes its final artefacts)."""
+        collected them all (it only writes its final artefacts). :meth:`finish` shuts it down."""
         c = self.cfg.collector
         if self.done:
             return None
@@ -538,6 +567,7 @@ class TrainingRun:
         collector = make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
                                    total_frames=c.total_frames - self.frames, backend=c.backend,
                                    num_workers=c.num_workers, device=device, **kwargs)
+        self._collectors.append(collector)
         if c.backend == "direct":
             self._collector = collector
             if exact:
@@ -562,6 +592,9 @@ class TrainingRun:
             self._resumed_rng = None
         self._t_start, self._start_frames = time.time(), self.frames
         self._elapsed_before = self.history[-1].get("time/elapsed_s", 0.0) if self.history else 0.0
+        # on a terminal only (disable=None); elsewhere each evaluation logs a progress line
+        self._bar = tqdm(total=self.cfg.collector.total_frames, initial=self.frames, unit="frames",
+                         dynamic_ncols=True, disable=None)
 
     @property
     def done(self) -> bool:
@@ -586,8 +619,10 @@ class TrainingRun:
     def total_loss(self, losses: TensorDictBase, what: str):
         return guarded_total_loss(losses, what, self.iteration, self._keep_last_good)
 
-    def end_iteration(self, row: dict) -> dict:
-        """Add timing, evaluate when due, log, checkpoint when due; returns ``row``."""
+    def end_iteration(self, row: dict, show: Mapping[str, str] | None = None) -> dict:
+        """Add timing, evaluate when due, log, checkpoint when due, advance the progress bar;
+        returns ``row``. The bar shows fps and the last evaluation, plus ``show``'s entries
+        (label → key of ``row``, e.g. ``{"D_exp": "disc/d_expert"}``)."""
         now = time.time()
         row["time/iteration_s"] = now - self._t_iter
         row["time/fps"] = (self.frames - self._start_frames) / max(1e-9, now - self._t_start)
@@ -603,6 +638,11 @@ class TrainingRun:
         self._log(row, self.frames)
         if self.iteration % self.cfg.checkpoint.interval_batches == 0 or self.done:
             self.checkpoint()
+        if self._bar is not None:
+            self._bar.update(self.frames - self._bar.n)
+            extra = {label: f"{row.get(key, float('nan')):.3g}" for label, key in (show or {}).items()}
+            self._bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{self.metric}": f"{self.last_eval:.3g}",
+                                   **extra})
         return row
 
     @property
@@ -636,6 +676,12 @@ class TrainingRun:
         ``extra_summary``); print the final scores."""
         from torchrl_fmirl.training.export import export_student
 
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        for collector in self._collectors:
+            collector.shutdown()
+        self._collectors.clear()
         self._keep_threads()
 
         final = {k: v for k, v in self.history[-1].items() if k.startswith("eval/")} if self.history else {}

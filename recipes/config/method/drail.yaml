@@ -5,15 +5,9 @@
 # ε ~ N(0, I), the denoising MSE averaged over the input dimensions, no temperature. The
 # reward's post-processing (type, offset, logit normalization) is the profile's, as for every
 # adversarial method.
+defaults:
+  - override /discriminator: drail
 algorithm: drail
-discriminator:
-  kind: drail
-  noise_scale: 1.0
-  temperature: 1.0
-  dim_reduction: mean
-  fm_bc_coeff: 0.0
-  fm_agent_coeff: 0.0
-  pretrain_steps: 0
 reward:
   type: ${task.reference_code.reward_type}   # as FM-IRL: airl, airl_positive on Hopper/Walker2d
                                             # (DRAIL's own walker configs: reward-type airl-positive)

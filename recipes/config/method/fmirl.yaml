@@ -1,5 +1,5 @@
 # @package _global_
 # FM-IRL: flow-matching discriminator + the FM regularizer (the profile sets β).
+defaults:
+  - override /discriminator: fm
 algorithm: fmirl
-discriminator:
-  kind: fm

@@ -1,12 +1,9 @@
 # @package _global_
 # GAIL baseline (Ho & Ermon 2016): MLP discriminator, BCE on logits, reward -log(1 - D);
 # same envs, PPO student and budget as FM-IRL, no regularizer.
+defaults:
+  - override /discriminator: gail
 algorithm: gail
-discriminator:
-  kind: gail
-  fm_bc_coeff: 0.0
-  fm_agent_coeff: 0.0
-  pretrain_steps: 0
 reward:
   type: gail
 fm:

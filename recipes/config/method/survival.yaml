@@ -3,9 +3,10 @@
 # reward equal to reward.offset and no discriminator training (a pure survival bonus). An
 # adversarial method that does not beat it on Hopper/Walker2d learns nothing from its
 # discriminator beyond "don't fall".
+defaults:
+  - override /discriminator: fm
 algorithm: survival
 discriminator:
-  kind: fm                   # built (the recipe's plumbing expects one) but never trained
   updates_per_batch: 0
   pretrain_steps: 0
   fm_bc_coeff: 0.0

@@ -2,12 +2,9 @@
 # VAIL baseline (Peng et al. 2019): GAIL with a variational bottleneck z ~ q(z|s,a) in the
 # discriminator, BCE + β (KL − I_c) with the adaptive β; reward −log(1 − D) at z = μ;
 # same envs, PPO and budget, no regularizer.
+defaults:
+  - override /discriminator: vail
 algorithm: vail
-discriminator:
-  kind: vail
-  fm_bc_coeff: 0.0
-  fm_agent_coeff: 0.0
-  pretrain_steps: 0
 reward:
   type: gail
 fm:

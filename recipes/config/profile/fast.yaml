@@ -23,18 +23,10 @@
 #    minibatch as the minibatch has transitions, from a pool of one epoch's draws;
 #  - the teacher updates before the relabelling (the authors' order).
 update_order: authors
-discriminator:
-  hidden_dim: 128
+discriminator:               # every kind's training (GAIL, DRAIL, ... too); the FM teacher's own keys:
+                             # discriminator_profile/fm_fast.yaml
   lr: 1e-3
   updates_per_batch: 16
-  num_samples: 1
-  time_sampling: antithetic
-  noise_scale: 0.5
-  temperature: 1.0
-  dim_reduction: mean
-  common_random_numbers: true
-  fm_bc_coeff: 1.0
-  pretrain_steps: 1000
 reward:
   type: ${task.reference_code.reward_type}
   num_samples: 10

@@ -11,17 +11,9 @@
 # the generator's mean 0.62 expert std off, weight 10 0.17). The BCE-only reading: discriminator.fm_bc_coeff=0
 # discriminator.pretrain_steps=0 fm.allow_unfitted_generator=true.
 update_order: paper
-discriminator:
-  hidden_dim: 128
+discriminator:               # every kind's training (GAIL, DRAIL, ... too); the FM teacher's own keys:
+                             # discriminator_profile/fm_paper.yaml
   lr: 1e-4
-  num_samples: 1
-  time_sampling: stratified
-  noise_scale: 0.5
-  temperature: 0.1
-  dim_reduction: sum
-  common_random_numbers: true
-  fm_bc_coeff: 10.0
-  pretrain_steps: 1000
 reward:
   type: airl
   num_samples: 100

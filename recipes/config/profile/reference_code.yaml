@@ -9,17 +9,9 @@
 # steps; student lr 1e-4 with linear decay, Adam eps 1e-12; update order discriminator ->
 # relabel -> PPO.
 update_order: authors
-discriminator:
-  hidden_dim: 1024
+discriminator:               # every kind's training (GAIL, DRAIL, ... too); the FM teacher's own keys:
+                             # discriminator_profile/fm_reference_code.yaml
   lr: ${task.reference_code.disc_lr}
-  num_samples: 1
-  time_sampling: antithetic
-  noise_scale: 1.0
-  temperature: 1.0
-  dim_reduction: mean
-  common_random_numbers: false
-  fm_bc_coeff: 1.0
-  pretrain_steps: 0
 reward:
   type: ${task.reference_code.reward_type}
   num_samples: 1

@@ -1,0 +1,194 @@
+"""The ``discriminator`` config group: one typed dataclass per discriminator kind, registered
+in Hydra's ConfigStore as ``discriminator/<kind>``.
+
+A recipe's config selects one (``discriminator=gail``, or ``method=gail``, which selects it),
+so the composed ``discriminator`` section holds only that kind's keys: a key of another kind
+(``discriminator.temperature=1`` with GAIL) or a wrong type (``discriminator.lr=abc``) is
+rejected by Hydra when the command line is merged, and
+:func:`~torchrl_fmirl.training.config_schema.check_config` checks each value's range (the
+``spec`` of each field).
+
+Every kind shares :class:`DiscriminatorConfig`'s training keys; the FM profile's values for
+the FM discriminator come from ``recipes/config/discriminator_profile/fm_<profile>.yaml``
+(the other kinds keep their own settings under every profile, apart from the shared
+``lr``/``updates_per_batch`` the profile sets for all).
+
+    python recipes/fmirl_ppo.py method=drail discriminator.noise_scale=1.0
+    python recipes/fmirl_ppo.py method=vail discriminator.latent_dim=64
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from torchrl_fmirl.training.config_specs import (
+    NONNEG,
+    NONNEG_INT,
+    POS,
+    POS_INT,
+    SIZES,
+    Bool,
+    Choice,
+    Float,
+    List,
+    Nullable,
+    Spec,
+)
+
+__all__ = [
+    "DiscriminatorConfig", "FMDiscriminatorConfig", "DRAILDiscriminatorConfig", "GAILDiscriminatorConfig",
+    "WAILDiscriminatorConfig", "AIRLDiscriminatorConfig", "VAILDiscriminatorConfig", "DISCRIMINATOR_CONFIGS",
+    "discriminator_specs", "register_discriminator_configs",
+]
+
+
+def _field(default, spec: Spec):
+    """A dataclass field with its range check: ``spec`` in the field's metadata."""
+    if isinstance(default, list):
+        value = list(default)
+        return field(default_factory=lambda: list(value), metadata={"spec": spec})
+    return field(default=default, metadata={"spec": spec})
+
+
+@dataclass
+class DiscriminatorConfig:
+    """Keys every kind has: the adversarial training of the discriminator."""
+
+    kind: str = "fm"
+    """Which discriminator this section configures; set by the group option, not changed by hand."""
+    lr: float = _field(1e-4, POS)
+    """Adam learning rate."""
+    adam_betas: list[float] = _field([0.9, 0.999], List(Float(0, 1, hi_open=True), length=2))
+    """Adam betas."""
+    batch_size: int = _field(256, POS_INT)
+    """Expert and agent minibatch size of each update."""
+    updates_per_batch: int = _field(8, NONNEG_INT)
+    """Discriminator steps per collected batch."""
+    gp_coeff: float = _field(0.0, NONNEG)
+    """Gradient penalty λ."""
+    normalize_observations: bool = _field(True, Bool())
+    """Inputs standardized with the demonstrations' statistics."""
+    normalize_actions: bool = _field(False, Bool())
+    """Actions standardized too."""
+
+
+@dataclass
+class FMDiscriminatorConfig(DiscriminatorConfig):
+    """FM-IRL's conditional flow-matching teacher (Eq. 27/31), ``kind: fm``."""
+
+    kind: str = "fm"
+    hidden_dim: int = _field(128, POS_INT)
+    """Width of the vector field's residual blocks."""
+    num_layers: int = _field(4, POS_INT)
+    """Residual blocks of the vector field."""
+    num_samples: int = _field(1, POS_INT)
+    """S of the Dist estimate inside the BCE."""
+    time_sampling: str = _field("stratified", Choice(("stratified", "antithetic", "uniform")))
+    """How the FM times t are drawn."""
+    time_grid_size: int = _field(100, POS_INT)
+    """Antithetic: t on a grid of this many steps."""
+    noise_scale: float = _field(0.5, POS)
+    """Std of the source noise x0."""
+    temperature: float = _field(0.1, POS)
+    """T of logit = (Dist0 − Dist1) / T."""
+    dim_reduction: str = _field("sum", Choice(("sum", "mean")))
+    """Squared error over the D inputs: sum (the paper's norm) | mean (the authors' code)."""
+    common_random_numbers: bool = _field(True, Bool())
+    """The same (x0, t) for both labels."""
+    fm_bc_coeff: float = _field(0.0, NONNEG)
+    """Weight of the c = 1 FM loss on expert data added to the BCE (what fits the generator)."""
+    fm_agent_coeff: float = _field(0.0, NONNEG)
+    """Weight of the c = 0 FM loss on agent data added to the BCE."""
+    pretrain_steps: int = _field(0, NONNEG_INT)
+    """c = 1 FM steps on the demonstrations before the first rollout."""
+    pretrain_batch_size: int = _field(512, POS_INT)
+    """Minibatch size of those steps."""
+
+
+@dataclass
+class DRAILDiscriminatorConfig(FMDiscriminatorConfig):
+    """DRAIL's diffusion discriminator (Lai et al. 2024), ``kind: drail``: its own settings,
+    unit-variance DDPM noise, ``T = 1``, the mean over inputs; the FM profile does not change them."""
+
+    kind: str = "drail"
+    time_sampling: str = _field("antithetic", Choice(("stratified", "antithetic", "uniform")))
+    """How the diffusion times t are drawn."""
+    noise_scale: float = _field(1.0, POS)
+    """Std of the diffusion noise (DDPM: 1)."""
+    temperature: float = _field(1.0, POS)
+    """T of the logit."""
+    dim_reduction: str = _field("mean", Choice(("sum", "mean")))
+    """Squared error over the D inputs."""
+
+
+@dataclass
+class GAILDiscriminatorConfig(DiscriminatorConfig):
+    """GAIL's MLP discriminator (Ho & Ermon 2016), ``kind: gail``."""
+
+    kind: str = "gail"
+    hidden_sizes: list[int] = _field([256, 256], SIZES)
+    """Widths of the MLP's hidden layers."""
+
+
+@dataclass
+class WAILDiscriminatorConfig(GAILDiscriminatorConfig):
+    """WAIL's WGAN-GP critic, ``kind: wail``: the GAIL MLP trained as a critic, with the WGAN-GP
+    Adam setting and penalty (Gulrajani et al.)."""
+
+    kind: str = "wail"
+    adam_betas: list[float] = _field([0.5, 0.9], List(Float(0, 1, hi_open=True), length=2))
+    """Adam betas."""
+    gp_coeff: float = _field(10.0, NONNEG)
+    """Gradient penalty λ."""
+
+
+@dataclass
+class AIRLDiscriminatorConfig(GAILDiscriminatorConfig):
+    """AIRL's ``f = g + γ h(s') − h(s)`` (Fu et al. 2018), ``kind: airl``; ``γ`` is the RL discount."""
+
+    kind: str = "airl"
+    state_only: bool = _field(False, Bool())
+    """g(s) instead of g(s, a) (the disentangled reward)."""
+    shaping_hidden_sizes: list[int] | None = _field(None, Nullable(SIZES))
+    """Widths of the shaping potential h(s) (null: hidden_sizes)."""
+
+
+@dataclass
+class VAILDiscriminatorConfig(GAILDiscriminatorConfig):
+    """VAIL's bottlenecked discriminator (Peng et al. 2019), ``kind: vail``."""
+
+    kind: str = "vail"
+    latent_dim: int = _field(32, POS_INT)
+    """Size of the bottleneck z."""
+    information_constraint: float = _field(0.5, NONNEG)
+    """I_c of β (KL − I_c)."""
+    beta_lr: float = _field(1e-5, NONNEG)
+    """α_β of β ← max(0, β + α_β (KL − I_c))."""
+    beta_init: float = _field(0.0, NONNEG)
+    """Initial β (a discriminator buffer, checkpointed)."""
+
+
+DISCRIMINATOR_CONFIGS: dict[str, type[DiscriminatorConfig]] = {
+    "fm": FMDiscriminatorConfig, "drail": DRAILDiscriminatorConfig, "gail": GAILDiscriminatorConfig,
+    "wail": WAILDiscriminatorConfig, "airl": AIRLDiscriminatorConfig, "vail": VAILDiscriminatorConfig,
+}
+
+
+def discriminator_specs(kind: str, prefix: str = "discriminator.") -> dict[str, Spec]:
+    """``{"discriminator.<key>": spec}`` for every key of ``kind``'s config, ``kind`` itself a
+    :class:`Choice` of that one kind (a section whose ``kind`` was changed by hand fails)."""
+    cls = DISCRIMINATOR_CONFIGS[kind]
+    specs: dict[str, Spec] = {f"{prefix}kind": Choice((kind,))}
+    for f in fields(cls):
+        if f.name != "kind":
+            specs[prefix + f.name] = f.metadata["spec"]
+    return specs
+
+
+def register_discriminator_configs() -> None:
+    """Store each kind's dataclass as the option ``discriminator/<kind>`` of Hydra's ConfigStore
+    (idempotent; called when :mod:`torchrl_fmirl.training` is imported)."""
+    from hydra.core.config_store import ConfigStore
+
+    store = ConfigStore.instance()
+    for kind, cls in DISCRIMINATOR_CONFIGS.items():
+        store.store(group="discriminator", name=kind, node=cls)
