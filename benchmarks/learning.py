@@ -308,11 +308,37 @@ NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", 
                 "collector.backend", "collector.num_workers", "task.demo_episodes")
 
 
+# discriminator keys of the flat section older runs recorded, under their per-kind names
+LEGACY_DISCRIMINATOR_KEYS = {"mlp_hidden_sizes": "hidden_sizes", "airl_state_only": "state_only",
+                             "airl_shaping_hidden_sizes": "shaping_hidden_sizes", "vail_latent_dim": "latent_dim",
+                             "vail_information_constraint": "information_constraint", "vail_beta_lr": "beta_lr",
+                             "vail_beta_init": "beta_init"}
+
+
+def canonical_settings(cfg: dict) -> dict:
+    """``cfg`` as the settings that act on the run, the same for a config written before and after
+    the per-kind ``discriminator`` sections: that section holds its kind's keys only (the flat
+    section's keys of other kinds, which that kind never read, are left out; missing ones take
+    the kind's defaults), and the SAC recipe's config has no ``ppo`` section (it was unused)."""
+    from torchrl_fmirl.training import DISCRIMINATOR_CONFIGS
+
+    cfg = dict(cfg)
+    section = cfg.get("discriminator")
+    if isinstance(section, dict) and section.get("kind", "fm") in DISCRIMINATOR_CONFIGS:
+        cls = DISCRIMINATOR_CONFIGS[section.get("kind", "fm")]
+        own = dataclasses.asdict(cls())
+        renamed = {LEGACY_DISCRIMINATOR_KEYS.get(k, k): v for k, v in section.items()}
+        cfg["discriminator"] = {**own, **{k: v for k, v in renamed.items() if k in own}}
+    if "sac" in cfg:
+        cfg.pop("ppo", None)
+    return cfg
+
+
 def run_settings(run_dir: Path) -> str | None:
     """A short fingerprint of the run's composed config (``hydra/config.yaml``, interpolations
-    resolved where they can be) without :data:`NOT_SETTINGS`: two runs with the same fingerprint
-    differ only in seed and plumbing, so their scores may be pooled. ``None`` when the run
-    directory has no config."""
+    resolved where they can be, :func:`canonical_settings`) without :data:`NOT_SETTINGS`: two
+    runs with the same fingerprint differ only in seed and plumbing, so their scores may be
+    pooled. ``None`` when the run directory has no config."""
     import yaml
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
@@ -326,6 +352,7 @@ def run_settings(run_dir: Path) -> str | None:
         cfg = OmegaConf.to_container(OmegaConf.create(raw), resolve=True)
     except OmegaConfBaseException:  # a recipe's own resolver (fm_policy_rl's `lower`): as written
         cfg = raw
+    cfg = canonical_settings(cfg)
     for dotted in NOT_SETTINGS:
         *parents, leaf = dotted.split(".")
         node = cfg

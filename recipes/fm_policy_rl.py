@@ -104,8 +104,7 @@ def train(cfg: DictConfig) -> dict:
         d = cfg.discriminator
         # the FM-IRL teacher, its loss and reward through the same factory as fmirl_ppo.py (no
         # generator here: fm.steps only sets the t grid of antithetic sampling, default 100)
-        parts = components_from_config({"discriminator": {**d, "kind": "fm"}, "reward": cfg.learned_reward,
-                                        "fm": {"steps": 100}}, obs_dim, act_dim)
+        parts = components_from_config(cfg, obs_dim, act_dim, reward=cfg.learned_reward)
         disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
         disc.fit_normalization(demos["observation"], demos["action"])
         disc_opt = torch.optim.Adam(disc.parameters(), lr=d.lr)

@@ -23,7 +23,7 @@ the uninterrupted one. If that buffer is missing the resume stops with an error 
 folder; ``--allow-empty-buffer`` continues with an empty buffer instead (the run then differs).
 
 Config: recipes/config/fmirl_sac.yaml = the PPO recipe's config (task/profile/method groups,
-discriminator, reward, fm, eval, logger sections) + the ``sac`` section; ``ppo.*`` is unused.
+discriminator, reward, fm, eval, logger sections) with the ``sac`` student section instead of ``ppo``.
 The run directory has the same layout as fmirl_ppo.py's.
 """
 from __future__ import annotations
@@ -64,7 +64,7 @@ def train(cfg: DictConfig) -> dict:
     demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env: dims, action bounds
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
-    parts = components_from_config({**cfg, "ppo": {"gamma": s.gamma}}, obs_dim, act_dim)
+    parts = components_from_config(cfg, obs_dim, act_dim, gamma=s.gamma)  # AIRL discounts with the student's γ
     disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
     disc.fit_normalization(demos["observation"], demos["action"])
     make_train_env = env_factory(cfg, disc.observation_norm(), cfg.env.num_envs, cfg.seed)
@@ -145,7 +145,8 @@ def train(cfg: DictConfig) -> dict:
                 target_updater.step()
                 for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_fm_regularization", "alpha", "entropy"):
                     sums[k] = sums.get(k, 0.0) + float(out[k].detach())
-                sums["fm_reward_mean"] = sums.get("fm_reward_mean", 0.0) + float(sample["next", "reward"].mean())
+                reward_mean = float(sample["next", "reward"].mean())
+                sums["learned_reward_mean"] = sums.get("learned_reward_mean", 0.0) + reward_mean
             row.update({f"train/{k}": v / max(1, n) for k, v in sums.items()})
         collector.update_policy_weights_()
         run.end_iteration(row)  # the checkpoint when due, with the buffer as its pair

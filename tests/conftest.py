@@ -1,6 +1,8 @@
 import pytest
 import torch
 
+import torchrl_fmirl.training  # noqa: F401  (registers the recipes' config groups in Hydra's ConfigStore)
+
 
 @pytest.fixture(autouse=True)
 def _seed():

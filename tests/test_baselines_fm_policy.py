@@ -1,6 +1,6 @@
-"""Online-updated FM policies (torchrl_fmirl.baselines.fm_policy, fm_policy_losses, fm_density): FM-PPO, FM-A2C and FPO losses
-on synthetic TensorDicts, the FM-PPO density (Eq. 21), FPO's ratio, and subprocess smoke runs of
-recipes/fm_policy_rl.py."""
+"""Online-updated FM policies (torchrl_fmirl.baselines.fm_policy, fm_policy_losses, fm_density):
+FM-PPO, FM-A2C and FPO losses on synthetic TensorDicts, the FM-PPO density (Eq. 21), FPO's ratio,
+and subprocess smoke runs of recipes/fm_policy_rl.py."""
 import json
 import os
 import subprocess

@@ -83,3 +83,13 @@ def test_fm_policy_rl_has_the_fm_section_only():
     check_config(cfg, "fm_policy_rl")
     with pytest.raises(ConfigCompositionException, match="fm_bc_coeff"):  # its FM values do not fit GAIL's section
         _compose("discriminator=gail", recipe="fm_policy_rl")
+
+
+def test_each_recipe_has_only_its_students_section():
+    # catches the flat union of student sections (the SAC recipe used to carry an unused ppo section)
+    ppo, sac = _compose(), _compose(recipe="fmirl_sac")
+    assert "ppo" in ppo and "sac" not in ppo
+    assert "sac" in sac and "ppo" not in sac
+    assert _compose("profile=reference_code").ppo.anneal_lr is True  # the profile's student values arrive
+    assert _compose("profile=reference_code", recipe="fmirl_sac").sac.lr == 3e-4
+    check_config(sac, "fmirl_sac")

@@ -20,6 +20,9 @@ def test_progress_line_shows_frames_speed_score_and_d():
     assert progress_line(row, 204800, "success") == ("frames 40,960/204,800 | 512 fps | eval success 0.600 ± 0.490 | "
                                                       "D_expert 0.71 D_agent 0.30 | 1.3 min")
     assert "D_expert" not in progress_line({"frames": 1, "eval/return_mean": 5.0}, 10, "return")  # BC, no D
+    # a return's std has the return's decimals, whatever its size (was "± 3.321")
+    assert progress_line(
+        {"frames": 1, "eval/return_mean": 3097.61, "eval/return_std": 3.321}, 10, "return").endswith("3,097.6 ± 3.3")
 
 
 def test_messages_reach_stdout_outside_hydra(capsys, monkeypatch):

@@ -246,5 +246,6 @@ def test_recipe_logs_the_same_losses_with_and_without_the_fm_switches(tmp_path):
     from recipe_compare import assert_same_logs
 
     assert_same_logs(tmp_path, ["discriminator.updates_per_batch=3", "speed.fm_chunk_rows=8"], FM_PLAIN,
-                     ("disc/loss_discriminator", "disc/loss_fm_bc", "train/fm_reward_mean", "train/fm_reward_std",
+                     ("disc/loss_discriminator", "disc/loss_fm_bc", "train/learned_reward_mean",
+                      "train/learned_reward_std",
                       "fm/generator_mean_error", "train/loss_objective", "train/loss_fm_regularization"))

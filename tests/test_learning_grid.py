@@ -211,3 +211,34 @@ def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
     others = section.split("Other entries")[1]
     assert "300.0 ± 0.0 (n=1)" in others and "1933.2 ± 712.5 (n=3)" in others and f"`{other['settings']}`" in others
     assert (docs / "img" / "learning_hopper.png").exists()
+
+
+def _write_config(run_dir: Path, cfg: dict) -> Path:
+    import yaml
+
+    (run_dir / "hydra").mkdir(parents=True)
+    (run_dir / "hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    return run_dir
+
+
+@pytest.mark.parametrize("method", ["fmirl", "gail", "vail"])
+def test_runs_recorded_with_the_flat_discriminator_section_pool_with_new_runs(tmp_path, method):
+    # a grid spans sessions: cells run before the per-kind discriminator sections (one flat section
+    # holding every kind's keys, the MLP kinds' keys prefixed) must keep their settings fingerprint
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        new = OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=[f"method={method}"]))
+        fm = OmegaConf.to_container(compose(config_name="fmirl_ppo"))["discriminator"]
+    own = dict(new["discriminator"])
+    flat = {**fm, "kind": own["kind"], "lr": own["lr"], "updates_per_batch": own["updates_per_batch"],
+            "mlp_hidden_sizes": own.get("hidden_sizes", [256, 256]), "airl_state_only": False,
+            "airl_shaping_hidden_sizes": None, "vail_latent_dim": own.get("latent_dim", 32),
+            "vail_information_constraint": 0.5, "vail_beta_lr": 1e-5, "vail_beta_init": 0.0}
+    old = {**new, "discriminator": flat}
+    same = learning.run_settings(_write_config(tmp_path / "old", old))
+    assert same == learning.run_settings(_write_config(tmp_path / "new", new))
+    # a setting that acts on the run still tells runs apart
+    changed = {**old, "discriminator": {**flat, "lr": 3e-3}}
+    assert learning.run_settings(_write_config(tmp_path / "changed", changed)) != same

@@ -44,7 +44,7 @@ def check_sac_run(run_dir: Path, metric: str, frames: int) -> dict:
     assert metrics["summary"]["frames"] == frames and f"eval/{metric}_mean" in metrics["summary"]["final"]
     trained = [r for r in metrics["history"] if "train/loss_actor" in r]
     assert trained, "no SAC update happened"
-    for key in ("train/loss_qvalue", "train/loss_fm_regularization", "train/fm_reward_mean", "disc/d_expert"):
+    for key in ("train/loss_qvalue", "train/loss_fm_regularization", "train/learned_reward_mean", "disc/d_expert"):
         assert key in trained[-1], key
     assert all(torch.isfinite(torch.tensor(v)) for v in trained[-1].values())
     student = torch.export.load(str(run_dir / "student.pt2")).module()

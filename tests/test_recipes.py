@@ -56,7 +56,7 @@ def check_run_dir(run_dir: Path, metric: str):
     assert metrics["history"][0]["frames"] == 0 and f"eval/{metric}_mean" in metrics["history"][0]  # untrained
     row = metrics["history"][1]
     for key in ("train/loss_objective", "train/loss_fm_regularization", "disc/d_expert", "disc/accuracy_agent",
-                "time/fps", "train/fm_reward_mean"):
+                "time/fps", "train/learned_reward_mean"):
         assert key in row, key
     # the exported student loads with plain torch and acts on raw observations
     student = torch.export.load(str(run_dir / "student.pt2")).module()
@@ -111,7 +111,8 @@ def test_same_seed_same_first_iterations(tmp_path):
     h1 = json.loads((run_recipe(args, tmp_path / "a") and tmp_path / "a" / "metrics.json").read_text())["history"]
     h2 = json.loads((run_recipe(args, tmp_path / "b") and tmp_path / "b" / "metrics.json").read_text())["history"]
     assert len(h1) == len(h2) == 3
-    keys = ("disc/loss_discriminator", "train/loss_objective", "train/loss_fm_regularization", "train/fm_reward_mean")
+    keys = ("disc/loss_discriminator", "train/loss_objective", "train/loss_fm_regularization",
+            "train/learned_reward_mean")
     for r1, r2 in zip(h1[1:], h2[1:]):
         for key in keys:
             assert r1[key] == r2[key], key

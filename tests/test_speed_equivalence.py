@@ -346,6 +346,6 @@ def test_recipe_logs_the_same_losses_with_and_without_the_speed_switches(tmp_pat
     from recipe_compare import assert_same_logs
 
     assert_same_logs(tmp_path, ["discriminator.updates_per_batch=2", "checkpoint.interval_batches=1"], PLAIN,
-                     ("train/env_reward_mean", "disc/loss_discriminator", "train/fm_reward_mean",
+                     ("train/env_reward_mean", "disc/loss_discriminator", "train/learned_reward_mean",
                       "train/loss_objective", "train/loss_critic", "train/loss_entropy",
                       "train/loss_fm_regularization", "train/kl_approx"))

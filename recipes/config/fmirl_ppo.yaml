@@ -4,6 +4,8 @@
 defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
+  - student: ppo             # the student's section (ppo: this recipe; recipes/fmirl_sac.py: sac)
+  - optional student_profile: ${student}_${profile}  # the profile's values for that student
   - discriminator: fm        # fm | gail | drail | airl | wail | vail: one typed section per kind
                              # (torchrl_fmirl/training/discriminator_configs.py); set by the method group
   - optional discriminator_profile@discriminator: ${discriminator}_${profile}  # the profile's FM teacher
@@ -76,24 +78,6 @@ fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 
                              # pair is reused about as often as a rollout transition (10x at 10
                              # epochs) and the ODE solve scales with what is drawn (16384 pairs x 40
                              # steps cost ~2.5 s per iteration on one thread, 2048 ~0.25 s)
-
-ppo:
-  lr: 1e-4
-  anneal_lr: false
-  adam_eps: 1e-8
-  epochs: 10
-  num_minibatches: 32
-  gamma: 0.99
-  lmbda: 0.95
-  clip_epsilon: 0.2
-  entropy_coeff: 1e-3
-  critic_coeff: 0.5
-  max_grad_norm: 0.5
-  hidden_sizes: [256, 256]
-  log_std_init: 0.0
-  minibatch_sampler: slice   # slice: a random permutation of the batch cut into num_minibatches
-                             # slices per epoch | replay_buffer: torchrl ReplayBuffer with
-                             # SamplerWithoutReplacement (the same draws, ~0.5 ms more per minibatch)
 
 eval:
   interval_frames: ${task.eval_interval}

@@ -1,9 +1,11 @@
 # FM-IRL with an off-policy SAC student (recipes/fmirl_sac.py). Everything of the PPO recipe's
 # config (task/profile/method groups; discriminator, reward, fm, env, eval, logger sections)
-# applies unchanged, except that `ppo.*` is unused, the collector collects smaller batches and
-# the reward of a replay sample is one draw (S = 1, see below).
+# applies unchanged, except that the student is SAC (`sac.*`, student/sac.yaml; there is no
+# `ppo.*`), the collector collects smaller batches and the reward of a replay sample is one draw
+# (S = 1, see below).
 defaults:
   - fmirl_ppo
+  - override student: sac    # the sac section instead of ppo
   - _self_
 
 collector:
@@ -20,17 +22,6 @@ reward:
 fm:
   pool_size: 16384           # pairs per iteration's pool (0: batch_size x 16); the PPO recipe's
                              # `epoch` (its fast profile) counts PPO minibatches, so SAC sets a number
-
-sac:
-  lr: 3e-4
-  gamma: 0.99
-  tau: 0.005
-  batch_size: 256
-  buffer_size: 1000000
-  utd: 1.0                   # gradient steps per collected frame
-  init_random_frames: 5000   # uniform random actions first (fresh runs only)
-  alpha_init: 1.0
-  hidden_sizes: [256, 256]
 
 checkpoint:
   interval_batches: 10

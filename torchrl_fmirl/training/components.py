@@ -183,15 +183,17 @@ def discriminator_section(cfg: Mapping) -> dict[str, Any]:
     return {**defaults, **d}
 
 
-def config_options(cfg: Mapping) -> dict[str, Any]:
+def config_options(cfg: Mapping, *, reward: Mapping | None = None, gamma: float | None = None) -> dict[str, Any]:
     """Map the recipe's config (``recipes/config/fmirl_ppo.yaml``: the ``discriminator``,
     ``reward`` and ``ppo`` sections; an OmegaConf ``DictConfig`` or nested dicts) to
     ``{"kind", "discriminator": ..., "loss": ..., "reward": ...}``, the keyword options of
     :func:`build_discriminator`, :func:`build_discriminator_loss` and
     :func:`build_reward_transform` for ``discriminator.kind``. The ``discriminator`` section
     holds the keys of its kind's dataclass (missing keys take its defaults, see
-    :func:`discriminator_section`)."""
-    d, r = discriminator_section(cfg), cfg["reward"]
+    :func:`discriminator_section`). ``reward``: the reward section to use instead of
+    ``cfg["reward"]``; ``gamma``: AIRL's discount (default ``cfg["ppo"]["gamma"]``, the PPO
+    student's)."""
+    d, r = discriminator_section(cfg), (cfg["reward"] if reward is None else reward)
     kind = d["kind"]
     disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"],
                                 normalize_actions=d["normalize_actions"])
@@ -207,7 +209,7 @@ def config_options(cfg: Mapping) -> dict[str, Any]:
     else:
         disc["hidden_sizes"] = _tuple(d["hidden_sizes"])
     if kind == "airl":
-        disc.update(gamma=float(cfg["ppo"]["gamma"]), state_only=bool(d["state_only"]),
+        disc.update(gamma=float(cfg["ppo"]["gamma"] if gamma is None else gamma), state_only=bool(d["state_only"]),
                     shaping_hidden_sizes=_tuple(d["shaping_hidden_sizes"]))
     if kind == "vail":
         disc.update(latent_dim=int(d["latent_dim"]), beta_init=float(d["beta_init"]))
@@ -236,7 +238,8 @@ def check_generator_fitted(cfg: Mapping) -> None:
         )
 
 
-def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int) -> DiscriminatorComponents:
+def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int, *, reward: Mapping | None = None,
+                           gamma: float | None = None) -> DiscriminatorComponents:
     """Discriminator, loss and reward transform of the recipe's ``discriminator.kind``,
     sharing one discriminator (see :func:`config_options`).
 
@@ -260,9 +263,9 @@ def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int) 
       policy's). The reward transform (``"airl"``: ``f − log π``) reads the batch's
       ``("next", "observation")``, ``("next", "terminated")`` and ``action_log_prob``; don't
       select only ``observation``/``action`` before it. ``discriminator.gamma`` is
-      ``ppo.gamma``.
+      ``gamma`` (default ``ppo.gamma``; the SAC recipe passes ``sac.gamma``).
     """
-    opts = config_options(cfg)
+    opts = config_options(cfg, reward=reward, gamma=gamma)
     disc = build_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])
     return DiscriminatorComponents(
         opts["kind"], disc, build_discriminator_loss(disc, **opts["loss"]),

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -121,7 +122,7 @@ FMIRL_PPO = {
     "ppo.minibatch_sampler": Choice(("slice", "replay_buffer")),
 }
 FMIRL_SAC = {
-    **FMIRL_PPO,
+    **{k: v for k, v in FMIRL_PPO.items() if not k.startswith("ppo.")},
     "fm.pool_size": NONNEG_INT,  # a number of pairs (0: sac.batch_size x 16); no `epoch` without PPO epochs
     "sac.lr": POS,
     "sac.gamma": UNIT,
@@ -200,8 +201,8 @@ FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
 OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes")
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
-    "fmirl_ppo": ("task", "profile", "scale", "method", "discriminator"),
-    "fmirl_sac": ("task", "profile", "scale", "method", "discriminator"),
+    "fmirl_ppo": ("task", "profile", "scale", "method", "discriminator", "student"),
+    "fmirl_sac": ("task", "profile", "scale", "method", "discriminator", "student"),
     "bc": ("task",),
     "fm_policy_rl": ("task", "algo", "discriminator"),
 }
@@ -231,7 +232,7 @@ def recipe_schema(recipe: str, data: Mapping, section_kind: str | None = None) -
     kinds = DISCRIMINATOR_KINDS[recipe]
     section = data.get("discriminator")
     kind = section.get("kind") if isinstance(section, Mapping) else None
-    if kind not in kinds:
+    if not isinstance(kind, str) or kind not in kinds:
         fail("discriminator.kind", "one of " + ", ".join(repr(k) for k in kinds)
              + " (select the kind with discriminator=<kind> or method=<method>, not discriminator.kind=)", kind)
     if section_kind is not None and section_kind != kind:
@@ -281,8 +282,12 @@ def check_config(cfg, recipe: str) -> None:
     ``fm_policy_rl``): every key known, typed and in range; raises ``ValueError("config: ...")``."""
     if recipe not in SCHEMAS:
         raise ValueError(f"check_config: unknown recipe {recipe!r}; expected one of {sorted(SCHEMAS)}")
+    data: dict[str, Any]
     if isinstance(cfg, (DictConfig, ListConfig)):
-        data = OmegaConf.to_container(cfg, resolve=True)
+        container = OmegaConf.to_container(cfg, resolve=True)
+        if not isinstance(container, dict):
+            raise ValueError(f"config: expected a mapping of sections, got {type(container).__name__}")
+        data = {str(k): v for k, v in container.items()}
     else:
         data = dict(cfg)
     data.pop("hydra", None)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 __all__ = ["Spec", "Int", "Float", "Bool", "Str", "Label", "Choice", "Nullable", "OneOf", "List", "Device",
            "POS_INT", "NONNEG_INT", "POS", "NONNEG", "UNIT", "SIZES", "ANY_NUMBER", "fail"]
@@ -19,7 +19,7 @@ class Spec:
         raise NotImplementedError
 
 
-def fail(key: str, what: str, value: Any) -> None:
+def fail(key: str, what: str, value: Any) -> NoReturn:
     raise ValueError(f"config: {key} must be {what}, got {value!r}")
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TextIO
 
 from torchrl.record.loggers import Logger, get_logger
 
@@ -129,7 +130,7 @@ class SentLedger:
                         self._sent.add((int(step), key))
                     except ValueError:
                         continue
-        self._file = None
+        self._file: TextIO | None = None
 
     def __contains__(self, item) -> bool:
         step, key = item

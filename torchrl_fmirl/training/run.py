@@ -70,12 +70,15 @@ def console_logging() -> None:
 
 
 def format_value(value: float | None, metric: str = "") -> str:
-    """A score for people: 3 decimals for rates, 1 for returns, no float32 noise."""
+    """A score for people, no float32 noise: 3 decimals for a success rate, 1 for a return (its
+    std too: ``3,097.6 ± 3.3``); without a metric, 3 decimals below 10 and 1 above."""
     if value is None:
         return "—"
     value = float(value)
     if value != value:
         return "nan"
+    if metric == "return":
+        return f"{value:,.1f}"
     return f"{value:.3f}" if metric == "success" or abs(value) < 10 else f"{value:,.1f}"
 
 

@@ -79,11 +79,12 @@ def generator_diagnostics(generated: TensorDictBase, demos: TensorDictBase) -> d
 
 
 def reward_diagnostics(reward: torch.Tensor) -> dict:
-    """The learned reward of a relabelled batch: ``train/fm_reward_mean``, ``train/fm_reward_std``
+    """The learned reward of a relabelled batch: ``train/learned_reward_mean``, ``train/learned_reward_std``
     and ``train/reward_negative_fraction`` (on tasks that end when the robot falls, a negative
     per-step reward pays the student to end the episode early: this fraction should be 0)."""
     reward = reward.detach().float()
-    return {"train/fm_reward_mean": float(reward.mean()), "train/fm_reward_std": float(reward.std(correction=0)),
+    return {"train/learned_reward_mean": float(reward.mean()),
+            "train/learned_reward_std": float(reward.std(correction=0)),
             "train/reward_negative_fraction": float((reward < 0).float().mean())}
 
 

@@ -41,7 +41,4 @@ fm:
   action: mean
   num_generated: minibatch
   pool_size: epoch
-ppo:
-  lr: 3e-4
-  anneal_lr: false
-  adam_eps: 1e-8
+# the PPO student's values: student_profile/ppo_fast.yaml

@@ -25,7 +25,4 @@ fm:
   reduction: sum
   action: sample
   num_generated: 1024
-ppo:
-  lr: 1e-4
-  anneal_lr: false
-  adam_eps: 1e-8
+# the PPO student's values: student_profile/ppo_paper.yaml

@@ -25,8 +25,4 @@ fm:
   action: mean
   num_generated: ${task.reference_code.num_generated}
   pool_size: 0               # fresh pairs for every minibatch, as their code draws them
-ppo:
-  lr: 1e-4
-  anneal_lr: true
-  adam_eps: 1e-12
-  hidden_sizes: [256, 256]
+# the PPO student's values: student_profile/ppo_reference_code.yaml
