@@ -115,6 +115,15 @@ def select_device(name: str) -> torch.device:
     return device
 
 
+def reproducing_command(script: str) -> str:
+    """The command that reruns this process with its arguments: ``python <script> ...`` (the
+    recipe's path in a checkout) when it was started as a script, the console command
+    (``fmirl-ppo ...``) when it was started as one."""
+    launcher = Path(sys.argv[0]).name
+    head = [launcher] if launcher.startswith("fmirl-") and not launcher.endswith(".py") else ["python", script]
+    return " ".join([*head, *sys.argv[1:]])
+
+
 def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
     """What every recipe does first, in this order: check the whole config (every key typed
     and in range, and the cross-key rules: :func:`~torchrl_fmirl.training.config_schema.check_config`),
@@ -699,7 +708,7 @@ class TrainingRun:
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
-            "command": " ".join(["python", self.script, *sys.argv[1:]]),
+            "command": reproducing_command(self.script),
             **(extra_summary or {}),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
