@@ -86,7 +86,7 @@ def test_fm_policy_rl_has_the_fm_section_only():
 
 
 def test_each_recipe_has_only_its_students_section():
-    # catches the flat union of student sections (the SAC recipe used to carry an unused ppo section)
+    # catches a flat union of student sections (a ppo section in the SAC recipe's config, unused there)
     ppo, sac = _compose(), _compose(recipe="fmirl_sac")
     assert "ppo" in ppo and "sac" not in ppo
     assert "sac" in sac and "ppo" not in sac

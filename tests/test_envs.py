@@ -12,8 +12,8 @@ from torchrl_fmirl.experts import FetchPickExpert, PointMazeExpert, make_expert
 @pytest.mark.parametrize("seed", [0, None], ids=["seeded", "unseeded"])
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_task_builds_and_steps(task, seed):
-    """Every task builds, resets and steps with and without a seed (an unseeded hand_rotate
-    used to fail at reset: its noise proxy wrapped gymnasium's not-yet-created generator)."""
+    """Every task builds, resets and steps with and without a seed (catches a noise proxy that
+    wraps gymnasium's generator before the env has created it: an unseeded hand_rotate's reset)."""
     spec = TASKS[task]
     env = make_env(task, seed=seed)
     td = env.rollout(20, break_when_any_done=False)

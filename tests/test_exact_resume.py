@@ -1,4 +1,4 @@
-"""Exact resume (issue 16, item 3): on the direct collector backend, a run killed at any moment
+"""Exact resume: on the direct collector backend, a run killed at any moment
 and resumed with ``--resume RUN_DIR`` produces the same history, bit for bit, as the
 uninterrupted run with the same seed, and its logs hold every iteration exactly once.
 

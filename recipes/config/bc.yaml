@@ -3,19 +3,14 @@
 #   python recipes/bc.py policy=fp                        # pointmaze, shipped demos
 #   python recipes/bc.py policy=dp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
 defaults:
+  - common/demos             # the demos and logger sections every recipe shares
+  - common/logger
   - _self_                   # first, so the task preset below overrides it
   - task: pointmaze          # the SAME presets as fmirl_ppo (name, metric, max_episode_steps are read)
 
 policy: fp                   # fp | dp
 seed: 0
 threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest on a busy CPU; null: torch's default)
-
-demos:
-  name: ${task.name}         # shipped set name or a folder written by save_demonstrations
-  num_transitions: null
-  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
-  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
-  coverage_seed: 0
 
 network:                     # f(a_t, t, s): residual MLP with a sinusoidal time embedding
   hidden_dim: 256
@@ -48,13 +43,8 @@ eval:
 
 export: true                 # write policy.pt2 (torch.export of the deterministic policy)
 
-logger:
-  backend: csv               # csv | wandb | (empty: none)
-  project: torchrl_fmirl
+logger:                      # the rest: common/logger.yaml
   exp_name: bc_${policy}_${task.name}_s${seed}
-  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
-  group: null                # wandb run group (e.g. one per sweep)
-  tags: []                   # wandb run tags
 
 checkpoint:
   interval_steps: 5000

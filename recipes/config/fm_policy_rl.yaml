@@ -3,6 +3,8 @@
 #   python recipes/fm_policy_rl.py algo=fpo reward=learned     # FM-IRL discriminator reward (Table 5)
 #   python recipes/fm_policy_rl.py algo=fm_a2c policy.steps=20 collector.total_frames=100000 seed=1
 defaults:
+  - common/demos             # the demos and logger sections every recipe shares
+  - common/logger
   - discriminator: fm        # reward=learned only: the FM-IRL discriminator (its typed section,
                              # torchrl_fmirl/training/discriminator_configs.py), with the values below
   - _self_                   # then this file, so the task and algo presets below override it
@@ -19,13 +21,6 @@ normalization: demos         # demos: observations normalized with the demonstra
                              # FM-IRL's student); none: raw observations (tasks without demos, reward=true)
 # run directory: hydra.run.dir (default runs/fm_policy_rl/<algorithm>_<reward>/<task>/<time>_seed<seed>);
 # continue a killed run with `--resume RUN_DIR`.
-
-demos:
-  name: ${task.name}
-  num_transitions: null
-  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
-  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
-  coverage_seed: 0
 
 env:
   num_envs: ${task.num_envs}
@@ -87,13 +82,8 @@ eval:
   episodes: 10
   final_episodes: 20         # deterministic: the ODE from zero noise
 
-logger:
-  backend: csv
-  project: torchrl_fmirl
+logger:                      # the rest: common/logger.yaml
   exp_name: ${algorithm}_${lower:${reward}}_${task.name}_s${seed}
-  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
-  group: null                # wandb run group (e.g. one per sweep)
-  tags: []                   # wandb run tags
 
 checkpoint:
   interval_batches: 5

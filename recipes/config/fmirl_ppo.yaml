@@ -2,6 +2,8 @@
 # e.g. `python recipes/fmirl_ppo.py task=fetch_pick profile=reference_code seed=3
 #       collector.total_frames=100000 logger.backend=wandb fm.coeff=0`.
 defaults:
+  - common/demos             # the demos and logger sections every recipe shares
+  - common/logger
   - _self_                   # first, so the task and profile presets below override it
   - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
   - student: ppo             # the student's section (ppo: this recipe; recipes/fmirl_sac.py: sac)
@@ -26,13 +28,6 @@ threads: 1                   # torch intra-op threads; 1 is as fast for these sm
                              # avoids 10x slow-downs when another process shares the cores; null: torch's default
 # run directory: hydra.run.dir (default runs/<algorithm>_ppo/<task>/<date>_<time>_seed<seed>);
 # continue a killed run with `--resume RUN_DIR`.
-
-demos:
-  name: ${task.name}         # shipped set name or a folder written by save_demonstrations
-  num_transitions: null      # first-N transitions (Walker2d 1k–2.5k study)
-  num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
-  coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
-  coverage_seed: 0
 
 env:
   num_envs: ${task.num_envs}
@@ -84,13 +79,8 @@ eval:
   episodes: 10
   final_episodes: 20
 
-logger:
-  backend: csv               # csv | wandb | (empty: none)
-  project: torchrl_fmirl
+logger:                      # the rest: common/logger.yaml
   exp_name: ${algorithm}_ppo_${task.name}_s${seed}
-  mode: auto                 # wandb: auto (WANDB_MODE, else online if logged in, else offline) | online | offline | disabled
-  group: null                # wandb run group (e.g. one per sweep)
-  tags: []                   # wandb run tags
 
 checkpoint:
   interval_batches: 5

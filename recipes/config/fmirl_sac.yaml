@@ -15,10 +15,8 @@ env:
 reward:
   num_samples: 1             # S of the reward: a replay transition is relabelled afresh each time it is
                              # drawn (~batch_size x utd draws over a run), so its reward is averaged over
-                             # draws anyway; S = 1 is unbiased for the airl rewards (linear in the logit)
-                             # and the S = 10 relabel was 40 % of a SAC step (`py-spy record -f raw -o p.txt --
-                             # python recipes/fmirl_sac.py task=hopper collector.total_frames=8000
-                             # sac.init_random_frames=2000 reward.num_samples=10`, samples under buffer.sample)
+                             # draws anyway; S = 1 is unbiased for the airl rewards (linear in the logit),
+                             # and S = 10 costs ~40 % of a SAC step (docs/results.md, "Off-policy student")
 fm:
   pool_size: 16384           # pairs per iteration's pool (0: batch_size x 16); the PPO recipe's
                              # `epoch` (its fast profile) counts PPO minibatches, so SAC sets a number

@@ -1,0 +1,7 @@
+# @package demos
+# The demonstrations every recipe trains from (recipes' defaults lists include this file).
+name: ${task.name}         # shipped set name or a folder written by save_demonstrations
+num_transitions: null      # first-N transitions (Walker2d 1k–2.5k study)
+num_episodes: ${oc.select:task.demo_episodes,null}   # first-N episodes; the task preset's default
+coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
+coverage_seed: 0
