@@ -67,6 +67,10 @@ def from_minari(dataset_id: str) -> TensorDictBase:
 
     Observations must be flat arrays (no dict spaces). ``("next", "done")`` is
     ``terminated | truncated``.
+
+    Read here rather than through torchrl's ``MinariExperienceReplay(load_from_local_minari=True)``:
+    with torchrl 0.15 and minari 0.5.4 that returned every observation and episode index as 0 for
+    a dataset written by :func:`to_minari` (``tests/test_data.py::test_minari_round_trip``'s data).
     """
     minari = require_optional("minari", "minari", "from_minari")
     try:
