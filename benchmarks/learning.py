@@ -321,14 +321,14 @@ def canonical_settings(cfg: dict) -> dict:
     section's keys of other kinds, which that kind never read, are left out; missing ones take
     the kind's defaults), and the SAC recipe's config has no ``ppo`` section (it was unused)."""
     from torchrl_fmirl.training import DISCRIMINATOR_CONFIGS
+    from torchrl_fmirl.training.components import discriminator_section
 
     cfg = dict(cfg)
     section = cfg.get("discriminator")
     if isinstance(section, dict) and section.get("kind", "fm") in DISCRIMINATOR_CONFIGS:
-        cls = DISCRIMINATOR_CONFIGS[section.get("kind", "fm")]
-        own = dataclasses.asdict(cls())
+        own = {f.name for f in dataclasses.fields(DISCRIMINATOR_CONFIGS[section.get("kind", "fm")])}
         renamed = {LEGACY_DISCRIMINATOR_KEYS.get(k, k): v for k, v in section.items()}
-        cfg["discriminator"] = {**own, **{k: v for k, v in renamed.items() if k in own}}
+        cfg["discriminator"] = discriminator_section({"discriminator": {k: v for k, v in renamed.items() if k in own}})
     if "sac" in cfg:
         cfg.pop("ppo", None)
     return cfg

@@ -650,7 +650,7 @@ class TrainingRun:
         self._log(row, self.frames)
         if self.iteration % self.cfg.checkpoint.interval_batches == 0 or self.done:
             self.checkpoint()
-        if self._bar is not None:
+        if self._bar is not None and not self._bar.disable:  # no terminal: nothing to show
             self._bar.update(self.frames - self._bar.n)
             extra = {label: f"{row.get(key, float('nan')):.3g}" for label, key in (show or {}).items()}
             self._bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{self.metric}": f"{self.last_eval:.3g}",
