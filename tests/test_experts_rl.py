@@ -122,33 +122,71 @@ def test_train_expert_smoke(tmp_path):
     assert load_sac_expert("hopper", path=tmp_path / "selected" / "hopper_sac.pt").info["selection"]["seed"] == 7
 
 
-def test_suboptimal_experts_are_picked_at_spread_out_return_levels(tmp_path):
-    import importlib.util
-    import json
-
+def _export_suboptimal_module():
     spec = importlib.util.spec_from_file_location("export_suboptimal",
                                                   ROOT / "recipes" / "tools" / "export_suboptimal_experts.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_suboptimal_levels_are_ascending_and_separated_on_the_re_evaluation():
+    mod = _export_suboptimal_module()
+
+    def row(name, mean, std):
+        return {"name": name, "return_mean": mean, "return_std": std, "episodes": 50}
+
+    scored = [row("a", 300, 50), row("b", 1500, 800), row("c", 1600, 100), row("d", 2700, 300),
+              row("e", 3900, 500), row("f", 4000, 1300), row("g", 4850, 60)]
+    chosen = mod.assign_levels(scored, [265, 1966, 2662, 4654], z=3.0)
+    assert [r["name"] for r in chosen] == ["a", "c", "d", "g"]  # g: closest to 4654 and separated from d
+    assert [r["target"] for r in chosen] == [265, 1966, 2662, 4654]
+    # five levels: 4654 alone would take g (4,850), the closest; then nothing is left above it for
+    # 5357. The joint assignment gives level 4 to f (4,000, closer to 4654 than e's 3,900 and
+    # separated from both neighbours) and level 5 to g instead.
+    chosen = mod.assign_levels(scored, [265, 1966, 2662, 4654, 5357], z=3.0)
+    assert [r["name"] for r in chosen] == ["a", "c", "d", "f", "g"]
+    # b (1,500 ± 800) and c (1,600 ± 100) are not separated: never two consecutive levels
+    with pytest.raises(SystemExit, match="at most 2 of the nominees"):
+        mod.assign_levels([row("a", 300, 50), row("b", 1500, 800), row("c", 1600, 100)], [265, 1500, 1600], z=3.0)
+    # overlapping levels are refused: 3,900 ± 500 and 4,000 ± 1,300 differ by 0.5 standard errors
+    with pytest.raises(SystemExit, match="at most 1 of the nominees"):
+        mod.assign_levels([row("e", 3900, 500), row("f", 4000, 1300)], [3900, 4000], z=3.0)
+
+
+def test_suboptimal_experts_are_exported_in_the_order_of_their_re_evaluation(tmp_path, monkeypatch):
+    mod = _export_suboptimal_module()
     snaps = tmp_path / "run" / "snapshots"
     snaps.mkdir(parents=True)
-    returns = [250.0, 260.0, 900.0, 1400.0, 1500.0, 2600.0, 3900.0, 5000.0]
-    for i, ret in enumerate(returns):
-        name = snaps / f"walker2d_sac_{(i + 1) * 1000}"
-        torch.save({"w": torch.full((2,), float(i))}, name.with_suffix(".pt"))
+    # training's 5-episode evaluations (noisy) vs the re-evaluation on 50 episodes
+    own = {1000: 250.0, 2000: 2600.0, 3000: 900.0, 4000: 1400.0, 5000: 3900.0, 6000: 5000.0}
+    again = {1000: 240.0, 2000: 1450.0, 3000: 1000.0, 4000: 2700.0, 5000: 3950.0, 6000: 4900.0}
+    for frames, ret in own.items():
+        name = snaps / f"walker2d_sac_{frames:07d}"
+        torch.save({"w": torch.full((2,), float(frames))}, name.with_suffix(".pt"))
         name.with_suffix(".json").write_text(json.dumps(
-            {"task": "walker2d", "frames": (i + 1) * 1000, "eval_return_mean": ret, "eval_return_std": 1.0}))
-    chosen = mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "5",
-                       "--export-dir", str(tmp_path / "out")])
-    got = [r["eval_return_mean"] for r in chosen]
-    assert got == sorted(got) and len(set(got)) == 5
-    assert got[0] == 250.0 and got[-1] == 5000.0  # the weakest and the strongest are IDs 1 and 5
-    assert got[2] in (2600.0,)  # closest to the middle target 2625
-    for k in range(1, 6):
+            {"task": "walker2d", "frames": frames, "eval_return_mean": ret, "eval_return_std": 1.0}))
+
+    class FakeEnv:
+        def close(self):
+            pass
+
+    monkeypatch.setattr(mod, "make_env", lambda task, seed, num_envs: FakeEnv())
+    monkeypatch.setattr(mod, "load_sac_expert", lambda task, pt: int(Path(pt).stem.rsplit("_", 1)[1]))
+    monkeypatch.setattr(mod, "evaluate_policy", lambda env, frames, episodes, max_steps: {
+        "return_mean": again[frames], "return_std": 100.0})
+    chosen = mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--targets", "250", "1000", "1500",
+                       "2700", "4900", "--candidates", "2", "--export-dir", str(tmp_path / "out")])
+    assert [r["frames"] for r in chosen] == [1000, 3000, 2000, 4000, 6000]  # 2000: 2,600 in training, 1,450 now
+    for k, frames in enumerate([1000, 3000, 2000, 4000, 6000], start=1):
         info = json.loads((tmp_path / "out" / f"walker2d_sac_id{k}.json").read_text())
-        assert info["level_id"] == k and (tmp_path / "out" / f"walker2d_sac_id{k}.pt").is_file()
-    with pytest.raises(SystemExit, match="--levels"):
-        mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--levels", "9",
+        assert info["level_id"] == k and info["frames"] == frames
+        assert info["level"]["return_mean"] == again[frames] and info["level"]["episodes"] == 50
+        assert info["level"]["seed"] == 2000 and "--targets" in info["level"]["selected_by"]
+        exported = torch.load(tmp_path / "out" / f"walker2d_sac_id{k}.pt", weights_only=True)
+        assert exported["w"][0] == frames
+    with pytest.raises(SystemExit, match="--candidates"):
+        mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--candidates", "0",
                   "--export-dir", str(tmp_path / "o")])
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -50,7 +51,7 @@ def _leaves(path: Path) -> dict[str, tuple]:
         raise UnsafeFileError(
             f"{meta_file}: class {meta.get('_class') or meta.get('_type')!r} refused; only plain TensorDicts "
             "are read (tensorclasses and non-tensor data would import or unpickle code)")
-    out = {}
+    out: dict[str, tuple[Any, tuple[int, ...] | None]] = {}
     for key, entry in meta.items():
         if key in _META_KEYS:
             continue
@@ -59,7 +60,7 @@ def _leaves(path: Path) -> dict[str, tuple]:
         if entry.get("type") == "TensorDict" and set(entry) == {"type"}:
             out[key] = ("td", None)
             continue
-        dtype = _DTYPES.get(entry.get("dtype"))
+        dtype = _DTYPES.get(str(entry.get("dtype")))
         shape = entry.get("shape")
         if dtype is None or not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape) \
                 or entry.get("is_nested", False):
@@ -79,7 +80,7 @@ def check_tensordict_dir(path, *, extra_files: tuple[str, ...] = ()) -> dict:
         raise UnsafeFileError(f"{path}: not a directory")
     leaves = _leaves(path)
     allowed = {"meta.json", *extra_files}
-    layout = {}
+    layout: dict[str, Any] = {}
     for key, (dtype, shape) in leaves.items():
         if dtype == "td":
             layout[key] = check_tensordict_dir(path / key)
@@ -105,7 +106,7 @@ def check_tensordict_dir(path, *, extra_files: tuple[str, ...] = ()) -> dict:
 
 
 def _read(path: Path, layout: dict, batch_size) -> TensorDict:
-    data = {}
+    data: dict[str, torch.Tensor | TensorDict] = {}
     for key, spec in layout.items():
         if isinstance(spec, dict):
             data[key] = _read(path / key, spec, None)

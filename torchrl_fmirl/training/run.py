@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -191,7 +191,8 @@ def env_factory(cfg: DictConfig, normalization: ObservationNorm, num_envs: int, 
     backend = OmegaConf.select(cfg, "speed.env_backend", default="serial")
     if backend not in ("serial", "vector", "lean"):
         raise ValueError(f"config: speed.env_backend must be serial, vector or lean, got {backend!r}")
-    return TaskEnvFactory(cfg.task.name, OmegaConf.to_container(cfg.env.knobs), num_envs, seed,
+    knobs = cast(dict, OmegaConf.to_container(cfg.env.knobs))
+    return TaskEnvFactory(cfg.task.name, knobs, num_envs, seed,
                           normalization.loc.detach().cpu(), normalization.scale.detach().cpu(), backend)
 
 
@@ -203,7 +204,7 @@ def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
     error deep inside torch). ``kwargs`` override the subset options."""
     from torchrl_fmirl.data import load_demonstrations, subset_options
 
-    knobs = OmegaConf.to_container(cfg.env.knobs) if "env" in cfg and "knobs" in cfg.env else {}
+    knobs = cast(dict, OmegaConf.to_container(cfg.env.knobs)) if "env" in cfg and "knobs" in cfg.env else {}
     probe = make_env(cfg.task.name, **knobs)
     try:
         try:
@@ -302,7 +303,7 @@ def guarded_total_loss(losses: TensorDictBase, what: str, iteration: int, on_err
     """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which must not write
     over the last good checkpoint; it may return a sentence saying where the last good state
     is) and stop the run naming the quantity and the iteration."""
-    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    terms = {k: cast(torch.Tensor, v) for k, v in losses.items() if k.startswith("loss_")}
     if not terms:
         raise ValueError(f"{what}: the loss module returned no loss_* entries (keys: {list(losses.keys())})")
     for key, value in terms.items():
@@ -432,10 +433,11 @@ class TrainingRun:
         self.eval_env, self.policy = eval_env, policy
         self.metric = cfg.task.metric
         self.demo_score = demo_score
-        self.frames, self.iteration, self.history = 0, 0, []
+        self.frames, self.iteration = 0, 0
+        self.history: list[dict] = []
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
-                                  OmegaConf.to_container(cfg, resolve=True), **logger_options(cfg))
+                                  cast(dict, OmegaConf.to_container(cfg, resolve=True)), **logger_options(cfg))
         # wandb cannot take rows back: (step, key) pairs already sent by this run's processes
         self._sent = SentLedger(self.run_dir / "logs" / "wandb_sent.tsv") if cfg.logger.backend == "wandb" else None
         self._last_good = (0, 0)
@@ -582,7 +584,7 @@ class TrainingRun:
         self._collectors.append(collector)
         if c.backend == "direct":
             self._collector = collector
-            if exact:
+            if exact and self._resumed_collector is not None:
                 set_collector_state(collector, self._resumed_collector)
             self._resumed_collector = None
         if self._resumed_rng is not None:  # building the collector drew from the RNGs
@@ -850,15 +852,15 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
                              "empty replay buffer anyway)")
         argv = [a for a in argv if a != "--allow-empty-buffer"]
     if "--resume" not in argv:
-        run_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.startswith("hydra.run.dir=")), None)
-        if run_dir:
-            marker = holds_a_run(run_dir)
+        fresh_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.startswith("hydra.run.dir=")), None)
+        if fresh_dir:
+            marker = holds_a_run(fresh_dir)
             if marker:
-                raise SystemExit(f"{run_dir} already holds a run ({marker}); a fresh run would take over its "
-                                 f"history. Continue it with --resume {run_dir}, or choose another hydra.run.dir")
-            if Path(run_dir).exists():
+                raise SystemExit(f"{fresh_dir} already holds a run ({marker}); a fresh run would take over its "
+                                 f"history. Continue it with --resume {fresh_dir}, or choose another hydra.run.dir")
+            if Path(fresh_dir).exists():
                 try:
-                    acquire_run_lock(run_dir)
+                    acquire_run_lock(fresh_dir)
                 except RuntimeError as err:
                     raise SystemExit(str(err)) from None
         config_dir, others = _split_config_dir(argv[1:])

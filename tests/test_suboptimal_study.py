@@ -1,0 +1,86 @@
+"""benchmarks/suboptimal.py: per expert ID its demonstrations and a learning grid; the aggregate
+table and rows, kept out of the learning table (their demonstrations are not the shipped set)."""
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = sys.modules.setdefault(name, importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(mod)
+    return mod
+
+
+study = _load("suboptimal_study", ROOT / "benchmarks" / "suboptimal.py")
+learning = _load("learning_benchmark", ROOT / "benchmarks" / "learning.py")
+
+
+def fake_cell(out: Path, method: str, seed: int, score: float, demos: str, frames: int = 1000) -> None:
+    run_dir = out / "walker2d" / method / f"frames{frames}" / f"seed{seed}"
+    (run_dir / "hydra").mkdir(parents=True)
+    (run_dir / "hydra" / "config.yaml").write_text(f"seed: {seed}\ndemos:\n  name: {demos}\n")
+    summary = {"metric": "return", "seed": seed, "frames": frames, "final": {"eval/return_mean": score},
+               "command": f"python recipes/fmirl_ppo.py seed={seed}"}
+    history = [{"frames": 0, "eval/return_mean": 0.0}, {"frames": frames, "eval/return_mean": score}]
+    (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}))
+    (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": "2026-12-17", "commit": "abc1234"}]}))
+
+
+def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(cmd, check=False):
+        calls.append(cmd)
+        if "--output" in cmd:  # collect_demos.py: leave a set behind
+            out = Path(cmd[cmd.index("--output") + 1])
+            out.mkdir(parents=True)
+            (out / "metadata.json").write_text("{}")
+
+        class Done:
+            returncode = 0
+        return Done()
+
+    monkeypatch.setattr(study.subprocess, "run", fake_run)
+    args = ["run", "--ids", "2", "4", "--seeds", "0", "--frames", "5000", "--out", str(tmp_path), "--extra", "x=1"]
+    assert study.main(args) == 0
+    collect = [c for c in calls if "collect_demos.py" in c[1]]
+    grids = [c for c in calls if "learning.py" in c[1]]
+    assert [c[c.index("--expert") + 1] for c in collect] == ["sac_id2", "sac_id4"]
+    assert [c[c.index("--out") + 1] for c in grids] == [str(tmp_path / "id2"), str(tmp_path / "id4")]
+    demos = str((tmp_path / "demos" / "walker2d_id4").resolve())
+    assert grids[1][-2:] == [f"demos.name={demos}", "x=1"] and grids[1][grids[1].index("--frames") + 1] == "5000"
+    calls.clear()
+    assert study.main(args) == 0  # the sets exist now: reused, only the grids run (they resume themselves)
+    assert all("learning.py" in c[1] for c in calls) and len(calls) == 2
+
+
+def test_aggregate_tables_each_id_and_stays_out_of_the_learning_table(tmp_path):
+    out, docs = tmp_path / "study", tmp_path / "docs"
+    for k, demo_return in ((1, 265.0), (3, 2662.0)):
+        meta = out / "demos" / f"walker2d_id{k}"
+        meta.mkdir(parents=True)
+        (meta / "metadata.json").write_text(json.dumps({"return_mean": demo_return, "return_std": 10.0}))
+        for seed, score in ((0, 100.0 * k), (1, 300.0 * k)):
+            fake_cell(out / f"id{k}", "fmirl", seed, score, str(meta))
+        fake_cell(out / f"id{k}", "gail", 0, 50.0 * k, str(meta))
+    md, js = docs / "results.md", docs / "results.json"
+    assert study.main(["aggregate", "--out", str(out), "--results-md", str(md), "--results-json", str(js)]) == 0
+    table = md.read_text().split(study.START)[1].split(study.END)[0]
+    assert "| expert ID | demonstrations' return | GAIL | FM-IRL |" in table  # the learning table's method order
+    assert "| 1 | 265 ± 10 | 50.0 ± 0.0 (n=1) | 200.0 ± 100.0 (n=2) |" in table
+    assert "| 3 | 2,662 ± 10 | 150.0 ± 0.0 (n=1) | 600.0 ± 300.0 (n=2) |" in table
+    rows = json.loads(js.read_text())
+    assert {(r["expert_id"], r["method"]) for r in rows} == {(1, "fmirl"), (1, "gail"), (3, "fmirl"), (3, "gail")}
+    assert all(r["kind"] == "suboptimal" and len(r["runs"]) == len(r["seeds"]) for r in rows)
+    # a later learning-grid aggregate must not pool the study's runs into the Walker2d row
+    grid = tmp_path / "grid"
+    fake_cell(grid, "fmirl", 0, 4000.0, "walker2d")
+    assert learning.main(["aggregate", "--out", str(grid), "--results-md", str(md), "--img-dir", str(docs / "img"),
+                          "--results-json", str(js)]) == 0
+    walker = [r for r in json.loads(js.read_text()) if r.get("kind", "final") == "final"]
+    assert len(walker) == 1 and walker[0]["seeds"] == [0] and walker[0]["mean"] == 4000.0
+    assert study.START in md.read_text()  # the study's section survives the grid's rewrite
