@@ -10,8 +10,14 @@ profile's discriminator), this prints, in the demonstrations' standardized state
 - the generated pairs: each generated state's nearest demonstration state, and the difference
   between the generated action and that demonstration's action.
 
+With ``--expert KIND`` (an expert that acts on any state: pointmaze's ``planner``, the SAC experts) it also
+asks the expert what it would do in each generated state: ``‖a_G − expert(s_G)‖`` says whether the
+regularizer's target actions are right for their states (a joint generator can pair a state with
+another situation's action).
+
     python benchmarks/generator_fit.py                                   # pointmaze, 10 and 100 episodes
-    python benchmarks/generator_fit.py --task hopper --episodes 25 --pretrain-steps 1000 4000
+    python benchmarks/generator_fit.py --expert planner --pretrain-steps 1000
+    python benchmarks/generator_fit.py --task hopper --episodes 25 --pretrain-steps 1000 4000 --expert sac
 """
 from __future__ import annotations
 
@@ -19,8 +25,12 @@ import argparse
 
 import torch
 from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.data import load_demonstrations, subset_demonstrations
+from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.experts import make_expert
 from torchrl_fmirl.training.components import components_from_config
 from torchrl_fmirl.training.steps import pretrain_teacher
 
@@ -41,7 +51,22 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pretrain-steps", type=int, nargs="+", default=[1000, 4000])
     p.add_argument("--samples", type=int, default=4096, help="generated pairs per measurement")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--expert", default=None, metavar="KIND",
+                   help="an expert of the task (pointmaze: planner; hopper, walker2d: sac) to score the generated "
+                        "actions")
     return p.parse_args(argv)
+
+
+def against_expert(expert, obs: torch.Tensor, act: torch.Tensor) -> tuple[float, float]:
+    """Medians of ``‖act − expert(obs)‖`` and, for scale, of ``‖expert(obs)‖`` over the states of
+    ``obs [N, D]``: the expert's deterministic action (a TensorDict policy reading ``"observation"``,
+    or the pointmaze planner's ``act``, numpy in and out)."""
+    if hasattr(expert, "act"):
+        target = torch.as_tensor(expert.act(obs.double().numpy()), dtype=act.dtype)
+    else:
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            target = expert(TensorDict({"observation": obs}, batch_size=obs.shape[:1]))["action"].to(act.dtype)
+    return float((act - target).norm(dim=-1).median()), float(target.norm(dim=-1).median())
 
 
 def main(argv=None) -> list[dict]:
@@ -51,6 +76,7 @@ def main(argv=None) -> list[dict]:
         cfg = compose(config_name="fmirl_ppo", overrides=[f"task={args.task}", f"profile={args.profile}"])
     full = load_demonstrations(args.task).select("observation", "action", "episode")
     loc, scale = full["observation"].mean(0), full["observation"].std(0).clamp_min(1e-6)
+    expert = make_expert(args.task, args.expert, make_env(args.task)) if args.expert else None
     rows = []
     for episodes in args.episodes:
         demos = subset_demonstrations(full, num_episodes=episodes)
@@ -61,6 +87,10 @@ def main(argv=None) -> list[dict]:
         gap = (act - act[nearest]).norm(dim=-1).median()
         print(f"{args.task}, {episodes} episodes ({obs.shape[0]} transitions): a demonstration state's nearest state "
               f"of another episode: median {spread.median():.3f}, action difference there {gap:.3f}")
+        if expert is not None:
+            own, _ = against_expert(expert, demos["observation"], act)
+            print(f"  the demonstrations' actions vs the {args.task} {args.expert} expert in their states: "
+                  f"median {own:.3f}")
         for steps in args.pretrain_steps:
             torch.manual_seed(args.seed)
             disc = components_from_config(cfg, obs.shape[-1], act.shape[-1]).discriminator
@@ -76,6 +106,12 @@ def main(argv=None) -> list[dict]:
             row = {"episodes": episodes, "pretrain_steps": steps, "fm_loss": fm_loss,
                    "state_distance_median": float(d.median()), "state_distance_p90": float(d.quantile(0.9)),
                    "action_difference_median": float((g_act - act[i]).norm(dim=-1).median())}
+            if expert is not None:
+                row["expert_action_difference_median"], norm = against_expert(
+                    expert, generated["denormalized", "observation"], g_act)
+                print(f"  {steps} pre-training steps: generated action vs the {args.expert} expert's in the generated "
+                      f"state: median {row['expert_action_difference_median']:.3f} (the expert's action norm there: "
+                      f"median {norm:.3f})", flush=True)
             rows.append(row)
             print(f"  {steps} pre-training steps: FM loss {fm_loss:.3f} | generated state -> nearest demonstration "
                   f"state: median {row['state_distance_median']:.3f} (90 % {row['state_distance_p90']:.3f}) | "
