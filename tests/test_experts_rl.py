@@ -190,6 +190,32 @@ def test_suboptimal_experts_are_exported_in_the_order_of_their_re_evaluation(tmp
                   "--export-dir", str(tmp_path / "o")])
 
 
+def test_an_earlier_export_can_be_nominated_into_the_same_folder(tmp_path, monkeypatch):
+    """The old ID 1 becomes the new ID 2 and a snapshot the new ID 1: the old ID 1 must be read
+    before the new ID 1 is written over it."""
+    mod = _export_suboptimal_module()
+    snaps, out = tmp_path / "run" / "snapshots", tmp_path / "out"
+    snaps.mkdir(parents=True)
+    out.mkdir()
+    torch.save({"w": torch.full((2,), 5000.0)}, snaps / "walker2d_sac_0005000.pt")
+    (snaps / "walker2d_sac_0005000.json").write_text(json.dumps(
+        {"task": "walker2d", "frames": 5000, "eval_return_mean": 1000.0, "eval_return_std": 1.0}))
+    torch.save({"w": torch.full((2,), 1.0)}, out / "walker2d_sac_id1.pt")  # the earlier export
+    (out / "walker2d_sac_id1.json").write_text(json.dumps(
+        {"task": "walker2d", "frames": 1, "eval_return_mean": 100.0, "eval_return_std": 1.0}))
+    again = {5000.0: 1000.0, 1.0: 3000.0}
+    monkeypatch.setattr(mod, "make_env", lambda task, seed, num_envs: type("E", (), {"close": lambda self: None})())
+    monkeypatch.setattr(mod, "load_sac_expert", lambda task, pt: float(torch.load(pt, weights_only=True)["w"][0]))
+    monkeypatch.setattr(mod, "evaluate_policy", lambda env, w, episodes, max_steps: {
+        "return_mean": again[w], "return_std": 10.0})
+    mod.main(["--run", str(tmp_path / "run"), "--task", "walker2d", "--targets", "1000", "3000",
+              "--extra-candidate", str(out / "walker2d_sac_id1.pt"), "--export-dir", str(out)])
+    assert torch.load(out / "walker2d_sac_id1.pt", weights_only=True)["w"][0] == 5000.0
+    assert torch.load(out / "walker2d_sac_id2.pt", weights_only=True)["w"][0] == 1.0  # the old ID 1
+    assert json.loads((out / "walker2d_sac_id2.json").read_text())["level"]["source"] == "walker2d_sac_id1.pt"
+    assert not list(out.glob("*.tmp"))
+
+
 @pytest.mark.parametrize("kind", ["sac", "sac_id1", "sac_id5"])
 def test_shipped_walker2d_experts_load_and_act(kind):
     from torchrl_fmirl.envs import make_env

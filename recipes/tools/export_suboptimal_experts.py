@@ -29,8 +29,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
-import shutil
 import sys
 from pathlib import Path
 
@@ -99,6 +99,12 @@ def assign_levels(scored: list[dict], targets: list[float], z: float) -> list[di
     return [{**rows[i], "target": goal} for i, goal in zip(reversed(picked), goals, strict=True)]
 
 
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
 def extra_candidate(path: Path) -> dict:
     """A ``.pt`` actor with its ``.json`` beside it (e.g. the shipped expert) as a nominee."""
     meta = path.with_suffix(".json")
@@ -140,17 +146,20 @@ def main(argv=None) -> list[dict]:
               f"{args.seed}: {res['return_mean']:.1f} ± {res['return_std']:.1f}", flush=True)
     env.close()
     chosen = assign_levels(scored, targets, args.separation)
+    # read every chosen actor before writing any: a nominee may be one of the files being replaced
+    # (--extra-candidate of an earlier export in the same folder)
+    staged = [(k, row, row["pt"].read_bytes()) for k, row in enumerate(chosen, start=1)]
     args.export_dir.mkdir(parents=True, exist_ok=True)
-    for k, row in enumerate(chosen, start=1):
+    for k, row, weights in staged:
         name = f"{args.task}_sac_id{k}"
-        shutil.copy2(row["pt"], args.export_dir / f"{name}.pt")
         info = {key: v for key, v in row.items()
                 if key not in ("json", "pt", "name", "return_mean", "return_std", "episodes", "target")}
         info["level_id"] = k
         info["level"] = {"target": row["target"], "return_mean": row["return_mean"], "return_std": row["return_std"],
                          "episodes": args.episodes, "seed": args.seed, "source": row["name"],
                          "selected_by": command}
-        (args.export_dir / f"{name}.json").write_text(json.dumps(info, indent=2) + "\n")
+        _write_atomic(args.export_dir / f"{name}.pt", weights)
+        _write_atomic(args.export_dir / f"{name}.json", (json.dumps(info, indent=2) + "\n").encode())
         print(f"{name}: {row['name']} (frames {row.get('frames')}) {row['return_mean']:.1f} ± "
               f"{row['return_std']:.1f} (target {row['target']:.0f})")
     return chosen
