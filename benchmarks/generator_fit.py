@@ -13,7 +13,8 @@ profile's discriminator), this prints, in the demonstrations' standardized state
 With ``--expert KIND`` (an expert that acts on any state: pointmaze's ``planner``, the SAC experts) it also
 asks the expert what it would do in each generated state: ``‖a_G − expert(s_G)‖`` says whether the
 regularizer's target actions are right for their states (a joint generator can pair a state with
-another situation's action).
+another situation's action); beside it the same for an action inpainted for s_G by the c = 1
+field (:func:`conditional_actions`), a candidate for pairs whose a | s is right.
 
     python benchmarks/generator_fit.py                                   # pointmaze, 10 and 100 episodes
     python benchmarks/generator_fit.py --expert planner --pretrain-steps 1000
@@ -69,6 +70,25 @@ def against_expert(expert, obs: torch.Tensor, act: torch.Tensor) -> tuple[float,
     return float((act - target).norm(dim=-1).median()), float(target.norm(dim=-1).median())
 
 
+def conditional_actions(disc, observation: torch.Tensor, steps: int) -> torch.Tensor:
+    """Raw actions for the raw states ``observation [N, ds]`` from the teacher's c = 1 field by
+    inpainting: the joint ODE from fresh noise with the state coordinates held on their straight
+    path ``(1 − t) x₀ˢ + t s`` at every step, so only the action coordinates follow the field (an
+    approximate sample of a | s, where :meth:`sample` draws s and a together)."""
+    s = disc.normalize_observation(observation)
+    n, ds = s.shape
+    x0 = torch.randn(n, disc.input_dim)
+    x, t = x0.clone(), torch.zeros(n)
+    label = torch.ones(n, dtype=torch.long)
+    with torch.no_grad():
+        for _ in range(steps):
+            x[:, :ds] = (1 - t[:, None]) * x0[:, :ds] + t[:, None] * s
+            x = x + disc.vector_field(x, t, label) / steps
+            t = t + 1.0 / steps
+        x[:, :ds] = s
+    return disc.denormalize(x)[1]
+
+
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     torch.set_num_threads(1)
@@ -109,9 +129,13 @@ def main(argv=None) -> list[dict]:
             if expert is not None:
                 row["expert_action_difference_median"], norm = against_expert(
                     expert, generated["denormalized", "observation"], g_act)
+                inpainted = conditional_actions(disc, generated["denormalized", "observation"], cfg.fm.steps)
+                row["inpainted_expert_action_difference_median"], _ = against_expert(
+                    expert, generated["denormalized", "observation"], inpainted)
                 print(f"  {steps} pre-training steps: generated action vs the {args.expert} expert's in the generated "
                       f"state: median {row['expert_action_difference_median']:.3f} (the expert's action norm there: "
-                      f"median {norm:.3f})", flush=True)
+                      f"median {norm:.3f}); an action inpainted for that state instead: median "
+                      f"{row['inpainted_expert_action_difference_median']:.3f}", flush=True)
             rows.append(row)
             print(f"  {steps} pre-training steps: FM loss {fm_loss:.3f} | generated state -> nearest demonstration "
                   f"state: median {row['state_distance_median']:.3f} (90 % {row['state_distance_p90']:.3f}) | "
