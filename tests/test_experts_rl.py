@@ -202,7 +202,8 @@ def test_an_earlier_export_can_be_nominated_into_the_same_folder(tmp_path, monke
         {"task": "walker2d", "frames": 5000, "eval_return_mean": 1000.0, "eval_return_std": 1.0}))
     torch.save({"w": torch.full((2,), 1.0)}, out / "walker2d_sac_id1.pt")  # the earlier export
     (out / "walker2d_sac_id1.json").write_text(json.dumps(
-        {"task": "walker2d", "frames": 1, "eval_return_mean": 100.0, "eval_return_std": 1.0}))
+        {"task": "walker2d", "frames": 1, "eval_return_mean": 100.0, "eval_return_std": 1.0, "level_id": 1,
+         "selected_by": "python recipes/tools/export_suboptimal_experts.py --levels 5"}))
     again = {5000.0: 1000.0, 1.0: 3000.0}
     monkeypatch.setattr(mod, "make_env", lambda task, seed, num_envs: type("E", (), {"close": lambda self: None})())
     monkeypatch.setattr(mod, "load_sac_expert", lambda task, pt: float(torch.load(pt, weights_only=True)["w"][0]))
@@ -212,7 +213,8 @@ def test_an_earlier_export_can_be_nominated_into_the_same_folder(tmp_path, monke
               "--extra-candidate", str(out / "walker2d_sac_id1.pt"), "--export-dir", str(out)])
     assert torch.load(out / "walker2d_sac_id1.pt", weights_only=True)["w"][0] == 5000.0
     assert torch.load(out / "walker2d_sac_id2.pt", weights_only=True)["w"][0] == 1.0  # the old ID 1
-    assert json.loads((out / "walker2d_sac_id2.json").read_text())["level"]["source"] == "walker2d_sac_id1.pt"
+    info = json.loads((out / "walker2d_sac_id2.json").read_text())
+    assert info["level"]["source"] == "walker2d_sac_id1.pt" and "selected_by" not in info  # not the old export's
     assert not list(out.glob("*.tmp"))
 
 
@@ -225,6 +227,15 @@ def test_shipped_walker2d_experts_load_and_act(kind):
     assert isinstance(expert, SACExpert) and expert.info["task"] == "walker2d"
     td = env.rollout(20, expert)
     assert td["action"].shape[-1] == 6 and torch.isfinite(td["action"]).all()
-    returns = [json.loads((CHECKPOINT_DIR / f"walker2d_sac_id{k}.json").read_text())["eval_return_mean"]
-               for k in range(1, 6)]
-    assert returns == sorted(returns)  # IDs 1..5 in ascending return
+
+
+def test_shipped_walker2d_levels_are_ascending_and_separated():
+    """The IDs' re-evaluations (export_suboptimal_experts.py): 50+ episodes each, ascending, every
+    level 3 standard errors of the difference above the one below, spanning a few hundred to
+    near the expert's return."""
+    levels = [json.loads((CHECKPOINT_DIR / f"walker2d_sac_id{k}.json").read_text())["level"] for k in range(1, 6)]
+    assert all(lv["episodes"] >= 50 for lv in levels)
+    for lower, upper in zip(levels, levels[1:]):
+        se = (lower["return_std"] ** 2 / lower["episodes"] + upper["return_std"] ** 2 / upper["episodes"]) ** 0.5
+        assert upper["return_mean"] - lower["return_mean"] > 3 * se
+    assert levels[0]["return_mean"] < 500 and levels[-1]["return_mean"] > 4000

@@ -152,8 +152,9 @@ def main(argv=None) -> list[dict]:
     args.export_dir.mkdir(parents=True, exist_ok=True)
     for k, row, weights in staged:
         name = f"{args.task}_sac_id{k}"
-        info = {key: v for key, v in row.items()
-                if key not in ("json", "pt", "name", "return_mean", "return_std", "episodes", "target")}
+        # the nominee's own record, without this script's fields (an earlier export's level and command)
+        info = {key: v for key, v in row.items() if key not in (
+            "json", "pt", "name", "return_mean", "return_std", "episodes", "target", "level", "selected_by")}
         info["level_id"] = k
         info["level"] = {"target": row["target"], "return_mean": row["return_mean"], "return_std": row["return_std"],
                          "episodes": args.episodes, "seed": args.seed, "source": row["name"],
