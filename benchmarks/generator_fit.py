@@ -32,6 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_fmirl.data import load_demonstrations, subset_demonstrations
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.experts import make_expert
+from torchrl_fmirl.modules.ode import integrate
 from torchrl_fmirl.training.components import components_from_config
 from torchrl_fmirl.training.steps import pretrain_teacher
 
@@ -72,21 +73,19 @@ def against_expert(expert, obs: torch.Tensor, act: torch.Tensor) -> tuple[float,
 
 def conditional_actions(disc, observation: torch.Tensor, steps: int) -> torch.Tensor:
     """Raw actions for the raw states ``observation [N, ds]`` from the teacher's c = 1 field by
-    inpainting: the joint ODE from fresh noise with the state coordinates held on their straight
-    path ``(1 − t) x₀ˢ + t s`` at every step, so only the action coordinates follow the field (an
-    approximate sample of a | s, where :meth:`sample` draws s and a together)."""
+    inpainting: the joint ODE from fresh noise whose state coordinates move with the constant
+    velocity ``s − x₀ˢ`` (so Euler keeps them on the straight path to ``s``) while the action
+    coordinates follow the field: an approximate sample of a | s, where :meth:`sample` draws s and
+    a together."""
     s = disc.normalize_observation(observation)
-    n, ds = s.shape
-    x0 = torch.randn(n, disc.input_dim)
-    x, t = x0.clone(), torch.zeros(n)
-    label = torch.ones(n, dtype=torch.long)
+    ds = s.shape[-1]
+    x0 = torch.randn(s.shape[0], disc.input_dim)
+    label = torch.ones(s.shape[0], dtype=torch.long)
+    to_state = s - x0[:, :ds]
     with torch.no_grad():
-        for _ in range(steps):
-            x[:, :ds] = (1 - t[:, None]) * x0[:, :ds] + t[:, None] * s
-            x = x + disc.vector_field(x, t, label) / steps
-            t = t + 1.0 / steps
-        x[:, :ds] = s
-    return disc.denormalize(x)[1]
+        x1 = integrate(lambda x, t: torch.cat((to_state, disc.vector_field(x, t, label)[:, ds:]), -1), x0,
+                       steps=steps)
+    return disc.denormalize(x1)[1]
 
 
 def main(argv=None) -> list[dict]:

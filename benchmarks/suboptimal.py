@@ -67,11 +67,10 @@ def run(args: argparse.Namespace) -> int:
     failed = 0
     for k in args.ids:
         demos = ensure_demonstrations(out, args.task, k, args.episodes)
+        budget = [] if args.frames is None else ["--frames", str(args.frames)]
         cmd = [sys.executable, str(ROOT / "benchmarks" / "learning.py"), "run", "--tasks", args.task,
-               "--methods", *args.methods, "--seeds", *map(str, args.seeds), "--out", str(out / f"id{k}"),
+               "--methods", *args.methods, "--seeds", *map(str, args.seeds), *budget, "--out", str(out / f"id{k}"),
                "--extra", f"demos.name={demos}", *args.extra]
-        if args.frames is not None:
-            cmd[cmd.index("--out"):cmd.index("--out")] = ["--frames", str(args.frames)]
         print(f"[id{k}] grid: {' '.join(cmd)}", flush=True)
         failed += subprocess.run(cmd).returncode != 0
     return 1 if failed else 0
@@ -81,10 +80,7 @@ def study_rows(out: Path, commit: str, date: str) -> list[dict]:
     """One ``suboptimal`` row per (ID, method, settings) of the finished cells under ``out``."""
     grid = _learning()
     rows = []
-    for id_dir in sorted(out.glob("id*"), key=lambda p: int(p.name[2:]) if p.name[2:].isdigit() else -1):
-        if not id_dir.name[2:].isdigit():
-            continue
-        expert_id = int(id_dir.name[2:])
+    for expert_id, id_dir in sorted((int(p.name[2:]), p) for p in out.glob("id*") if p.name[2:].isdigit()):
         runs = grid.load_runs(id_dir)
         for (task, method, budget, settings), seeds in sorted(grid.group_runs(runs).items(), key=lambda kv: kv[0][1]):
             meta_path = demos_dir(out, task, expert_id) / "metadata.json"
