@@ -7,7 +7,7 @@
 
 Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DiffusionBCLoss
 (`loss_bc`) → Adam step; every `eval.interval_steps` (and at the end) evaluate the policy with
-`evaluate_policy` on `make_env(task)`. Observations are normalized inside the policy with the
+`evaluate_policy` on `make_env(task, **env.knobs)`. Observations are normalized inside the policy with the
 expert statistics; actions are clipped to the env bounds. No env interaction is used for
 training (the paper's curves for DP/FP are horizontal lines).
 
@@ -60,12 +60,13 @@ def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
 def train(cfg: DictConfig) -> dict:
     run_dir, _ = start_recipe(cfg, "bc")  # config checked, seeded, threads
 
-    probe = make_env(cfg.task.name)
+    knobs = OmegaConf.to_container(cfg.env.knobs)
+    probe = make_env(cfg.task.name, **knobs)
     # checked against the task's env (dims, dtypes, actions inside the action space) first
     demos = load_demonstrations(cfg.demos.name, env=probe, **subset_options(cfg.demos)).select("observation", "action")
     space = probe.action_spec.space
     probe.close()
-    eval_env = make_env(cfg.task.name, num_envs=cfg.eval.num_envs, seed=cfg.seed + 10_000)
+    eval_env = make_env(cfg.task.name, num_envs=cfg.eval.num_envs, seed=cfg.seed + 10_000, **knobs)
     demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]

@@ -220,3 +220,19 @@ def test_recipe_smoke_pointmaze(kind, tmp_path):
     exported = torch.export.load(str(run_dir / "policy.pt2")).module()
     act = exported(torch.zeros(5, 6))
     assert act.shape == (5, 2) and (act.abs() <= 1).all()
+
+
+@pytest.mark.slow  # subprocess smoke
+def test_recipe_evaluates_in_the_env_of_its_knobs(tmp_path):
+    # the paper's generalisation study evaluates cloned policies in envs wider than the demonstrated
+    # one: env.knobs must reach the evaluation env (a recipe that ignored them would run 30-step episodes)
+    run_dir = tmp_path / "knobs"
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "bc.py"), "task=pointmaze", "policy=fp", *TINY, "export=false",
+         "+env.knobs.horizon=7", f"hydra.run.dir={run_dir}"],
+        capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    final = json.loads((run_dir / "metrics.json").read_text())["summary"]["final"]
+    assert 1 <= final["eval/length_mean"] <= 7

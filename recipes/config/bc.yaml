@@ -12,6 +12,10 @@ policy: fp                   # fp | dp
 seed: 0
 threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest on a busy CPU; null: torch's default)
 
+env:
+  knobs: {}                  # task knobs of the evaluation env, e.g. {noise_scale: 2.0}: the demonstrations keep
+                             # their own (the paper's generalisation study evaluates beyond the demonstrated noise)
+
 network:                     # f(a_t, t, s): residual MLP with a sinusoidal time embedding
   hidden_dim: 256
   num_layers: 4
