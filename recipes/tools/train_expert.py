@@ -85,7 +85,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--output", required=True, help="run directory")
     p.add_argument("--export-dir", default=None, help="also copy <task>_sac.pt/.json here")
     p.add_argument("--frames-per-batch", type=int, default=1000)
-    p.add_argument("--init-random-frames", type=int, default=5000)
+    p.add_argument("--init-random-frames", type=int, default=5000,
+                   help="no update until the buffer holds this many transitions (and --batch-size); from scratch "
+                        "they are uniform random actions, on a --resume whose buffer starts empty the loaded "
+                        "policy's own, so that the first updates do not overfit a few thousand transitions")
     p.add_argument("--utd", type=float, default=1.0, help="gradient updates per collected frame")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--buffer-size", type=int, default=1_000_000,
