@@ -193,8 +193,9 @@ def train(cfg: DictConfig) -> dict:
     log.info(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
           f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "
           f"{final.get(f'eval/{metric}_std', float('nan')):.3f}; "
-          f"return = {final.get('eval/return_mean', float('nan')):.2f}; "
-          f"demonstrations: {demo_score}; training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min")
+          + (f"return = {final.get('eval/return_mean', float('nan')):.2f}; " if metric != "return" else "")
+          + f"demonstrations: {'n/a' if demo_score is None else f'{demo_score:.4g}'}; "
+          f"training {train_s / 60:.1f} min, evaluation {eval_s / 60:.1f} min")
     log.info(f"run directory: {run_dir}")
     return summary
 
