@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         budget = [] if args.frames is None else ["--frames", str(args.frames)]
         cmd = [sys.executable, str(ROOT / "benchmarks" / "learning.py"), "run", "--tasks", args.task,
                "--methods", *args.methods, "--seeds", *map(str, args.seeds), *budget, "--out", str(out / f"id{k}"),
-               "--extra", f"demos.name={demos}", *args.extra]
+               "--extra", f"demos.name={_learning().for_recipe(demos)}", *args.extra]
         print(f"[id{k}] grid: {' '.join(cmd)}", flush=True)
         failed += subprocess.run(cmd).returncode != 0
     return 1 if failed else 0

@@ -30,12 +30,14 @@ def fake_cell(out: Path, method: str, seed: int, score: float, demos: str, frame
     (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": "2026-12-17", "commit": "abc1234"}]}))
 
 
-def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, monkeypatch):
+def fake_subprocess(monkeypatch) -> list[list[str]]:
+    """Record the study's subprocess commands instead of running them; a ``collect_demos.py``
+    call leaves a demonstration set behind as the real one would."""
     calls = []
 
     def fake_run(cmd, check=False):
         calls.append(cmd)
-        if "--output" in cmd:  # collect_demos.py: leave a set behind
+        if "--output" in cmd:
             out = Path(cmd[cmd.index("--output") + 1])
             out.mkdir(parents=True)
             (out / "metadata.json").write_text("{}")
@@ -45,6 +47,11 @@ def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, m
         return Done()
 
     monkeypatch.setattr(study.subprocess, "run", fake_run)
+    return calls
+
+
+def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, monkeypatch):
+    calls = fake_subprocess(monkeypatch)
     args = ["run", "--ids", "2", "4", "--seeds", "0", "--frames", "5000", "--out", str(tmp_path), "--extra", "x=1"]
     assert study.main(args) == 0
     collect = [c for c in calls if "collect_demos.py" in c[1]]
@@ -57,6 +64,16 @@ def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, m
     assert study.main(args) == 0  # the sets exist now: reused, only the grids run (they resume themselves)
     assert all("learning.py" in c[1] for c in calls) and len(calls) == 2
 
+
+
+def test_run_names_a_demonstration_folder_inside_the_checkout_by_its_relative_path(tmp_path, monkeypatch):
+    # the recorded command must rerun on another machine: no absolute path of this checkout in it
+    calls = fake_subprocess(monkeypatch)
+    monkeypatch.setattr(study._learning(), "ROOT", tmp_path.resolve())
+    monkeypatch.chdir(tmp_path)
+    assert study.main(["run", "--ids", "2", "--seeds", "0", "--out", "runs/subopt"]) == 0
+    grid = next(c for c in calls if "learning.py" in c[1])
+    assert grid[grid.index("--extra") + 1] == "demos.name=runs/subopt/demos/walker2d_id2"
 
 def test_aggregate_tables_each_id_and_stays_out_of_the_learning_table(tmp_path):
     out, docs = tmp_path / "study", tmp_path / "docs"
