@@ -2,7 +2,10 @@
 by side): the same episodes where the seeds line up, each ended at its own first done."""
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
 
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training import evaluate_policy
@@ -38,3 +41,45 @@ def test_batched_episodes_stop_at_their_own_done():
     assert out["length_mean"] < 1000 and min(lengths) < 1000
     first_round = evaluate_policy(make_env("hopper", num_envs=4, seed=0), policy, 4, max_steps=1000)
     assert first_round["length_mean"] == pytest.approx(sum(lengths) / 4)
+
+
+class _BlinkingSuccess(EnvBase):
+    """Succeeds at step ``blink`` only and ends at step ``end``: success reached, then lost."""
+
+    def __init__(self, batch: tuple = (), blink: int = 2, end: int = 4):
+        super().__init__(batch_size=torch.Size(batch))
+        self.blink, self.end = blink, end
+        shape = (*batch, 1)
+        # success is an observation entry (as the info reader of make_env writes it), not a done key
+        self.observation_spec = Composite(observation=Unbounded(shape),
+                                          success=Categorical(2, shape, dtype=torch.bool), shape=batch)
+        self.action_spec = Unbounded(shape)
+        self.reward_spec = Unbounded(shape)
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape, dtype=torch.bool), terminated=Categorical(2, shape, dtype=torch.bool),
+            shape=batch)
+
+    def _reset(self, td):
+        shape = (*self.batch_size, 1)
+        return TensorDict({"observation": torch.zeros(shape), "done": torch.zeros(shape, dtype=torch.bool),
+                           "terminated": torch.zeros(shape, dtype=torch.bool),
+                           "success": torch.zeros(shape, dtype=torch.bool)}, self.batch_size)
+
+    def _step(self, td):
+        t = td["observation"] + 1
+        over = t >= self.end
+        return TensorDict({"observation": t, "reward": torch.ones_like(t), "done": over, "terminated": over,
+                           "success": t == self.blink}, self.batch_size)
+
+    def _set_seed(self, seed):
+        return seed
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_success_at_any_step_and_at_the_last_step_are_reported_apart(batch):
+    """The authors count an episode that touched the goal; the expert tools count where it ended."""
+    policy = TensorDictModule(lambda obs: torch.zeros_like(obs), ["observation"], ["action"])
+    out = evaluate_policy(_BlinkingSuccess(batch), policy, 2, max_steps=10)
+    assert (out["success_mean"], out["final_success_mean"], out["length_mean"]) == (1.0, 0.0, 4.0)
+    held = evaluate_policy(_BlinkingSuccess(batch, blink=4), policy, 2, max_steps=10)
+    assert (held["success_mean"], held["final_success_mean"]) == (1.0, 1.0)

@@ -16,9 +16,16 @@ def evaluate_policy(
     deterministic: bool = True,
 ) -> dict[str, float]:
     """Run ``num_episodes`` episodes of ``policy`` in ``env`` (each stops at its first ``done``)
-    and return ``return_mean/std``, ``success_mean/std`` (success = any ``("next", "success")``
-    in the episode; absent for tasks without one) and ``length_mean``. ``deterministic`` uses
-    ``ExplorationType.DETERMINISTIC`` (the Gaussian mean).
+    and return ``return_mean/std``, ``length_mean`` and, for tasks with a ``("next", "success")``
+    entry, two success rates (``*_mean/std``):
+
+    * ``success``: the episode succeeded at any step (the authors' evaluation, whose
+      ``ep_found_goal`` sticks once set): the rate the learning curves and grids report;
+    * ``final_success``: it is successful at its last step (gymnasium-robotics' convention, and
+      how the expert tools and the demonstrations' metadata count success). The two differ only
+      where success can be lost before the episode ends (Fetch: the object leaves the goal).
+
+    ``deterministic`` uses ``ExplorationType.DETERMINISTIC`` (the Gaussian mean).
 
     ``env`` is unbatched (one episode after another) or has batch size ``(B,)``: then B episodes
     run side by side, the policy acting on all B at once (for policies whose cost hardly grows
@@ -42,9 +49,10 @@ def evaluate_policy(
         "return_std": float(returns.std(unbiased=False)),
         "length_mean": float(lengths.float().mean()),
     }
-    if successes is not None:
-        out["success_mean"] = float(successes.float().mean())
-        out["success_std"] = float(successes.float().std(unbiased=False))
+    if successes is not None:  # bool[num_episodes, 2]: (at any step, at the last step)
+        for name, column in (("success", successes[:, 0]), ("final_success", successes[:, 1])):
+            out[f"{name}_mean"] = float(column.float().mean())
+            out[f"{name}_std"] = float(column.float().std(unbiased=False))
     return out
 
 
@@ -55,7 +63,8 @@ def _sequential_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int
         returns.append(float(td["next", "reward"].sum()))
         lengths.append(td.shape[0])
         if ("next", "success") in td.keys(True):
-            successes.append(bool(td["next", "success"].any()))
+            flags = td["next", "success"].reshape(td.shape[0], -1).any(-1)
+            successes.append((bool(flags.any()), bool(flags[-1])))
     return (torch.tensor(returns), torch.tensor(lengths),
             torch.tensor(successes) if successes else None)
 
@@ -64,13 +73,13 @@ def _batched_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int):
     (b,) = env.batch_size
     returns: list[float] = []
     lengths: list[int] = []
-    successes: list[bool] = []
+    successes: list[tuple[bool, bool]] = []
     has_success = False
     while len(returns) < num_episodes:
         td = env.reset()
         alive = torch.ones(b, dtype=torch.bool)
-        ret, length, success = torch.zeros(b, dtype=torch.float64), torch.zeros(b, dtype=torch.long), \
-            torch.zeros(b, dtype=torch.bool)
+        ret, length = torch.zeros(b, dtype=torch.float64), torch.zeros(b, dtype=torch.long)
+        success, final = torch.zeros(b, dtype=torch.bool), torch.zeros(b, dtype=torch.bool)
         for _ in range(max_steps):
             td = env.step(policy(td))
             nxt = td["next"]
@@ -78,7 +87,9 @@ def _batched_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int):
             length += alive
             if "success" in nxt.keys():
                 has_success = True
-                success |= nxt["success"].reshape(b) & alive
+                now = nxt["success"].reshape(b)
+                success |= now & alive
+                final = torch.where(alive, now, final)
             alive &= ~nxt["done"].reshape(b)
             if not alive.any():
                 break
@@ -86,6 +97,6 @@ def _batched_episodes(env: EnvBase, policy, num_episodes: int, max_steps: int):
         take = min(b, num_episodes - len(returns))
         returns += ret[:take].tolist()
         lengths += length[:take].tolist()
-        successes += success[:take].tolist()
+        successes += list(zip(success[:take].tolist(), final[:take].tolist()))
     return (torch.tensor(returns, dtype=torch.float32), torch.tensor(lengths),
             torch.tensor(successes) if has_success else None)
