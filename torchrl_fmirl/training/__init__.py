@@ -27,6 +27,7 @@ from torchrl_fmirl.training.components import (
     discriminator_input,
     discriminator_kind,
     policy_log_prob,
+    register_discriminator_kind,
 )
 from torchrl_fmirl.training.config_schema import register_config_resolvers
 from torchrl_fmirl.training.discriminator_configs import (
@@ -55,6 +56,7 @@ register_config_resolvers()  # ${lower:...} of the recipes' yaml
 
 __all__ = [
     "DISCRIMINATOR_CONFIGS",
+    "register_discriminator_kind",
     "AIRLDiscriminatorConfig",
     "DiscriminatorConfig",
     "DRAILDiscriminatorConfig",

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import torch
@@ -36,7 +36,7 @@ from torchrl_fmirl.objectives.adversarial_baselines import (
     WAILDiscriminatorLoss,
 )
 from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
-from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS
+from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, DiscriminatorConfig
 from torchrl_fmirl.transforms.fm_reward import FMRewardTransform, RewardType
 
 # subclasses before their bases (DRAIL is an FM discriminator, WAIL's critic a GAIL MLP)
@@ -60,6 +60,101 @@ LOSSES: dict[str, type[AdversarialDiscriminatorLoss]] = {
 }
 DEFAULT_REWARD_TYPES: dict[str, RewardType] = {"fm": "airl", "drail": "airl", "gail": "gail", "airl": "airl",
                                                 "wail": "wail", "vail": "gail"}
+# kinds added with register_discriminator_kind: which of their config's own keys go to the
+# discriminator's constructor and which to the loss's
+_REGISTERED_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {}
+
+
+def register_discriminator_kind(
+    kind: str,
+    config: type[DiscriminatorConfig],
+    discriminator: type[StateActionDiscriminator],
+    loss: type[AdversarialDiscriminatorLoss] = AdversarialDiscriminatorLoss,
+    *,
+    reward_type: RewardType = "gail",
+) -> None:
+    """Add a discriminator kind of your own to the recipes and to :func:`components_from_config`.
+
+    After the call ``discriminator=<kind>`` selects it in ``fmirl_ppo``/``fmirl_sac`` (call it
+    before the recipe composes its config, e.g. in a script that then calls the recipe's
+    ``cli()``), its section is checked like the shipped kinds' (every field's spec), and
+    :func:`build_discriminator`, :func:`build_discriminator_loss` and
+    :func:`build_reward_transform` build it.
+
+    Args:
+        kind: the new kind's name (not a kind already registered).
+        config: a :class:`DiscriminatorConfig` subclass whose ``kind`` default is ``kind``; each
+            field it adds has a spec (:func:`~torchrl_fmirl.training.discriminator_configs.spec_field`)
+            and is a keyword argument of ``discriminator``'s or of ``loss``'s constructor, where
+            its value is passed.
+        discriminator: the network, a :class:`StateActionDiscriminator` subclass built as
+            ``discriminator(observation_dim, action_dim, normalize_observations=...,
+            normalize_actions=..., **its keys)``.
+        loss: its training loss, an :class:`AdversarialDiscriminatorLoss` subclass built as
+            ``loss(discriminator, gp_coeff=..., **its keys)``.
+        reward_type: the reward :func:`build_reward_transform` uses when given none (the recipes
+            pass ``reward.type``).
+
+    A registered kind is not generative: no teacher pre-training, no Monte Carlo ``num_samples``
+    and no FM regularizer (``fm.coeff`` must be 0).
+
+    Examples:
+        >>> from dataclasses import dataclass
+        >>> from torchrl_fmirl.modules.gail import GAILDiscriminator
+        >>> from torchrl_fmirl.training.config_specs import SIZES
+        >>> from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, spec_field
+        >>> class WideGAIL(GAILDiscriminator):
+        ...     pass
+        >>> @dataclass
+        ... class WideGAILConfig(DiscriminatorConfig):
+        ...     kind: str = "wide_gail"
+        ...     hidden_sizes: list[int] = spec_field([1024, 1024], SIZES)
+        >>> register_discriminator_kind("wide_gail", WideGAILConfig, WideGAIL)
+        >>> build_discriminator("wide_gail", 4, 2, hidden_sizes=(8,)).__class__.__name__
+        'WideGAIL'
+    """
+    from hydra.core.config_store import ConfigStore
+
+    if not isinstance(kind, str) or not kind.isidentifier():
+        raise ValueError(f"register_discriminator_kind: kind must be an identifier, got {kind!r}.")
+    if kind in DISCRIMINATORS or kind in DISCRIMINATOR_CONFIGS:
+        raise ValueError(f"register_discriminator_kind: kind {kind!r} is registered already "
+                         f"({sorted(DISCRIMINATORS)}).")
+    checks = ((config, DiscriminatorConfig, "config"), (discriminator, StateActionDiscriminator, "discriminator"),
+              (loss, AdversarialDiscriminatorLoss, "loss"))
+    for cls, base, what in checks:
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise TypeError(f"register_discriminator_kind: {what} must be a subclass of {base.__name__}, got {cls!r}.")
+    if not dataclasses.is_dataclass(config) or config().kind != kind:
+        raise ValueError(f"register_discriminator_kind: {config.__name__} must be a dataclass whose `kind` "
+                         f"default is {kind!r}.")
+    base_keys = {f.name for f in dataclasses.fields(DiscriminatorConfig)}
+    disc_kw = _keyword_names(discriminator.__init__) - {"observation_dim", "action_dim"}
+    loss_kw = _keyword_names(loss.__init__)
+    to_disc: list[str] = []
+    to_loss: list[str] = []
+    for f in dataclasses.fields(config):
+        if f.name in base_keys:
+            continue
+        if "spec" not in f.metadata:
+            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} has no spec; declare it "
+                             "with spec_field(default, spec).")
+        if f.name in disc_kw and f.name in loss_kw:
+            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} is a keyword of both "
+                             f"{discriminator.__name__} and {loss.__name__}; rename one.")
+        if f.name not in disc_kw and f.name not in loss_kw:
+            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} is a keyword of neither "
+                             f"{discriminator.__name__}({sorted(disc_kw)}) nor {loss.__name__}({sorted(loss_kw)}).")
+        (to_disc if f.name in disc_kw else to_loss).append(f.name)
+    # first in the lookup order, so that a subclass of a shipped discriminator is told from its base
+    rest = dict(DISCRIMINATORS)
+    DISCRIMINATORS.clear()
+    DISCRIMINATORS.update({kind: discriminator, **rest})
+    LOSSES[kind] = loss
+    DEFAULT_REWARD_TYPES[kind] = reward_type
+    DISCRIMINATOR_CONFIGS[kind] = config
+    _REGISTERED_KEYS[kind] = (tuple(to_disc), tuple(to_loss))
+    ConfigStore.instance().store(group="discriminator", name=kind, node=config)
 
 
 class DiscriminatorComponents(NamedTuple):
@@ -92,8 +187,8 @@ def _check_options(what: str, options: Mapping[str, Any], accepted: set[str]) ->
 
 
 def _check_kind(kind: str) -> None:
-    if kind not in KINDS:
-        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {KINDS}.")
+    if kind not in DISCRIMINATORS:
+        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {(*KINDS, *_REGISTERED_KEYS)}.")
 
 
 def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
@@ -101,7 +196,8 @@ def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
     for kind, cls in DISCRIMINATORS.items():
         if isinstance(discriminator, cls):
             return kind
-    raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of {KINDS}.")
+    raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of "
+                     f"{(*KINDS, *_REGISTERED_KEYS)}.")
 
 
 def build_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
@@ -171,6 +267,11 @@ def _tuple(value):
     return None if value is None else tuple(int(v) for v in value)
 
 
+def _plain(value):
+    """A config value as a constructor takes it: a list (OmegaConf's ``ListConfig`` too) as a tuple."""
+    return tuple(value) if isinstance(value, Sequence) and not isinstance(value, str) else value
+
+
 def discriminator_section(cfg: Mapping) -> dict[str, Any]:
     """The config's ``discriminator`` section completed with its kind's defaults
     (:mod:`~torchrl_fmirl.training.discriminator_configs`); a ``ValueError`` names a key the
@@ -206,8 +307,12 @@ def config_options(cfg: Mapping, *, reward: Mapping | None = None, gamma: float 
             dim_reduction=d["dim_reduction"],
         )
         loss.update(num_samples=d["num_samples"], fm_bc_coeff=d["fm_bc_coeff"], fm_agent_coeff=d["fm_agent_coeff"])
-    else:
+    elif kind in KINDS:
         disc["hidden_sizes"] = _tuple(d["hidden_sizes"])
+    else:  # a registered kind: its own keys as they are
+        to_disc, to_loss = _REGISTERED_KEYS[kind]
+        disc.update({k: _plain(d[k]) for k in to_disc})
+        loss.update({k: _plain(d[k]) for k in to_loss})
     if kind == "airl":
         disc.update(gamma=float(cfg["ppo"]["gamma"] if gamma is None else gamma), state_only=bool(d["state_only"]),
                     shaping_hidden_sizes=_tuple(d["shaping_hidden_sizes"]))

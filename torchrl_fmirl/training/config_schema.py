@@ -187,10 +187,20 @@ FM_POLICY_RL = {
     "learned_reward.num_samples": POS_INT,
     "learned_reward.offset": ANY_NUMBER,
 }
-# the discriminator kinds a recipe's `discriminator` section may be; its keys are those of the
-# kind's dataclass (discriminator_configs.py)
-DISCRIMINATOR_KINDS = {"fmirl_ppo": tuple(DISCRIMINATOR_CONFIGS), "fmirl_sac": tuple(DISCRIMINATOR_CONFIGS),
-                       "fm_policy_rl": ("fm",)}
+# the recipes whose `discriminator` section may be any kind of DISCRIMINATOR_CONFIGS (read when a
+# config is checked, so kinds registered with components.register_discriminator_kind count); its
+# keys are those of the kind's dataclass (discriminator_configs.py)
+ANY_DISCRIMINATOR_RECIPES = ("fmirl_ppo", "fmirl_sac")
+FM_ONLY_RECIPES = ("fm_policy_rl",)
+
+
+def discriminator_kinds(recipe: str) -> tuple[str, ...]:
+    """The kinds ``recipe``'s ``discriminator`` section may be (empty: it has none)."""
+    if recipe in ANY_DISCRIMINATOR_RECIPES:
+        return tuple(DISCRIMINATOR_CONFIGS)
+    return ("fm",) if recipe in FM_ONLY_RECIPES else ()
+
+
 SCHEMAS: dict[str, dict[str, Spec]] = {
     "fmirl_ppo": FMIRL_PPO, "fmirl_sac": FMIRL_SAC, "bc": BC, "fm_policy_rl": FM_POLICY_RL,
 }
@@ -216,8 +226,8 @@ def is_known_key(recipe: str, key: str) -> bool:
     """Whether ``key`` (dotted) is a key of ``recipe``'s schema, a config group it selects, or
     lies under a free section."""
     schema = SCHEMAS[recipe]
-    if key.startswith("discriminator.") and recipe in DISCRIMINATOR_KINDS:
-        return any(key in discriminator_specs(kind) for kind in DISCRIMINATOR_KINDS[recipe])
+    if key.startswith("discriminator.") and discriminator_kinds(recipe):
+        return any(key in discriminator_specs(kind) for kind in discriminator_kinds(recipe))
     return key in schema or key in GROUPS.get(recipe, ()) or _free_section(key) is not None
 
 
@@ -227,9 +237,9 @@ def recipe_schema(recipe: str, data: Mapping, section_kind: str | None = None) -
     composed section is (:func:`composed_section_kind`), when known; a ``kind`` that differs
     from it was changed by hand and is refused."""
     schema = SCHEMAS[recipe]
-    if recipe not in DISCRIMINATOR_KINDS:
+    kinds = discriminator_kinds(recipe)
+    if not kinds:
         return schema
-    kinds = DISCRIMINATOR_KINDS[recipe]
     section = data.get("discriminator")
     kind = section.get("kind") if isinstance(section, Mapping) else None
     if not isinstance(kind, str) or kind not in kinds:

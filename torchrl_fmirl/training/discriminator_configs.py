@@ -37,12 +37,15 @@ from torchrl_fmirl.training.config_specs import (
 __all__ = [
     "DiscriminatorConfig", "FMDiscriminatorConfig", "DRAILDiscriminatorConfig", "GAILDiscriminatorConfig",
     "WAILDiscriminatorConfig", "AIRLDiscriminatorConfig", "VAILDiscriminatorConfig", "DISCRIMINATOR_CONFIGS",
-    "discriminator_specs", "register_discriminator_configs",
+    "discriminator_specs", "register_discriminator_configs", "spec_field",
 ]
 
 
-def _field(default, spec: Spec):
-    """A dataclass field with its range check: ``spec`` in the field's metadata."""
+def spec_field(default, spec: Spec):
+    """A dataclass field with its range check: ``spec`` (a :mod:`~torchrl_fmirl.training.config_specs`
+    spec, e.g. ``POS_INT`` or ``Choice(("a", "b"))``) in the field's metadata, which
+    :func:`~torchrl_fmirl.training.config_schema.check_config` applies. Every field of a kind's
+    config has one."""
     if isinstance(default, list):
         value = list(default)
         return field(default_factory=lambda: list(value), metadata={"spec": spec})
@@ -55,19 +58,19 @@ class DiscriminatorConfig:
 
     kind: str = "fm"
     """Which discriminator this section configures; set by the group option, not changed by hand."""
-    lr: float = _field(1e-4, POS)
+    lr: float = spec_field(1e-4, POS)
     """Adam learning rate."""
-    adam_betas: list[float] = _field([0.9, 0.999], List(Float(0, 1, hi_open=True), length=2))
+    adam_betas: list[float] = spec_field([0.9, 0.999], List(Float(0, 1, hi_open=True), length=2))
     """Adam betas."""
-    batch_size: int = _field(256, POS_INT)
+    batch_size: int = spec_field(256, POS_INT)
     """Expert and agent minibatch size of each update."""
-    updates_per_batch: int = _field(8, NONNEG_INT)
+    updates_per_batch: int = spec_field(8, NONNEG_INT)
     """Discriminator steps per collected batch."""
-    gp_coeff: float = _field(0.0, NONNEG)
+    gp_coeff: float = spec_field(0.0, NONNEG)
     """Gradient penalty λ."""
-    normalize_observations: bool = _field(True, Bool())
+    normalize_observations: bool = spec_field(True, Bool())
     """Inputs standardized with the demonstrations' statistics."""
-    normalize_actions: bool = _field(False, Bool())
+    normalize_actions: bool = spec_field(False, Bool())
     """Actions standardized too."""
 
 
@@ -76,31 +79,31 @@ class FMDiscriminatorConfig(DiscriminatorConfig):
     """FM-IRL's conditional flow-matching teacher (Eq. 27/31), ``kind: fm``."""
 
     kind: str = "fm"
-    hidden_dim: int = _field(128, POS_INT)
+    hidden_dim: int = spec_field(128, POS_INT)
     """Width of the vector field's residual blocks."""
-    num_layers: int = _field(4, POS_INT)
+    num_layers: int = spec_field(4, POS_INT)
     """Residual blocks of the vector field."""
-    num_samples: int = _field(1, POS_INT)
+    num_samples: int = spec_field(1, POS_INT)
     """S of the Dist estimate inside the BCE."""
-    time_sampling: str = _field("stratified", Choice(("stratified", "antithetic", "uniform")))
+    time_sampling: str = spec_field("stratified", Choice(("stratified", "antithetic", "uniform")))
     """How the FM times t are drawn."""
-    time_grid_size: int = _field(100, POS_INT)
+    time_grid_size: int = spec_field(100, POS_INT)
     """Antithetic: t on a grid of this many steps."""
-    noise_scale: float = _field(0.5, POS)
+    noise_scale: float = spec_field(0.5, POS)
     """Std of the source noise x0."""
-    temperature: float = _field(0.1, POS)
+    temperature: float = spec_field(0.1, POS)
     """T of logit = (Dist0 − Dist1) / T."""
-    dim_reduction: str = _field("sum", Choice(("sum", "mean")))
+    dim_reduction: str = spec_field("sum", Choice(("sum", "mean")))
     """Squared error over the D inputs: sum (the paper's norm) | mean (the authors' code)."""
-    common_random_numbers: bool = _field(True, Bool())
+    common_random_numbers: bool = spec_field(True, Bool())
     """The same (x0, t) for both labels."""
-    fm_bc_coeff: float = _field(0.0, NONNEG)
+    fm_bc_coeff: float = spec_field(0.0, NONNEG)
     """Weight of the c = 1 FM loss on expert data added to the BCE (what fits the generator)."""
-    fm_agent_coeff: float = _field(0.0, NONNEG)
+    fm_agent_coeff: float = spec_field(0.0, NONNEG)
     """Weight of the c = 0 FM loss on agent data added to the BCE."""
-    pretrain_steps: int = _field(0, NONNEG_INT)
+    pretrain_steps: int = spec_field(0, NONNEG_INT)
     """c = 1 FM steps on the demonstrations before the first rollout."""
-    pretrain_batch_size: int = _field(512, POS_INT)
+    pretrain_batch_size: int = spec_field(512, POS_INT)
     """Minibatch size of those steps."""
 
 
@@ -110,13 +113,13 @@ class DRAILDiscriminatorConfig(FMDiscriminatorConfig):
     unit-variance DDPM noise, ``T = 1``, the mean over inputs; the FM profile does not change them."""
 
     kind: str = "drail"
-    time_sampling: str = _field("antithetic", Choice(("stratified", "antithetic", "uniform")))
+    time_sampling: str = spec_field("antithetic", Choice(("stratified", "antithetic", "uniform")))
     """How the diffusion times t are drawn."""
-    noise_scale: float = _field(1.0, POS)
+    noise_scale: float = spec_field(1.0, POS)
     """Std of the diffusion noise (DDPM: 1)."""
-    temperature: float = _field(1.0, POS)
+    temperature: float = spec_field(1.0, POS)
     """T of the logit."""
-    dim_reduction: str = _field("mean", Choice(("sum", "mean")))
+    dim_reduction: str = spec_field("mean", Choice(("sum", "mean")))
     """Squared error over the D inputs."""
 
 
@@ -125,7 +128,7 @@ class GAILDiscriminatorConfig(DiscriminatorConfig):
     """GAIL's MLP discriminator (Ho & Ermon 2016), ``kind: gail``."""
 
     kind: str = "gail"
-    hidden_sizes: list[int] = _field([256, 256], SIZES)
+    hidden_sizes: list[int] = spec_field([256, 256], SIZES)
     """Widths of the MLP's hidden layers."""
 
 
@@ -135,9 +138,9 @@ class WAILDiscriminatorConfig(GAILDiscriminatorConfig):
     Adam setting and penalty (Gulrajani et al.)."""
 
     kind: str = "wail"
-    adam_betas: list[float] = _field([0.5, 0.9], List(Float(0, 1, hi_open=True), length=2))
+    adam_betas: list[float] = spec_field([0.5, 0.9], List(Float(0, 1, hi_open=True), length=2))
     """Adam betas."""
-    gp_coeff: float = _field(10.0, NONNEG)
+    gp_coeff: float = spec_field(10.0, NONNEG)
     """Gradient penalty λ."""
 
 
@@ -146,9 +149,9 @@ class AIRLDiscriminatorConfig(GAILDiscriminatorConfig):
     """AIRL's ``f = g + γ h(s') − h(s)`` (Fu et al. 2018), ``kind: airl``; ``γ`` is the RL discount."""
 
     kind: str = "airl"
-    state_only: bool = _field(False, Bool())
+    state_only: bool = spec_field(False, Bool())
     """g(s) instead of g(s, a) (the disentangled reward)."""
-    shaping_hidden_sizes: list[int] | None = _field(None, Nullable(SIZES))
+    shaping_hidden_sizes: list[int] | None = spec_field(None, Nullable(SIZES))
     """Widths of the shaping potential h(s) (null: hidden_sizes)."""
 
 
@@ -157,13 +160,13 @@ class VAILDiscriminatorConfig(GAILDiscriminatorConfig):
     """VAIL's bottlenecked discriminator (Peng et al. 2019), ``kind: vail``."""
 
     kind: str = "vail"
-    latent_dim: int = _field(32, POS_INT)
+    latent_dim: int = spec_field(32, POS_INT)
     """Size of the bottleneck z."""
-    information_constraint: float = _field(0.5, NONNEG)
+    information_constraint: float = spec_field(0.5, NONNEG)
     """I_c of β (KL − I_c)."""
-    beta_lr: float = _field(1e-5, NONNEG)
+    beta_lr: float = spec_field(1e-5, NONNEG)
     """α_β of β ← max(0, β + α_β (KL − I_c))."""
-    beta_init: float = _field(0.0, NONNEG)
+    beta_init: float = spec_field(0.0, NONNEG)
     """Initial β (a discriminator buffer, checkpointed)."""
 
 
