@@ -15,6 +15,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 
 from torchrl_fmirl.modules.gail import GAILDiscriminator
+from torchrl_fmirl.modules.wail import WAILDiscriminator
 from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss
 from torchrl_fmirl.training import components, discriminator_configs, register_discriminator_kind
 from torchrl_fmirl.training.config_schema import check_config
@@ -53,7 +54,8 @@ def registered():
                                  discriminator_configs.DISCRIMINATOR_CONFIGS, components._REGISTERED_KEYS), saved):
         registry.clear()
         registry.update(before)
-    ConfigStore.instance().repo["discriminator"].pop("twin_gail.yaml", None)
+    for group in ("discriminator", "method"):
+        ConfigStore.instance().repo[group].pop("twin_gail.yaml", None)
 
 
 def _compose(*overrides):
@@ -70,9 +72,17 @@ def test_a_registered_kind_is_selected_checked_and_built(registered):
     assert parts.kind == "twin_gail" and type(parts.discriminator) is TwinGAIL
     assert components.discriminator_kind(parts.discriminator) == "twin_gail"
     assert components.discriminator_kind(GAILDiscriminator(11, 3)) == "gail"  # the base keeps its kind
+    assert components.discriminator_kind(WAILDiscriminator(11, 3)) == "wail"  # and its other subclasses theirs
     assert [m.out_features for m in parts.discriminator.modules() if isinstance(m, torch.nn.Linear)] == [16, 16, 1]
     assert type(parts.loss) is ScaledLoss and parts.loss.label_smoothing == 0.2
     assert not parts.generative
+
+
+def test_method_runs_a_registered_kind_as_a_baseline(registered):
+    cfg = _compose("method=twin_gail", "task=hopper")
+    check_config(cfg, "fmirl_ppo")
+    assert (cfg.algorithm, cfg.reward.type, cfg.fm.coeff, cfg.discriminator.kind) == ("twin_gail", "gail", 0.0,
+                                                                                     "twin_gail")
 
 
 def test_a_registered_kinds_values_are_range_checked(registered):
@@ -84,6 +94,9 @@ def test_a_registered_kinds_values_are_range_checked(registered):
 
 
 def test_registration_refuses_what_it_could_not_build(registered):
+    class OtherGAIL(GAILDiscriminator):
+        pass
+
     @dataclass
     class Stray(DiscriminatorConfig):
         kind: str = "stray"
@@ -94,14 +107,28 @@ def test_registration_refuses_what_it_could_not_build(registered):
         kind: str = "unchecked"
         hidden_sizes: list[int] = (8,)  # no spec
 
+    @dataclass
+    class BaseKeyUnchecked(DiscriminatorConfig):
+        kind: str = "base_key_unchecked"
+        gp_coeff: float = 10.0  # a shared key given a new default, without its spec
+
+    @dataclass
+    class Plain(DiscriminatorConfig):
+        kind: str = "plain_gail"
+        hidden_sizes: list[int] = spec_field([8], SIZES)
+
     with pytest.raises(ValueError, match="registered already"):
         register_discriminator_kind("twin_gail", TwinGAILConfig, TwinGAIL)
-    with pytest.raises(ValueError, match="Stray.widths is a keyword of neither"):
-        register_discriminator_kind("stray", Stray, TwinGAIL)
+    with pytest.raises(ValueError, match="GAILDiscriminator is the 'gail' kind's network"):
+        register_discriminator_kind("plain_gail", Plain, GAILDiscriminator)  # would take over gail and wail
+    with pytest.raises(ValueError, match="BaseKeyUnchecked.gp_coeff has no spec"):
+        register_discriminator_kind("base_key_unchecked", BaseKeyUnchecked, OtherGAIL)
+    with pytest.raises(ValueError, match="Stray.widths is a parameter of neither"):
+        register_discriminator_kind("stray", Stray, OtherGAIL)
     with pytest.raises(ValueError, match="Unchecked.hidden_sizes has no spec"):
-        register_discriminator_kind("unchecked", Unchecked, TwinGAIL)
+        register_discriminator_kind("unchecked", Unchecked, OtherGAIL)
     with pytest.raises(ValueError, match="`kind` default is 'other'"):
-        register_discriminator_kind("other", TwinGAILConfig, TwinGAIL)
+        register_discriminator_kind("other", TwinGAILConfig, OtherGAIL)
     with pytest.raises(TypeError, match="discriminator must be a subclass of StateActionDiscriminator"):
         register_discriminator_kind("plain", Unchecked, dict)
     assert "stray" not in components.DISCRIMINATORS and "stray" not in discriminator_configs.DISCRIMINATOR_CONFIGS
@@ -121,7 +148,7 @@ def test_the_recipe_trains_a_registered_kind(tmp_path):
         cli()
     """))
     run_dir = tmp_path / "run"
-    args = ["discriminator=twin_gail", "fm.coeff=0", "reward.type=gail",
+    args = ["method=twin_gail",
             "task=pointmaze", "collector.total_frames=512", "collector.frames_per_batch=256", "env.num_envs=2",
             "ppo.epochs=1", "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.batch_size=64",
             "eval.episodes=1", "eval.final_episodes=1", "logger.backend=csv", f"hydra.run.dir={run_dir}"]

@@ -44,11 +44,12 @@ def test_batched_episodes_stop_at_their_own_done():
 
 
 class _BlinkingSuccess(EnvBase):
-    """Succeeds at step ``blink`` only and ends at step ``end``: success reached, then lost."""
+    """Succeeds at step ``blink`` only and ends at step ``end`` (one per sub-env, or one for all):
+    success reached, then lost unless the episode ends at ``blink``."""
 
-    def __init__(self, batch: tuple = (), blink: int = 2, end: int = 4):
+    def __init__(self, batch: tuple = (), blink: int = 2, end=4):
         super().__init__(batch_size=torch.Size(batch))
-        self.blink, self.end = blink, end
+        self.blink, self.end = blink, torch.as_tensor(end).reshape(-1, 1) if batch else torch.tensor(end)
         shape = (*batch, 1)
         # success is an observation entry (as the info reader of make_env writes it), not a done key
         self.observation_spec = Composite(observation=Unbounded(shape),
@@ -83,3 +84,12 @@ def test_success_at_any_step_and_at_the_last_step_are_reported_apart(batch):
     assert (out["success_mean"], out["final_success_mean"], out["length_mean"]) == (1.0, 0.0, 4.0)
     held = evaluate_policy(_BlinkingSuccess(batch, blink=4), policy, 2, max_steps=10)
     assert (held["success_mean"], held["final_success_mean"]) == (1.0, 1.0)
+
+
+def test_final_success_is_read_at_each_sub_envs_own_end():
+    """Sub-envs ending at steps 2, 3, 4, successful at step 2 only: only the first ends successful
+    (catches the last step of the round read in place of each episode's own last step)."""
+    policy = TensorDictModule(lambda obs: torch.zeros_like(obs), ["observation"], ["action"])
+    out = evaluate_policy(_BlinkingSuccess((3,), blink=2, end=[2, 3, 4]), policy, 3, max_steps=10)
+    assert out["success_mean"] == 1.0 and out["final_success_mean"] == pytest.approx(1 / 3)
+    assert out["length_mean"] == 3.0

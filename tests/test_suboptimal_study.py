@@ -65,7 +65,6 @@ def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, m
     assert all("learning.py" in c[1] for c in calls) and len(calls) == 2
 
 
-
 def test_run_names_a_demonstration_folder_inside_the_checkout_by_its_relative_path(tmp_path, monkeypatch):
     # the recorded command must rerun on another machine: no absolute path of this checkout in it
     calls = fake_subprocess(monkeypatch)

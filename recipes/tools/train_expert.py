@@ -261,7 +261,8 @@ def main(argv=None) -> dict:
             if frames_done >= next_eval or final:
                 next_eval += args.eval_every
                 res = evaluate_policy(eval_env, actor, args.eval_episodes, max_steps=100_000)  # the env's own limit
-                mean, std, success = res["return_mean"], res["return_std"], res.get("success_mean")
+                # success at the episode's last step, as eval_expert.py and select_expert.py count it
+                mean, std, success = res["return_mean"], res["return_std"], res.get("final_success_mean")
                 history.append({"frames": frames_done, "return_mean": mean, "return_std": std,
                                 **({"success_mean": success} if success is not None else {}),
                                 "minutes": round((time.time() - start) / 60, 2)})

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import torch
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
@@ -39,7 +40,8 @@ from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminator
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, DiscriminatorConfig
 from torchrl_fmirl.transforms.fm_reward import FMRewardTransform, RewardType
 
-# subclasses before their bases (DRAIL is an FM discriminator, WAIL's critic a GAIL MLP)
+# each kind's network (DRAIL's is an FM discriminator, WAIL's critic a GAIL MLP: discriminator_kind
+# takes the most specific match)
 DISCRIMINATORS: dict[str, type[StateActionDiscriminator]] = {
     "drail": DRAILDiscriminator,
     "fm": FlowMatchingDiscriminator,
@@ -75,25 +77,27 @@ def register_discriminator_kind(
 ) -> None:
     """Add a discriminator kind of your own to the recipes and to :func:`components_from_config`.
 
-    After the call ``discriminator=<kind>`` selects it in ``fmirl_ppo``/``fmirl_sac`` (call it
-    before the recipe composes its config, e.g. in a script that then calls the recipe's
-    ``cli()``), its section is checked like the shipped kinds' (every field's spec), and
-    :func:`build_discriminator`, :func:`build_discriminator_loss` and
-    :func:`build_reward_transform` build it.
+    After the call, in ``fmirl_ppo``/``fmirl_sac``, ``method=<kind>`` runs it as the shipped
+    baselines run (``algorithm: <kind>``, ``reward.type: <reward_type>``, no regularizer) and
+    ``discriminator=<kind>`` selects only its section; the section is checked like the shipped
+    kinds' (every field's spec), and :func:`build_discriminator`,
+    :func:`build_discriminator_loss` and :func:`build_reward_transform` build it. Call it before
+    the recipe composes its config, in every process that runs or resumes such a run (e.g. a
+    script that registers, then calls the recipe's ``cli()``).
 
     Args:
-        kind: the new kind's name (not a kind already registered).
-        config: a :class:`DiscriminatorConfig` subclass whose ``kind`` default is ``kind``; each
-            field it adds has a spec (:func:`~torchrl_fmirl.training.discriminator_configs.spec_field`)
-            and is a keyword argument of ``discriminator``'s or of ``loss``'s constructor, where
-            its value is passed.
-        discriminator: the network, a :class:`StateActionDiscriminator` subclass built as
-            ``discriminator(observation_dim, action_dim, normalize_observations=...,
-            normalize_actions=..., **its keys)``.
+        kind: the new kind's name (an identifier; not a kind already registered).
+        config: a :class:`DiscriminatorConfig` subclass whose ``kind`` default is ``kind``; every
+            field has a spec (:func:`~torchrl_fmirl.training.discriminator_configs.spec_field`),
+            and each field it adds is a parameter of ``discriminator``'s or of ``loss``'s
+            constructor, which receives its value.
+        discriminator: the network, a :class:`StateActionDiscriminator` subclass not registered
+            under another kind, built as ``discriminator(observation_dim, action_dim,
+            normalize_observations=..., normalize_actions=..., **its keys)``.
         loss: its training loss, an :class:`AdversarialDiscriminatorLoss` subclass built as
             ``loss(discriminator, gp_coeff=..., **its keys)``.
-        reward_type: the reward :func:`build_reward_transform` uses when given none (the recipes
-            pass ``reward.type``).
+        reward_type: the reward of ``method=<kind>``, and of :func:`build_reward_transform` when
+            given none.
 
     A registered kind is not generative: no teacher pre-training, no Monte Carlo ``num_samples``
     and no FM regularizer (``fm.coeff`` must be 0).
@@ -114,47 +118,73 @@ def register_discriminator_kind(
         'WideGAIL'
     """
     from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
 
+    what = "register_discriminator_kind"
     if not isinstance(kind, str) or not kind.isidentifier():
-        raise ValueError(f"register_discriminator_kind: kind must be an identifier, got {kind!r}.")
+        raise ValueError(f"{what}: kind must be an identifier, got {kind!r}.")
     if kind in DISCRIMINATORS or kind in DISCRIMINATOR_CONFIGS:
-        raise ValueError(f"register_discriminator_kind: kind {kind!r} is registered already "
-                         f"({sorted(DISCRIMINATORS)}).")
+        raise ValueError(f"{what}: kind {kind!r} is registered already ({sorted(DISCRIMINATORS)}).")
     checks = ((config, DiscriminatorConfig, "config"), (discriminator, StateActionDiscriminator, "discriminator"),
               (loss, AdversarialDiscriminatorLoss, "loss"))
-    for cls, base, what in checks:
+    for cls, base, name in checks:
         if not (isinstance(cls, type) and issubclass(cls, base)):
-            raise TypeError(f"register_discriminator_kind: {what} must be a subclass of {base.__name__}, got {cls!r}.")
+            raise TypeError(f"{what}: {name} must be a subclass of {base.__name__}, got {cls!r}.")
+    owner = next((k for k, c in DISCRIMINATORS.items() if c is discriminator), None)
+    if owner is not None:  # one class, one kind: discriminator_kind could not tell them apart
+        raise ValueError(f"{what}: {discriminator.__name__} is the {owner!r} kind's network; subclass it.")
     if not dataclasses.is_dataclass(config) or config().kind != kind:
-        raise ValueError(f"register_discriminator_kind: {config.__name__} must be a dataclass whose `kind` "
-                         f"default is {kind!r}.")
+        raise ValueError(f"{what}: {config.__name__} must be a dataclass whose `kind` default is {kind!r}.")
+    OmegaConf.structured(config)  # a field type OmegaConf refuses fails here, before anything is registered
     base_keys = {f.name for f in dataclasses.fields(DiscriminatorConfig)}
-    disc_kw = _keyword_names(discriminator.__init__) - {"observation_dim", "action_dim"}
-    loss_kw = _keyword_names(loss.__init__)
+    disc_params, disc_any = _parameters(discriminator, exclude=("observation_dim", "action_dim"))
+    loss_params, loss_any = _parameters(loss, exclude=("discriminator",))
+    if "gp_coeff" not in loss_params and not loss_any:
+        raise ValueError(f"{what}: {loss.__name__} must take gp_coeff (every kind's section has it).")
     to_disc: list[str] = []
     to_loss: list[str] = []
     for f in dataclasses.fields(config):
+        if f.name != "kind" and "spec" not in f.metadata:
+            raise ValueError(f"{what}: {config.__name__}.{f.name} has no spec; declare it with "
+                             "spec_field(default, spec).")
         if f.name in base_keys:
             continue
-        if "spec" not in f.metadata:
-            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} has no spec; declare it "
-                             "with spec_field(default, spec).")
-        if f.name in disc_kw and f.name in loss_kw:
-            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} is a keyword of both "
+        in_disc, in_loss = f.name in disc_params, f.name in loss_params
+        if in_disc and in_loss:
+            raise ValueError(f"{what}: {config.__name__}.{f.name} is a parameter of both "
                              f"{discriminator.__name__} and {loss.__name__}; rename one.")
-        if f.name not in disc_kw and f.name not in loss_kw:
-            raise ValueError(f"register_discriminator_kind: {config.__name__}.{f.name} is a keyword of neither "
-                             f"{discriminator.__name__}({sorted(disc_kw)}) nor {loss.__name__}({sorted(loss_kw)}).")
-        (to_disc if f.name in disc_kw else to_loss).append(f.name)
-    # first in the lookup order, so that a subclass of a shipped discriminator is told from its base
-    rest = dict(DISCRIMINATORS)
-    DISCRIMINATORS.clear()
-    DISCRIMINATORS.update({kind: discriminator, **rest})
+        if not (in_disc or in_loss):
+            if not (disc_any or loss_any):
+                raise ValueError(f"{what}: {config.__name__}.{f.name} is a parameter of neither "
+                                 f"{discriminator.__name__} {sorted(disc_params)} nor {loss.__name__} "
+                                 f"{sorted(loss_params)}.")
+            in_disc = disc_any  # a **kwargs constructor takes it; the network's first
+        (to_disc if in_disc else to_loss).append(f.name)
+    store = ConfigStore.instance()
+    store.store(group="discriminator", name=kind, node=config)
+    store.store(group="method", name=kind, package="_global_", node={
+        "defaults": [{"override /discriminator": kind}],
+        "algorithm": kind, "reward": {"type": reward_type}, "fm": {"coeff": 0.0},
+    })
+    DISCRIMINATORS[kind] = discriminator
     LOSSES[kind] = loss
     DEFAULT_REWARD_TYPES[kind] = reward_type
     DISCRIMINATOR_CONFIGS[kind] = config
     _REGISTERED_KEYS[kind] = (tuple(to_disc), tuple(to_loss))
-    ConfigStore.instance().store(group="discriminator", name=kind, node=config)
+
+
+def _parameters(cls: type, exclude: tuple[str, ...]) -> tuple[set[str], bool]:
+    """The parameter names (less ``exclude``) ``cls(...)`` accepts, following ``**kwargs`` up the
+    classes' ``__init__`` chain, and whether the chain ends open (a ``**kwargs`` nothing names)."""
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass) or klass in (torch.nn.Module, object):
+            continue
+        params = list(inspect.signature(vars(klass)["__init__"]).parameters.values())[1:]
+        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - set(exclude)
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            return names, False
+    return names, True
 
 
 class DiscriminatorComponents(NamedTuple):
@@ -192,10 +222,12 @@ def _check_kind(kind: str) -> None:
 
 
 def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
-    """The kind (``fm`` … ``vail``) of a discriminator built here."""
-    for kind, cls in DISCRIMINATORS.items():
-        if isinstance(discriminator, cls):
-            return kind
+    """The kind (``fm`` … ``vail``, or one registered) of a discriminator built here: that of
+    its most specific registered class (DRAIL's network is an FM one, WAIL's a GAIL one)."""
+    mro = type(discriminator).__mro__
+    matches = [(mro.index(cls), kind) for kind, cls in DISCRIMINATORS.items() if isinstance(discriminator, cls)]
+    if matches:
+        return min(matches)[1]
     raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of "
                      f"{(*KINDS, *_REGISTERED_KEYS)}.")
 
@@ -268,8 +300,11 @@ def _tuple(value):
 
 
 def _plain(value):
-    """A config value as a constructor takes it: a list (OmegaConf's ``ListConfig`` too) as a tuple."""
-    return tuple(value) if isinstance(value, Sequence) and not isinstance(value, str) else value
+    """A config value as a constructor takes it: OmegaConf containers as plain ones (nested too),
+    a list as a tuple."""
+    if isinstance(value, (ListConfig, DictConfig)):
+        value = OmegaConf.to_container(value, resolve=True)
+    return tuple(value) if isinstance(value, list) else value
 
 
 def discriminator_section(cfg: Mapping) -> dict[str, Any]:

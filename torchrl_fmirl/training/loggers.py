@@ -192,7 +192,9 @@ def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: st
     ax.fill_between(frames, lo, hi, alpha=0.2, label="± std over eval episodes")
     demo = rows[-1].get(f"eval/demo_{metric}")
     if demo is not None:
-        ax.axhline(demo, color="k", linestyle="--", label="demonstrations")
+        # the demonstrations' metadata counts success at an episode's last step, the curve at any step
+        label = "demonstrations (success at their last step)" if metric == "success" else "demonstrations"
+        ax.axhline(demo, color="k", linestyle="--", label=label)
     ax.set_xlabel("env frames")
     ax.set_ylabel(metric)
     ax.set_title(title)

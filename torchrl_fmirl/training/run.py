@@ -761,8 +761,10 @@ def _parse_override(override, recipe: str, where: str) -> tuple[str, str]:
                          "interpolations are never replayed from a run directory (they can run code)")
     if recipe in __import__("torchrl_fmirl.training.config_schema", fromlist=["SCHEMAS"]).SCHEMAS \
             and not is_known_key(recipe, key):
+        hint = ("; a discriminator kind of your own must be registered (register_discriminator_kind) in the "
+                "process that resumes the run") if key.startswith("discriminator.") else ""
         raise SystemExit(f"--resume: {where}: override {override!r} refused: {key!r} is not a key of "
-                         f"recipes/{recipe}.py's config schema")
+                         f"recipes/{recipe}.py's config schema{hint}")
     return key, value
 
 
