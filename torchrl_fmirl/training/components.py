@@ -218,7 +218,7 @@ def _check_options(what: str, options: Mapping[str, Any], accepted: set[str]) ->
 
 def _check_kind(kind: str) -> None:
     if kind not in DISCRIMINATORS:
-        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {(*KINDS, *_REGISTERED_KEYS)}.")
+        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {tuple(DISCRIMINATORS)}.")
 
 
 def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
@@ -229,7 +229,7 @@ def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
     if matches:
         return min(matches)[1]
     raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of "
-                     f"{(*KINDS, *_REGISTERED_KEYS)}.")
+                     f"{tuple(DISCRIMINATORS)}.")
 
 
 def build_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
