@@ -214,6 +214,20 @@ def test_antgoal_progress_reward_pays_for_the_distance_walked():
         make_gym_env("antgoal", progress_reward=-1.0)
 
 
+def test_antgoal_steps_last_the_authors_0_1_seconds():
+    # 50 steps of 0.1 s: Ant-v5's own 0.05 s would leave half the time to walk the 5 m
+    env = make_gym_env("antgoal")
+    assert env.unwrapped.dt == pytest.approx(0.1) and env.unwrapped.frame_skip == 10
+    env.reset(seed=0)
+    before = env.unwrapped.data.time
+    env.step(np.zeros(8))
+    assert env.unwrapped.data.time - before == pytest.approx(0.1)  # simulated time per step
+    assert make_gym_env("antgoal", frame_skip=5).unwrapped.dt == pytest.approx(0.05)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="frame_skip"):
+            make_gym_env("antgoal", frame_skip=bad)
+
+
 def _flipped_antgoal_step(**kwargs):
     env = make_gym_env("antgoal", **kwargs)
     env.reset(seed=0)

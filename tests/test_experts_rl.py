@@ -115,6 +115,24 @@ def test_train_expert_smoke(tmp_path):
     assert "done: frames=700 updates=600" in log  # 200 more frames, one update each
     assert torch.load(out / "checkpoint.pt", weights_only=True)["frames"] == 700
 
+    # --init-from: a new run (other env knobs allowed) starts from those networks, with fresh frames and
+    # buffer, and its updates wait for --init-random-frames of the loaded policy's own transitions
+    warm = [*cmd, "--init-from", str(out / "checkpoint.pt"), "--knob", "healthy_reward=2.0", "--resume"]
+    warm[warm.index("--output") + 1] = str(tmp_path / "warm")
+    warm[warm.index("--total-frames") + 1] = "300"
+    warm = warm[:warm.index("--export-dir")] + warm[warm.index("--export-dir") + 2:]
+    proc = subprocess.run(warm, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log = (tmp_path / "warm" / "train.log").read_text()
+    assert "trained 700 frames" in log and "done: frames=300 updates=200" in log
+    assert json.loads((tmp_path / "warm" / "hopper_sac.json").read_text())["init_from"]["frames"] == 700
+    # the same command again resumes the warm-started run instead of starting over from --init-from
+    warm[warm.index("--total-frames") + 1] = "400"
+    proc = subprocess.run(warm, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log = (tmp_path / "warm" / "train.log").read_text()
+    assert log.count("trained 700 frames") == 1 and "done: frames=400 updates=300" in log
+
     # select_expert: re-evaluate the 2 best snapshots on a selection seed, export the better one
     spec = importlib.util.spec_from_file_location("select_expert", ROOT / "recipes" / "tools" / "select_expert.py")
     select = importlib.util.module_from_spec(spec)
@@ -128,6 +146,38 @@ def test_train_expert_smoke(tmp_path):
     snap = torch.load(out / "snapshots" / info["selection"]["snapshot"], weights_only=True)
     assert all(torch.equal(chosen[k], snap[k]) for k in snap)
     assert load_sac_expert("hopper", path=tmp_path / "selected" / "hopper_sac.pt").info["selection"]["seed"] == 7
+
+
+def _train_expert_module():
+    spec = importlib.util.spec_from_file_location("train_expert", ROOT / "recipes" / "tools" / "train_expert.py")
+    train = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train)
+    return train
+
+
+def test_init_from_loads_every_network_and_refuses_other_sizes(tmp_path):
+    from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue
+    from torchrl_fmirl.training import save_checkpoint
+
+    env = make_env("hopper", seed=0)
+
+    def loss(hidden):
+        actor, qvalue = make_sac_actor(11, 3, hidden, [-1.0] * 3, [1.0] * 3), make_sac_qvalue(11, 3, hidden)
+        return make_expert_sac(actor, qvalue, env.action_spec, gamma=0.99, tau=0.005, lr=3e-4, fast=True)[0]
+
+    torch.manual_seed(0)
+    trained = loss((16, 16))
+    with torch.no_grad():
+        trained.log_alpha.fill_(-3.0)
+    save_checkpoint({"loss": trained.state_dict(), "frames": 1234}, tmp_path / "checkpoint.pt")
+    torch.manual_seed(1)
+    fresh = loss((16, 16))
+    info = _train_expert_module().load_networks(fresh, str(tmp_path / "checkpoint.pt"))
+    assert info == {"checkpoint": str(tmp_path / "checkpoint.pt"), "frames": 1234}
+    # the actor, both Q-nets, their targets and the temperature: all of the loss's state
+    assert all(torch.equal(v, trained.state_dict()[k]) for k, v in fresh.state_dict().items())
+    with pytest.raises(SystemExit, match="checkpoint.pt: its networks do not fit"):
+        _train_expert_module().load_networks(loss((8, 8)), str(tmp_path / "checkpoint.pt"))
 
 
 def test_train_expert_keeps_the_actor_that_succeeds_most():

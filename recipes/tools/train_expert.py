@@ -73,6 +73,18 @@ def better(success: float | None, ret: float, best: dict) -> bool:
     return ret > best["return"]
 
 
+def load_networks(loss: torch.nn.Module, checkpoint: str) -> dict:
+    """Loads the SAC loss's networks and temperature (actor, Q-nets, their targets, ``log_alpha``)
+    from a ``train_expert.py`` checkpoint into ``loss``; returns ``{"checkpoint", "frames"}``.
+    Raises ``SystemExit`` naming the file when it does not load or its networks do not fit."""
+    state, used = load_checkpoint_with_fallback(checkpoint, required=("loss", "frames"))
+    try:
+        loss.load_state_dict(state["loss"])
+    except RuntimeError as err:  # other sizes or keys: another task or --hidden
+        raise SystemExit(f"--init-from {used}: its networks do not fit this run's ({err})") from None
+    return {"checkpoint": str(used), "frames": int(state["frames"])}
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="hopper", choices=sorted(TASKS))
@@ -114,6 +126,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--save-buffer", action=argparse.BooleanOptionalAction, default=True,
                    help="save the replay buffer with each checkpoint (memmap, ~capacity x transition size; the "
                         "buffers of the newest checkpoint and of its backup are kept)")
+    p.add_argument("--init-from", default=None, metavar="CHECKPOINT",
+                   help="start a new run from the SAC networks and temperature of another run's checkpoint.pt (for "
+                        "example one trained with other env knobs); frames, optimizer, replay buffer and history "
+                        "start fresh, and the first --init-random-frames come from the loaded policy instead of "
+                        "uniform actions. Ignored when --resume finds a checkpoint in --output, so the same "
+                        "command continues an interrupted warm-started run")
     p.add_argument("--allow-empty-buffer", action="store_true",
                    help="with --resume: if the checkpoint's replay buffer is missing, continue with an empty one "
                         "(the run then differs from an uninterrupted one) instead of stopping")
@@ -178,6 +196,11 @@ def main(argv=None) -> dict:
         set_rng_state(state["rng"])
         resumed = True
         log(f"resumed from {used} at {frames_done} frames")
+    warm_start = None  # {"checkpoint", "frames"} of the run whose networks this one starts from
+    if not resumed and args.init_from is not None:
+        warm_start = load_networks(loss, args.init_from)
+        log(f"networks from {warm_start['checkpoint']} (trained {warm_start['frames']} frames); "
+            "frames, optimizer, replay buffer and history start fresh")
     if saved_buffer is not None:  # a saved buffer only loads into a storage of its own capacity
         capacity = int(state["args"].get("buffer_size", state["args"]["total_frames"]))
         if capacity != args.buffer_size:
@@ -190,7 +213,7 @@ def main(argv=None) -> dict:
         log("nothing to do: total frames reached")
     collector = Collector(
         env, actor, frames_per_batch=args.frames_per_batch, total_frames=max(remaining, 1),
-        init_random_frames=args.init_random_frames if frames_done == 0 else 0,
+        init_random_frames=args.init_random_frames if frames_done == 0 and warm_start is None else 0,
         auto_register_policy_transforms=False,
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(args.buffer_size), batch_size=args.batch_size)
@@ -212,7 +235,8 @@ def main(argv=None) -> dict:
                 "eval_return_mean": best["return"], "eval_return_std": best.get("std"),
                 **({"eval_success_mean": best["success"]} if best.get("success") is not None else {}),
                 "eval_episodes": args.eval_episodes, "seed": args.seed, "command": command,
-                "total_frames_trained": frames_done, "history": history}
+                "total_frames_trained": frames_done, "history": history,
+                **({"init_from": warm_start} if warm_start is not None else {})}
         pt = out_dir / f"{args.task}_sac.pt"
         save_checkpoint(best["actor"], pt)
         (out_dir / f"{args.task}_sac.json").write_text(json.dumps(info, indent=2) + "\n")

@@ -92,10 +92,15 @@ def make_antgoal_gym(
     success_radius: float = 0.5,
     terminate_when_unhealthy: bool = False,
     progress_reward: float = 0.0,
+    frame_skip: int = 10,
     **kwargs,
 ) -> gym.Env:
     """``Ant-v5`` (xy observed, no contact forces: 29 dims) + :class:`AntGoal` (31 dims).
 
+    ``frame_skip`` (default 10): physics steps of 0.01 s per action, so one step lasts 0.1 s
+    and the 50-step horizon 5 s, the authors' AntGoal timing (their model steps 0.02 s, 5 per
+    action). ``Ant-v5``'s own 5 halves both: walking the 4.5 m to the goal's 0.5 m disc then
+    takes 1.8 m/s where the authors' task asks 0.9 m/s.
     ``spawn_noise`` multiplies Ant's ``reset_noise_scale`` (0.1): the uniform ±0.1 noise
     on the initial qpos (and the N(0, 0.1²) noise on the initial qvel).
     ``terminate_when_unhealthy`` (default ``False``): end the episode when the torso leaves
@@ -104,6 +109,8 @@ def make_antgoal_gym(
     """
     if spawn_noise < 0:
         raise ValueError(f"spawn_noise must be >= 0, got {spawn_noise}.")
+    if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
+        raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}.")
     env = gym.make(
         "Ant-v5",
         exclude_current_positions_from_observation=False,
@@ -111,6 +118,7 @@ def make_antgoal_gym(
         reset_noise_scale=0.1 * spawn_noise,
         max_episode_steps=horizon,
         terminate_when_unhealthy=terminate_when_unhealthy,
+        frame_skip=int(frame_skip),
         disable_env_checker=True,
         **kwargs,
     )

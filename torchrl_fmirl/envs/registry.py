@@ -80,7 +80,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("antgoal", "Ant-v5", "torchrl_fmirl/AntGoal-v1", 50, "success", 31, 8,
                  "success", make_antgoal_gym,
                  {"spawn_noise": 1.0, "goal_radius": 5.0, "success_radius": 0.5,
-                  "terminate_when_unhealthy": False, "progress_reward": 0.0}),
+                  "terminate_when_unhealthy": False, "progress_reward": 0.0, "frame_skip": 10}),
     )
 }
 
