@@ -228,6 +228,17 @@ def test_antgoal_steps_last_the_authors_0_1_seconds():
             make_gym_env("antgoal", frame_skip=bad)
 
 
+def test_env_settings_are_the_builders_defaults_under_the_knobs():
+    from torchrl_fmirl.envs import env_settings
+
+    settings = env_settings("antgoal", progress_reward=20.0)
+    assert settings["frame_skip"] == 10 and settings["progress_reward"] == 20.0 and settings["horizon"] == 50
+    assert env_settings("hopper") == {"horizon": 1000}
+    # every documented knob of a task is a builder argument with that default
+    for name, spec in TASKS.items():
+        assert {k: env_settings(name)[k] for k in spec.knobs} == spec.knobs, name
+
+
 def _flipped_antgoal_step(**kwargs):
     env = make_gym_env("antgoal", **kwargs)
     env.reset(seed=0)

@@ -105,6 +105,17 @@ def test_train_expert_smoke(tmp_path):
                            text=True, timeout=120, env=env)
     assert other.returncode != 0 and "trained with env knobs {}" in other.stderr, other.stderr[-2000:]
 
+    # --resume with the same knobs but another env (a task default changed since) is refused too
+    saved = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert saved["env"] == {"horizon": 1000}
+    saved["env"]["horizon"] = 900
+    (tmp_path / "changed").mkdir()
+    torch.save(saved, tmp_path / "changed" / "checkpoint.pt")
+    changed = [*cmd, "--resume"]
+    changed[changed.index("--output") + 1] = str(tmp_path / "changed")
+    other = subprocess.run(changed, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert other.returncode != 0 and "{'horizon': (900, 1000)}" in other.stderr, other.stderr[-2000:]
+
     # --resume continues from the checkpoint with the saved replay buffer (no new warm-up)
     resume = [*cmd, "--resume"]
     resume[resume.index("--total-frames") + 1] = "700"

@@ -45,7 +45,7 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_fmirl.envs import TASKS, make_env, parse_knobs
+from torchrl_fmirl.envs import TASKS, env_settings, make_env, parse_knobs
 from torchrl_fmirl.experts.rl import make_expert_sac, make_sac_actor, make_sac_qvalue, sac_step
 from torchrl_fmirl.training import (
     evaluate_policy,
@@ -156,6 +156,7 @@ def main(argv=None) -> dict:
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     knobs = parse_knobs(args.knob)
+    settings = env_settings(args.task, **knobs)  # what the env is built with, defaults included
     env = make_env(args.task, seed=args.seed, **knobs)
     eval_env = make_env(args.task, seed=args.seed + 10_000, **knobs)
     obs_dim = env.observation_spec["observation"].shape[-1]
@@ -185,6 +186,11 @@ def main(argv=None) -> dict:
         if trained_with != sorted(knobs.items()):  # the buffer's rewards and the best score belong to that env
             raise SystemExit(f"--resume: {used} was trained with env knobs {dict(trained_with)}, this command "
                              f"has {knobs}; pass the same --knob values (or train into another --output)")
+        changed = {k: (v, settings.get(k)) for k, v in state.get("env", settings).items() if settings.get(k) != v}
+        if changed:  # the same knobs, but a default of the task changed since (saved -> now)
+            raise SystemExit(f"--resume: {used} was trained on another {args.task} env than this code builds "
+                             f"with the same knobs (setting: (then, now)) {changed}; train into another --output, "
+                             "or start from its networks with --init-from")
         if REPLAY_BUFFER_KEY not in state and not state["args"].get("save_buffer", False):
             state[REPLAY_BUFFER_KEY] = None  # an older version's checkpoint saved without a buffer
         # before anything is built: its own buffer, or a refusal naming the folder (see --allow-empty-buffer)
@@ -234,7 +240,7 @@ def main(argv=None) -> dict:
         info = {"task": args.task, "algo": "sac", "architecture": arch, "frames": best["frames"],
                 "eval_return_mean": best["return"], "eval_return_std": best.get("std"),
                 **({"eval_success_mean": best["success"]} if best.get("success") is not None else {}),
-                "eval_episodes": args.eval_episodes, "seed": args.seed, "command": command,
+                "eval_episodes": args.eval_episodes, "seed": args.seed, "command": command, "env": settings,
                 "total_frames_trained": frames_done, "history": history,
                 **({"init_from": warm_start} if warm_start is not None else {})}
         pt = out_dir / f"{args.task}_sac.pt"
@@ -246,7 +252,7 @@ def main(argv=None) -> dict:
         # the buffer first (a new folder), then the checkpoint naming it; older pairs are deleted
         save_checkpoint_and_replay_buffer(
             {"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done, "updates": updates_done,
-             "history": history, "best": best, "rng": rng_state(), "args": vars(args)},
+             "history": history, "best": best, "rng": rng_state(), "args": vars(args), "env": settings},
             ckpt_path, rb if args.save_buffer else None, buffer_dir)
         log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions, its replay buffer)"
                                                                   if args.save_buffer else ""))

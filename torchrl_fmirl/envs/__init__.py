@@ -18,12 +18,13 @@ from torchrl_fmirl.envs.factory import (
 )
 from torchrl_fmirl.envs.lean import LeanVectorEnv
 from torchrl_fmirl.envs.point_maze import free_cells
-from torchrl_fmirl.envs.registry import TASKS, TaskSpec, make_gym_env, task_spec
+from torchrl_fmirl.envs.registry import TASKS, TaskSpec, env_settings, make_gym_env, task_spec
 
 __all__ = [
     "LeanVectorEnv",
     "TASKS",
     "TaskSpec",
+    "env_settings",
     "free_cells",
     "make_antgoal",
     "make_env",

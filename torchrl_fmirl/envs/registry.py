@@ -9,6 +9,7 @@ dynamics or goals changed since ``-v0``: AntGoal, HandRotate) so that
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -20,7 +21,7 @@ from torchrl_fmirl.envs.point_maze import make_pointmaze_gym
 from torchrl_fmirl.envs.robotics import make_fetch_pick_gym, make_hand_rotate_gym
 from torchrl_fmirl.envs.wrappers import FlattenGoalObservation, SuccessInfo
 
-__all__ = ["TASKS", "TaskSpec", "make_gym_env", "task_spec"]
+__all__ = ["TASKS", "TaskSpec", "env_settings", "make_gym_env", "task_spec"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,21 @@ def task_spec(task: str) -> TaskSpec:
     gym_id = "torchrl_fmirl/" + task.replace("/", "-")
     return TaskSpec(task, task, gym_id, gspec.max_episode_steps, "return", None, None, None,
                     _make_gym(task, gspec.max_episode_steps))
+
+
+def env_settings(task: str, **knobs) -> dict:
+    """The keyword arguments ``task``'s builder runs with for ``knobs``: its own defaults (the
+    signature's), then ``knobs`` over them. A record of a run's env that a later change of a
+    default does not silently rewrite (``recipes/tools/train_expert.py`` compares it on ``--resume``).
+
+    Examples:
+        >>> env_settings("antgoal", progress_reward=20.0)["frame_skip"]
+        10
+    """
+    params = inspect.signature(task_spec(task).builder).parameters.values()
+    defaults = {p.name: p.default for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+                and p.default is not p.empty}
+    return {**defaults, **knobs}
 
 
 def make_gym_env(task: str, **knobs) -> gym.Env:
