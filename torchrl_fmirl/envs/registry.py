@@ -78,7 +78,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("hand_rotate", "HandManipulateBlockRotateZ-v1", "torchrl_fmirl/HandRotate-v1",
                  50, "success", 68, 20, "is_success", make_hand_rotate_gym,
                  {"noise_scale": 1.0, "variant": "authors"}),
-        TaskSpec("antgoal", "Ant-v5", "torchrl_fmirl/AntGoal-v1", 50, "success", 31, 8,
+        TaskSpec("antgoal", "Ant-v5", "torchrl_fmirl/AntGoal-v2", 50, "success", 31, 8,
                  "success", make_antgoal_gym,
                  {"spawn_noise": 1.0, "goal_radius": 5.0, "success_radius": 0.5,
                   "terminate_when_unhealthy": False, "progress_reward": 0.0, "frame_skip": 10}),
