@@ -47,7 +47,7 @@ def test_shipped_hopper_checkpoint(hopper_env):
     assert torch.isfinite(roll["next", "reward"]).all()
 
 
-@pytest.mark.parametrize("task", ["hopper", "walker2d", "hand_rotate"])
+@pytest.mark.parametrize("task", ["hopper", "walker2d", "hand_rotate", "antgoal"])
 def test_shipped_rl_expert_demos(task):
     from torchrl_fmirl.data import episode_final_success, episode_returns
 
