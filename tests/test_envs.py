@@ -215,7 +215,7 @@ def test_antgoal_progress_reward_pays_for_the_distance_walked():
 
 
 def test_antgoal_steps_last_the_authors_0_1_seconds():
-    # 50 steps of 0.1 s: Ant-v5's own 0.05 s would leave half the time to walk the 5 m
+    # 50 steps of 0.1 s: Ant-v5's own 0.05 s would leave half the time to walk to the goal
     env = make_gym_env("antgoal")
     assert env.unwrapped.dt == pytest.approx(0.1) and env.unwrapped.frame_skip == 10
     env.reset(seed=0)

@@ -101,6 +101,7 @@ def make_antgoal_gym(
     and the 50-step horizon 5 s, the authors' AntGoal timing (their model steps 0.02 s, 5 per
     action). ``Ant-v5``'s own 5 halves both: walking the 4.5 m to the goal's 0.5 m disc then
     takes 1.8 m/s where the authors' task asks 0.9 m/s.
+
     ``spawn_noise`` multiplies Ant's ``reset_noise_scale`` (0.1): the uniform ±0.1 noise
     on the initial qpos (and the N(0, 0.1²) noise on the initial qvel).
     ``terminate_when_unhealthy`` (default ``False``): end the episode when the torso leaves
