@@ -370,14 +370,18 @@ def run_case(call, exc):
     return None
 
 
+def table_row(boundary: str, what: str, err: BaseException | None) -> str:
+    """The docs/reliability.md row of a case whose call raised ``err``."""
+    msg = " ".join(str(err).split()).replace(str(_scratch()), "<tmp>")
+    msg = msg.replace(str(Path(__file__).resolve().parents[1]), "<repo>").replace("|", "\\|")
+    if len(msg) > 220:
+        msg = msg[:217] + "..."
+    return f"| {boundary} | {what} | `{type(err).__name__}` | {msg} |"
+
+
 def markdown_table() -> str:
     lines = ["| boundary | bad input | error | message |", "|---|---|---|---|"]
-    for boundary, what, call, exc, _ in CASES:
-        err = run_case(call, exc)
-        msg = " ".join(str(err).split()).replace(str(_scratch()), "<tmp>").replace("|", "\\|")
-        if len(msg) > 220:
-            msg = msg[:217] + "..."
-        lines.append(f"| {boundary} | {what} | `{type(err).__name__}` | {msg} |")
+    lines += [table_row(boundary, what, run_case(call, exc)) for boundary, what, call, exc, _ in CASES]
     return "\n".join(lines)
 
 

@@ -1,5 +1,6 @@
 """Reliability: every bad input fails at the boundary with a clear error, losses stay finite
 under adversarial weights, pickles are refused, and killed runs resume cleanly."""
+import itertools
 import json
 import os
 import pickle
@@ -13,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bad_input_cases import CASES, expected_exception
+from bad_input_cases import CASES, expected_exception, table_row
 from torchrl_fmirl import FlowMatchingDiscriminator, FlowMatchingDiscriminatorLoss, FMRewardTransform
 from torchrl_fmirl.testing import make_discriminator_batch
 from torchrl_fmirl.training import load_checkpoint, save_checkpoint
@@ -23,14 +24,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("boundary, what, call, exc, message", CASES, ids=[f"{c[0]}: {c[1]}" for c in CASES])
 def test_bad_input_gets_a_clear_error(boundary, what, call, exc, message):
-    with pytest.raises(expected_exception(exc), match=message):
+    with pytest.raises(expected_exception(exc), match=message) as err:
         call()
+    # the docs quote the real message: a changed one must be re-recorded (python tests/bad_input_cases.py)
+    row = table_row(boundary, what, err.value)
+    assert row in (ROOT / "docs" / "reliability.md").read_text().splitlines(), f"docs/reliability.md lacks {row}"
 
 
-def test_docs_table_lists_every_case():
-    table = (ROOT / "docs" / "reliability.md").read_text()
-    for boundary, what, *_ in CASES:
-        assert f"| {boundary} | {what} |" in table, f"docs/reliability.md lacks: {boundary} / {what}"
+def test_docs_table_lists_only_cases():
+    table = (ROOT / "docs" / "reliability.md").read_text().splitlines()
+    head = table.index("| boundary | bad input | error | message |")
+    rows = list(itertools.takewhile(lambda line: line.startswith("|"), table[head + 2:]))
+    cases = [f"| {boundary} | {what} |" for boundary, what, *_ in CASES]
+    assert [row for row in rows if not row.startswith(tuple(cases))] == []  # a case removed, its row left
+    assert len(rows) == len(cases)
 
 
 @pytest.mark.parametrize("scale", [1e4, 1e12, 1e30])

@@ -3,8 +3,8 @@
 Every task is built on the gymnasium side by :func:`make_gym_env` as a plain ``Box``
 observation env (dict observations flattened as ``concat(observation, desired_goal)``)
 whose info carries ``success`` (``bool[1]``) where the task has one. Each is also
-registered with gymnasium as ``torchrl_fmirl/<Name>-v<k>`` (``-v1`` for the tasks whose
-dynamics or goals changed since ``-v0``: AntGoal, HandRotate) so that
+registered with gymnasium as ``torchrl_fmirl/<Name>-v<k>`` (``k`` counts the changes of a task's
+dynamics or goals: HandRotate-v1, AntGoal-v2 with its 0.1 s steps; the others -v0) so that
 :class:`torchrl.envs.GymEnv` can build it by id.
 """
 from __future__ import annotations

@@ -23,8 +23,7 @@ EXPERTS: dict[str, dict] = {
         **{f"sac_id{k}": (lambda env, k=k, **kw: load_sac_expert("walker2d", CHECKPOINT_DIR / f"walker2d_sac_id{k}.pt"))
            for k in range(1, 6)},
     },
-    # SAC on the authors' envs (docs/experts.md); hand_rotate_sac.pt ships, the Ant-goal actor
-    # once a run passes the success bar (until then load_sac_expert names the training command)
+    # SAC on the authors' envs (docs/experts.md): antgoal_sac.pt and hand_rotate_sac.pt ship
     "antgoal": {"sac": lambda env, **kw: load_sac_expert("antgoal", **kw)},
     "hand_rotate": {"sac": lambda env, **kw: load_sac_expert("hand_rotate", **kw)},
 }
