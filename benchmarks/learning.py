@@ -39,7 +39,9 @@ paper, learning curves and a JSON record.
 earlier aggregates (run directories do not outlive a machine; each ``final`` row keeps every seed's
 score, eval curve, command and commit), a fresh run replacing a recorded one of the same cell.
 Runs are pooled only within one *settings* fingerprint (a hash of the run's composed config without
-seed, logging, checkpointing, device and speed switches: ``run_settings``); per task and method the
+seed, logging, checkpointing, device and speed switches: ``run_settings``; a run whose recorded env,
+``summary.env``, the current code builds differently for its knobs gets a fingerprint of its own,
+listed with what differs: ``env_changes``); per task and method the
 table shows the entry of the current default settings (the cell's config composed without
 ``--extra``; failing that, the entry with the fewest overrides of it, the evaluation's episode
 counts and intervals not counted; then the newest: ``pick_for_table``), and every other entry (studies,
@@ -374,6 +376,30 @@ def run_settings(run_dir: Path) -> str | None:
     return settings_fingerprint(yaml.safe_load(path.read_text()) or {})
 
 
+def env_changes(task: str, run_dir: Path, recorded: dict | None) -> dict[str, list] | None:
+    """The settings of the run's env (``summary.env`` of its metrics.json, the builder's defaults
+    included) that the current code builds differently for the run's knobs, as ``{name: [then,
+    now]}``; ``None`` where the run recorded none (runs before 2026-12-18), has no config or its
+    task is unknown now. A setting only one side has (a knob added or removed since) is not compared."""
+    import yaml
+
+    from torchrl_fmirl.envs import env_settings
+
+    path = run_dir / "hydra" / "config.yaml"
+    if not recorded or not path.is_file():
+        return None
+    knobs = ((yaml.safe_load(path.read_text()) or {}).get("env") or {}).get("knobs") or {}
+    try:
+        now = json.loads(json.dumps(env_settings(task, **knobs), default=str))
+    except Exception:  # noqa: BLE001  (a task, gym id or knob this code no longer builds)
+        return None
+    return {k: [recorded[k], now[k]] for k in sorted(recorded.keys() & now.keys()) if recorded[k] != now[k]}
+
+
+def changes_text(changes: dict[str, list]) -> str:
+    return ", ".join(f"{k}={then!r} (now {now!r})" for k, (then, now) in changes.items())
+
+
 def budget_overrides(method: Method, budget: str) -> list[str]:
     """The override a cell folder's budget part (:func:`budget_name`) stands for."""
     if budget == "default":
@@ -519,8 +545,12 @@ def load_runs(out: Path) -> list[dict]:
         else:
             frames = summary.get("frames")
             curve = [(r["frames"], r[key]) for r in metrics["history"] if key in r]
+        settings, changes = run_settings(run_dir), env_changes(task, run_dir, summary.get("env"))
+        if changes:  # the same config built another env: not pooled with runs of the current one
+            digest = hashlib.sha1(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:6]
+            settings = f"{settings}+env{digest}"
         runs.append({
-            "task": task, "method": method, "budget": budget, "settings": run_settings(run_dir),
+            "task": task, "method": method, "budget": budget, "settings": settings, "env_changes": changes or None,
             "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
@@ -529,7 +559,7 @@ def load_runs(out: Path) -> list[dict]:
     return runs
 
 
-RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date")
+RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env_changes")
 
 
 def stored_runs(rows: list[dict]) -> list[dict]:
@@ -654,9 +684,10 @@ def budget_text(runs: list[dict]) -> str:
 def provenance(runs: list[dict]) -> str:
     commits = sorted({x["run_commit"] for x in runs if x["run_commit"]})
     dates = sorted({x["run_date"] for x in runs if x["run_date"]})
-    settings = runs[0]["settings"]
+    settings, changes = runs[0]["settings"], runs[0].get("env_changes")
     return (f"runs at {', '.join(f'`{c}`' for c in commits) or 'unknown commit'}, "
-            f"{', '.join(dates) or 'unknown date'}" + (f", settings `{settings}`" if settings else ""))
+            f"{', '.join(dates) or 'unknown date'}" + (f", settings `{settings}`" if settings else "")
+            + (f"; their env: {changes_text(changes)}" if changes else ""))
 
 
 def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: str,

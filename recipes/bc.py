@@ -43,7 +43,13 @@ from torchrl_fmirl.training import (
 )
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
-from torchrl_fmirl.training.run import acquire_run_lock, non_finite_entries, reproducing_command, start_recipe
+from torchrl_fmirl.training.run import (
+    acquire_run_lock,
+    non_finite_entries,
+    reproducing_command,
+    run_env_settings,
+    start_recipe,
+)
 
 log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recipe>.log) and the console
 
@@ -185,7 +191,7 @@ def train(cfg: DictConfig) -> dict:
         "policy": cfg.policy, "task": cfg.task.name, "seed": cfg.seed, "steps": step, "metric": metric,
         "deterministic_eval": bool(cfg.eval.deterministic), "final": final, "demo_score": demo_score,
         "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
-        "command": reproducing_command("recipes/bc.py"),
+        "command": reproducing_command("recipes/bc.py"), "env": run_env_settings(cfg),
     }
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
     log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])

@@ -160,7 +160,7 @@ def test_equal_frames_table_lists_seeds_in_numeric_order():
 
 
 def fake_cell(out: Path, method: str, seed: int, score: float, *, date: str, temperature: float = 1.0,
-              frames: int = 1000) -> Path:
+              frames: int = 1000, env: dict | None = None) -> Path:
     """A finished grid cell as the runner leaves it: metrics.json, cell.json, hydra/config.yaml."""
     run_dir = out / "hopper" / method / f"frames{frames}" / f"seed{seed}"
     (run_dir / "hydra").mkdir(parents=True)
@@ -168,7 +168,7 @@ def fake_cell(out: Path, method: str, seed: int, score: float, *, date: str, tem
         f"seed: {seed}\nthreads: 1\nlogger:\n  exp_name: x_s{seed}\ndiscriminator:\n  temperature: {temperature}\n")
     history = [{"frames": 0, "eval/return_mean": 0.0}, {"frames": frames, "eval/return_mean": score}]
     summary = {"metric": "return", "seed": seed, "frames": frames, "final": {"eval/return_mean": score},
-               "command": f"python recipes/fmirl_ppo.py seed={seed}"}
+               "command": f"python recipes/fmirl_ppo.py seed={seed}", **({"env": env} if env else {})}
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}))
     (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": date, "commit": "abc1234", "dirty": False}]}))
     return run_dir
@@ -211,6 +211,36 @@ def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
     others = section.split("Other entries")[1]
     assert "300.0 ± 0.0 (n=1)" in others and "1933.2 ± 712.5 (n=3)" in others and f"`{other['settings']}`" in others
     assert (docs / "img" / "learning_hopper.png").exists()
+
+
+def test_runs_of_an_env_the_code_now_builds_differently_are_not_pooled(tmp_path):
+    """The config holds only the knobs given: a changed builder default (Ant-goal's step length was
+    one) leaves the settings fingerprint alone, so the run's recorded env has to tell the runs apart."""
+    docs = tmp_path / "docs"
+    out = tmp_path / "runs"
+    fake_cell(out, "fmirl", 0, 100.0, date="2026-12-18", env={"horizon": 1000})  # the env built now
+    fake_cell(out, "fmirl", 1, 200.0, date="2026-12-17")  # recorded no env (before summary.env): pooled
+    fake_cell(out, "fmirl", 2, 900.0, date="2026-12-18", env={"horizon": 500, "a_knob_since_removed": 1})
+    assert learning.main(["aggregate", "--out", str(out), "--results-md", str(docs / "results.md"),
+                          "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]) == 0
+    rows = [r for r in json.loads((docs / "results.json").read_text()) if r["method"] == "fmirl"]
+    pooled = next(r for r in rows if r["seeds"] == [0, 1])
+    apart = next(r for r in rows if r["seeds"] == [2])
+    assert apart["settings"].startswith(pooled["settings"] + "+env")
+    assert apart["runs"][0]["env_changes"] == {"horizon": [500, 1000]}  # one side's knob: not compared
+    others = (docs / "results.md").read_text().split("Other entries")[1]
+    assert "900.0 ± 0.0 (n=1)" in others and "their env: horizon=500 (now 1000)" in others
+
+
+def test_a_run_records_its_env_with_the_builders_defaults():
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.training.run import run_env_settings
+
+    cfg = OmegaConf.create({"task": {"name": "antgoal"}, "env": {"knobs": {"progress_reward": 20.0}}})
+    env = run_env_settings(cfg)
+    assert env["progress_reward"] == 20.0 and env["frame_skip"] == 10 and env["horizon"] == 50
+    assert json.loads(json.dumps(env)) == env  # as metrics.json stores it
 
 
 def _write_config(run_dir: Path, cfg: dict) -> Path:

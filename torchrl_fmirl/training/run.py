@@ -26,7 +26,7 @@ from torchrl.envs import ClipTransform, ObservationNorm
 from tqdm import tqdm
 
 from torchrl_fmirl._validation import require_optional
-from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.envs import env_settings, make_env
 from torchrl_fmirl.training.checkpoint import (
     backup_path,
     load_checkpoint_with_fallback,
@@ -194,6 +194,16 @@ def env_factory(cfg: DictConfig, normalization: ObservationNorm, num_envs: int, 
     knobs = cast(dict, OmegaConf.to_container(cfg.env.knobs))
     return TaskEnvFactory(cfg.task.name, knobs, num_envs, seed,
                           normalization.loc.detach().cpu(), normalization.scale.detach().cpu(), backend)
+
+
+def run_env_settings(cfg: DictConfig) -> dict:
+    """What a run's ``metrics.json`` records as ``summary.env``: :func:`~torchrl_fmirl.envs.env_settings`
+    of ``cfg.task.name`` with ``cfg.env.knobs`` (the builder's defaults included), as JSON values.
+    The config holds only the knobs given, so this is what tells a later reader that a default
+    changed under an unchanged config (``benchmarks/learning.py`` does not pool such runs)."""
+    knobs = OmegaConf.select(cfg, "env.knobs", default=None)
+    knobs = cast(dict, OmegaConf.to_container(knobs, resolve=True)) if knobs is not None else {}
+    return json.loads(json.dumps(env_settings(cfg.task.name, **knobs), default=str))
 
 
 def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
@@ -710,7 +720,7 @@ class TrainingRun:
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
-            "command": reproducing_command(self.script),
+            "command": reproducing_command(self.script), "env": run_env_settings(self.cfg),
             **(extra_summary or {}),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
