@@ -379,7 +379,7 @@ def run_settings(run_dir: Path) -> str | None:
 def env_changes(task: str, run_dir: Path, recorded: dict | None) -> dict[str, list] | None:
     """The settings of the run's env (``summary.env`` of its metrics.json, the builder's defaults
     included) that the current code builds differently for the run's knobs, as ``{name: [then,
-    now]}``; ``None`` where the run recorded none (runs before 2026-12-18), has no config or its
+    now]}``; ``None`` where the run recorded none (older runs), has no config or its
     task is unknown now. A setting only one side has (a knob added or removed since) is not compared."""
     import yaml
 
