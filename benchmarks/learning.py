@@ -114,6 +114,11 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
     "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
     "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py",
                           ("method=fmirl", "fm.coeff=0", "algorithm=fmirl_beta0")),  # no regularizer
+    # the rest of the paper's β ablation (its Figure 8: β in {0, 0.5, 1, 2}; 2 is `fmirl`'s default)
+    "fmirl_beta05": Method("FM-IRL β=0.5", "recipes/fmirl_ppo.py",
+                           ("method=fmirl", "fm.coeff=0.5", "algorithm=fmirl_beta05")),
+    "fmirl_beta1": Method("FM-IRL β=1", "recipes/fmirl_ppo.py",
+                          ("method=fmirl", "fm.coeff=1", "algorithm=fmirl_beta1")),
     # constant reward = reward.offset, no discriminator: what "don't fall" alone teaches
     "survival": Method("Survival bonus (control)", "recipes/fmirl_ppo.py", ("method=survival",)),
     "fm_ppo": Method("FM-PPO", "recipes/fm_policy_rl.py", ("algo=fm_ppo", "reward=learned")),
