@@ -40,8 +40,8 @@ earlier aggregates (run directories do not outlive a machine; each ``final`` row
 score, eval curve, command and commit), a fresh run replacing a recorded one of the same cell.
 Runs are pooled only within one *settings* fingerprint (a hash of the run's composed config without
 seed, logging, checkpointing, device and speed switches: ``run_settings``; a run whose recorded env,
-``summary.env``, the current code builds differently for its knobs gets a fingerprint of its own,
-listed with what differs: ``env_changes``); per task and method the
+``summary.env``, the current code builds differently for its knobs gets an entry of its own,
+listed with what differs, recomputed at every aggregate: ``with_env_entries``); per task and method the
 table shows the entry of the current default settings (the cell's config composed without
 ``--extra``; failing that, the entry with the fewest overrides of it, the evaluation's episode
 counts and intervals not counted; then the newest: ``pick_for_table``), and every other entry (studies,
@@ -114,7 +114,8 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
     "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
     "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py",
                           ("method=fmirl", "fm.coeff=0", "algorithm=fmirl_beta0")),  # no regularizer
-    # the rest of the paper's β ablation (its Figure 8: β in {0, 0.5, 1, 2}; 2 is `fmirl`'s default)
+    # the rest of the paper's β ablation (its Figure 8: β in {0, 0.5, 1, 2}; 2 is `fmirl`'s under the
+    # fast and paper profiles, reference_code has 0.5)
     "fmirl_beta05": Method("FM-IRL β=0.5", "recipes/fmirl_ppo.py",
                            ("method=fmirl", "fm.coeff=0.5", "algorithm=fmirl_beta05")),
     "fmirl_beta1": Method("FM-IRL β=1", "recipes/fmirl_ppo.py",
@@ -381,24 +382,42 @@ def run_settings(run_dir: Path) -> str | None:
     return settings_fingerprint(yaml.safe_load(path.read_text()) or {})
 
 
-def env_changes(task: str, run_dir: Path, recorded: dict | None) -> dict[str, list] | None:
-    """The settings of the run's env (``summary.env`` of its metrics.json, the builder's defaults
-    included) that the current code builds differently for the run's knobs, as ``{name: [then,
-    now]}``; ``None`` where the run recorded none (older runs), has no config or its
-    task is unknown now. A setting only one side has (a knob added or removed since) is not compared."""
-    import yaml
+def current_env(task: str, knobs: dict) -> dict | None:
+    """The env record (``summary.env``: gym id, knobs, builder settings) that a run of ``task``
+    with ``knobs`` would write with the code as it is now; ``None`` for a task it no longer builds."""
+    from omegaconf import OmegaConf
 
-    from torchrl_fmirl.envs import env_settings
+    from torchrl_fmirl.training.run import run_env_settings
 
-    path = run_dir / "hydra" / "config.yaml"
-    if not recorded or not path.is_file():
-        return None
-    knobs = ((yaml.safe_load(path.read_text()) or {}).get("env") or {}).get("knobs") or {}
     try:
-        now = json.loads(json.dumps(env_settings(task, **knobs), default=str))
+        return run_env_settings(OmegaConf.create({"task": {"name": task}, "env": {"knobs": knobs}}))
     except Exception:  # noqa: BLE001  (a task, gym id or knob this code no longer builds)
         return None
-    return {k: [recorded[k], now[k]] for k in sorted(recorded.keys() & now.keys()) if recorded[k] != now[k]}
+
+
+def with_env_entries(runs: list[dict]) -> list[dict]:
+    """``runs`` with the settings of each run built with another env than the code builds now for
+    its knobs (``env_record_changes`` of its recorded ``env``) suffixed ``+env<digest of that env>`` and
+    its ``env_changes`` set, so that :func:`group_runs` keeps such runs apart: the config holds only
+    the knobs given, so a changed builder default leaves the fingerprint as it was. Runs without
+    a record are taken to be of the current env. Recomputed at every aggregate from the runs'
+    records (stored in results.json too), so a later change of a default separates runs that
+    were pooled before it."""
+    from torchrl_fmirl.training.run import env_record_changes
+
+    knobs: dict[tuple, dict] = {}
+    for r in runs:  # an entry's runs share their knobs: the config (and so the fingerprint) holds them
+        if r.get("env"):
+            knobs.setdefault((r["task"], r["settings"]), r["env"].get("knobs") or {})
+    now = {key: current_env(key[0], k) for key, k in knobs.items()}
+    out = []
+    for r in runs:
+        changes = env_record_changes(r.get("env"), now.get((r["task"], r["settings"])))
+        if changes:
+            digest = hashlib.sha1(json.dumps(r["env"], sort_keys=True).encode()).hexdigest()[:6]
+            r = {**r, "settings": f"{r['settings']}+env{digest}", "env_changes": changes}
+        out.append(r)
+    return out
 
 
 def changes_text(changes: dict[str, list]) -> str:
@@ -550,12 +569,9 @@ def load_runs(out: Path) -> list[dict]:
         else:
             frames = summary.get("frames")
             curve = [(r["frames"], r[key]) for r in metrics["history"] if key in r]
-        settings, changes = run_settings(run_dir), env_changes(task, run_dir, summary.get("env"))
-        if changes:  # the same config built another env: not pooled with runs of the current one
-            digest = hashlib.sha1(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:6]
-            settings = f"{settings}+env{digest}"
         runs.append({
-            "task": task, "method": method, "budget": budget, "settings": settings, "env_changes": changes or None,
+            "task": task, "method": method, "budget": budget, "settings": run_settings(run_dir),
+            "env": summary.get("env"),
             "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
@@ -564,7 +580,7 @@ def load_runs(out: Path) -> list[dict]:
     return runs
 
 
-RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env_changes")
+RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env")
 
 
 def stored_runs(rows: list[dict]) -> list[dict]:
@@ -577,10 +593,16 @@ def stored_runs(rows: list[dict]) -> list[dict]:
             continue
         for r in row["runs"]:
             runs.append({"task": row["task"], "method": row["method"], "budget": row["budget_name"],
-                         "settings": row.get("settings"), "metric": row["metric"], "run_dir": None,
+                         "settings": base_settings(row.get("settings")), "metric": row["metric"], "run_dir": None,
                          **{k: r.get(k) for k in RUN_FIELDS},
                          "curve": [tuple(p) for p in r.get("curve") or []]})
     return runs
+
+
+def base_settings(settings: str | None) -> str | None:
+    """A recorded entry's settings fingerprint without the env suffix of :func:`with_env_entries`
+    (which every aggregate recomputes)."""
+    return settings.split("+env")[0] if settings else settings
 
 
 def _cell_key(r: dict) -> tuple:
@@ -661,7 +683,8 @@ def pick_for_table(groups) -> dict[tuple[str, str], tuple[str, list[dict]]]:
         task, method, budget, settings = key
         is_default = settings is not None and settings == default_fingerprint(task, method, budget)
         extra = settings_overrides(task, method, budget, runs[0].get("command"))
-        return (is_default, -(len(extra) if extra is not None else 1_000), max(r["run_date"] or "" for r in runs),
+        return (is_default, not runs[0].get("env_changes"), -(len(extra) if extra is not None else 1_000),
+                max(r["run_date"] or "" for r in runs),
                 runs[0]["frames"] or 0, runs[0]["train_steps"] or 0, len(runs), str(settings))
 
     best: dict[tuple[str, str], tuple[str, list[dict]]] = {}
@@ -816,14 +839,18 @@ def row_key(r: dict) -> tuple:
             r.get("settings"), r.get("expert_id"))
 
 
-def merge_rows(path: Path, rows: list[dict]) -> list[dict]:
+def merge_rows(path: Path, rows: list[dict], rederived: bool = False) -> list[dict]:
     """Existing rows of ``path`` with those of the same entry (:func:`row_key`: task, method,
     kind, frames, budget, settings) replaced. kind: ``final``, a run's last evaluation, the
     default; ``at_frames``, its evaluation at ``frames`` of a longer run. Rows of other settings
-    (older profiles) are kept: they are labelled by their ``settings`` and ``current`` fields."""
+    (older profiles) are kept: they are labelled by their ``settings`` and ``current`` fields.
+    ``rederived``: ``rows`` were made from every run the ``final`` rows with per-run records
+    hold (an aggregate that pools the record), so those rows all go, also where a run moved to
+    another entry (:func:`with_env_entries`)."""
     existing = json.loads(path.read_text()) if path.exists() else []
     fresh = {row_key(r) for r in rows}
-    merged = [r for r in existing if row_key(r) not in fresh] + rows
+    merged = [r for r in existing if row_key(r) not in fresh
+              and not (rederived and r.get("kind", "final") == "final" and "runs" in r)] + rows
     merged.sort(key=lambda r: (r["task"], r["method"], r["frames"] or 0, str(r.get("settings"))))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -840,7 +867,7 @@ def aggregate(args: argparse.Namespace) -> int:
     md_path, img_dir, json_path = Path(args.results_md), Path(args.img_dir), Path(args.results_json)
     existing = json.loads(json_path.read_text()) if json_path.exists() else []
     fresh = [r for out in outs for r in load_runs(out)]
-    runs = fresh if args.only_out else pool_runs(stored_runs(existing), fresh)
+    runs = with_env_entries(fresh if args.only_out else pool_runs(stored_runs(existing), fresh))
     if not runs:
         raise SystemExit(f"aggregate: no finished run (metrics.json) under {', '.join(map(str, outs))}"
                          "/<task>/<method>/<budget>/seed*/")
@@ -858,7 +885,7 @@ def aggregate(args: argparse.Namespace) -> int:
         at_rows = at_frames_rows(at_groups, args.at_frames, args.reach, commit, date)
         write_section(md_path, at_frames_section(at_rows, outs, commit, date, args.reach), AT_START, AT_END)
         rows += at_rows
-    merged = merge_rows(json_path, rows)
+    merged = merge_rows(json_path, rows, rederived=not args.only_out)
     print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {len(fresh)} run(s) under "
           f"{', '.join(map(str, outs))}" + ("" if args.only_out else f" and {len(runs) - len(fresh)} recorded in "
                                              f"{json_path.name}") + ")")

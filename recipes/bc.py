@@ -49,6 +49,7 @@ from torchrl_fmirl.training.run import (
     reproducing_command,
     run_env_settings,
     start_recipe,
+    task_knobs,
 )
 
 log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recipe>.log) and the console
@@ -66,7 +67,7 @@ def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
 def train(cfg: DictConfig) -> dict:
     run_dir, _ = start_recipe(cfg, "bc")  # config checked, seeded, threads
 
-    knobs = OmegaConf.to_container(cfg.env.knobs)
+    knobs = task_knobs(cfg)
     probe = make_env(cfg.task.name, **knobs)
     # checked against the task's env (dims, dtypes, actions inside the action space) first
     demos = load_demonstrations(cfg.demos.name, env=probe, **subset_options(cfg.demos)).select("observation", "action")

@@ -27,7 +27,7 @@ import time
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import ObservationNorm
@@ -44,6 +44,7 @@ from torchrl_fmirl.training.run import (
     load_task_demonstrations,
     recipe_cli,
     start_recipe,
+    task_knobs,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 
@@ -96,7 +97,7 @@ def train(cfg: DictConfig) -> dict:
         demo_score = load_metadata(cfg.demos.name).get(f"{cfg.task.metric}_mean")
         obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     else:
-        probe = make_env(cfg.task.name, **OmegaConf.to_container(cfg.env.knobs))
+        probe = make_env(cfg.task.name, **task_knobs(cfg))
         obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]
         probe.close()
     disc = disc_loss = reward_transform = disc_opt = None

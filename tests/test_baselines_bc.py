@@ -210,7 +210,8 @@ def test_recipe_smoke_pointmaze(kind, tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     summary = metrics["summary"]
     assert summary["policy"] == kind and summary["steps"] == 40
-    assert summary["env"]["horizon"] == 400 and "cell_pairs" in summary["env"]  # the builder's defaults too
+    assert summary["env"]["gym_id"] == "torchrl_fmirl/PointMaze-v0"
+    assert summary["env"]["settings"]["horizon"] == 400 and "cell_pairs" in summary["env"]["settings"]  # defaults too
     assert "eval/success_mean" in summary["final"] and summary["final"]["episodes"] == 2
     evals = [r for r in metrics["history"] if "eval/success_mean" in r]
     assert [r["step"] for r in evals] == [20, 40]  # every N steps and at the end

@@ -213,23 +213,49 @@ def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
     assert (docs / "img" / "learning_hopper.png").exists()
 
 
-def test_runs_of_an_env_the_code_now_builds_differently_are_not_pooled(tmp_path):
+def _hopper_env(horizon: int) -> dict:
+    return {"gym_id": "torchrl_fmirl/Hopper-v0", "knobs": {}, "settings": {"horizon": horizon}}
+
+
+def test_runs_of_an_env_the_code_now_builds_differently_are_not_pooled(tmp_path, monkeypatch):
     """The config holds only the knobs given: a changed builder default (Ant-goal's step length was
-    one) leaves the settings fingerprint alone, so the run's recorded env has to tell the runs apart."""
+    one) leaves the settings fingerprint alone, so the runs' recorded env has to tell them apart,
+    also for runs whose directories are gone (recorded in results.json) and runs aggregated twice."""
     docs = tmp_path / "docs"
-    out = tmp_path / "runs"
-    fake_cell(out, "fmirl", 0, 100.0, date="2026-12-18", env={"horizon": 1000})  # the env built now
-    fake_cell(out, "fmirl", 1, 200.0, date="2026-12-17")  # recorded no env (before summary.env): pooled
-    fake_cell(out, "fmirl", 2, 900.0, date="2026-12-18", env={"horizon": 500, "a_knob_since_removed": 1})
-    assert learning.main(["aggregate", "--out", str(out), "--results-md", str(docs / "results.md"),
-                          "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]) == 0
+    agg = lambda *outs: ["aggregate", "--out", *map(str, outs), "--results-md", str(docs / "results.md"),  # noqa: E731
+                         "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]
+    first, second = tmp_path / "runs1", tmp_path / "runs2"
+    fake_cell(first, "fmirl", 0, 100.0, date="2026-12-18", env=_hopper_env(1000))  # the env built now
+    fake_cell(first, "fmirl", 1, 200.0, date="2026-12-17")  # no record (older runs): taken as the current env
+    gone = fake_cell(first, "fmirl", 3, 300.0, date="2026-12-18", env=_hopper_env(1000))
+    fake_cell(first, "fmirl", 2, 900.0, date="2026-12-18",
+              env={**_hopper_env(500), "settings": {"horizon": 500, "a_knob_since_removed": 1}})
+    assert learning.main(agg(first)) == 0
     rows = [r for r in json.loads((docs / "results.json").read_text()) if r["method"] == "fmirl"]
-    pooled = next(r for r in rows if r["seeds"] == [0, 1])
+    pooled = next(r for r in rows if r["seeds"] == [0, 1, 3])
     apart = next(r for r in rows if r["seeds"] == [2])
-    assert apart["settings"].startswith(pooled["settings"] + "+env")
-    assert apart["runs"][0]["env_changes"] == {"horizon": [500, 1000]}  # one side's knob: not compared
+    assert pooled["current"] and not apart["current"] and apart["settings"].startswith(pooled["settings"] + "+env")
     others = (docs / "results.md").read_text().split("Other entries")[1]
+    # a setting only one side has (a_knob_since_removed) is not compared
     assert "900.0 ± 0.0 (n=1)" in others and "their env: horizon=500 (now 1000)" in others
+
+    # the default then changes to 500: seed 3's directory is gone (only the record has it), seeds 0-2
+    # are aggregated again from their directories beside a new run of the new env
+    import shutil
+
+    shutil.rmtree(gone)
+    now = learning.current_env
+    monkeypatch.setattr(learning, "current_env",
+                        lambda task, knobs: {**now(task, knobs), "settings": {"horizon": 500}})
+    fake_cell(second, "fmirl", 4, 950.0, date="2026-12-19", env=_hopper_env(500))
+    assert learning.main(agg(first, second)) == 0
+    rows = [r for r in json.loads((docs / "results.json").read_text()) if r["method"] == "fmirl"]
+    assert sorted(r["seeds"] for r in rows) == [[0, 3], [1, 2, 4]]  # each run once; no-record seed 1: presumed current
+    current = next(r for r in rows if r["current"])
+    assert current["seeds"] == [1, 2, 4] and "+env" not in current["settings"]
+    old = next(r for r in rows if not r["current"])
+    assert old["settings"].startswith(current["settings"] + "+env")
+    assert "their env: horizon=1000 (now 500)" in (docs / "results.md").read_text().split("Other entries")[1]
 
 
 def test_a_run_records_its_env_with_the_builders_defaults():
@@ -239,7 +265,8 @@ def test_a_run_records_its_env_with_the_builders_defaults():
 
     cfg = OmegaConf.create({"task": {"name": "antgoal"}, "env": {"knobs": {"progress_reward": 20.0}}})
     env = run_env_settings(cfg)
-    assert env["progress_reward"] == 20.0 and env["frame_skip"] == 10 and env["horizon"] == 50
+    assert env["gym_id"] == "torchrl_fmirl/AntGoal-v2" and env["knobs"] == {"progress_reward": 20.0}
+    assert env["settings"]["frame_skip"] == 10 and env["settings"]["horizon"] == 50  # the builder's defaults
     assert json.loads(json.dumps(env)) == env  # as metrics.json stores it
 
 

@@ -52,10 +52,12 @@ def check_run_dir(run_dir: Path, metric: str):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     final = metrics["summary"]["final"]
     assert f"eval/{metric}_mean" in final
-    from torchrl_fmirl.envs import env_settings
+    from torchrl_fmirl.envs import env_settings, task_spec
 
     # the env as built, defaults included (no knobs given here): what tells a later default change apart
-    assert metrics["summary"]["env"] == json.loads(json.dumps(env_settings(metrics["summary"]["task"])))
+    task = metrics["summary"]["task"]
+    assert metrics["summary"]["env"] == {"gym_id": task_spec(task).gym_id, "knobs": {},
+                                         "settings": json.loads(json.dumps(env_settings(task)))}
     assert metrics["history"][-1]["frames"] >= 512
     assert metrics["history"][0]["frames"] == 0 and f"eval/{metric}_mean" in metrics["history"][0]  # untrained
     row = metrics["history"][1]

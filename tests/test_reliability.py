@@ -26,9 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_bad_input_gets_a_clear_error(boundary, what, call, exc, message):
     with pytest.raises(expected_exception(exc), match=message) as err:
         call()
-    # the docs quote the real message: a changed one must be re-recorded (python tests/bad_input_cases.py)
+    # the docs quote the real message: a changed one must be re-recorded (python tests/bad_input_cases.py);
+    # Hydra's own messages (unpinned third-party wording) only by their case
     row = table_row(boundary, what, err.value)
-    assert row in (ROOT / "docs" / "reliability.md").read_text().splitlines(), f"docs/reliability.md lacks {row}"
+    if type(err.value).__module__.split(".")[0] in ("hydra", "omegaconf"):
+        row = row.split(" | `")[0] + " | `"
+    assert any(line.startswith(row) for line in (ROOT / "docs" / "reliability.md").read_text().splitlines()), \
+        f"docs/reliability.md lacks {row}"
 
 
 def test_docs_table_lists_only_cases():
@@ -384,12 +388,13 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
     assert get_args_parser().parse_args(argv[1:]).overrides == ["seed=1", "task=my_task"]
 
 
-def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None):
+def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None, task=None):
     from omegaconf import OmegaConf
 
     from torchrl_fmirl.training.run import TrainingRun
 
-    cfg = OmegaConf.create({"task": {"metric": "return"}, "logger": {"backend": "csv", "exp_name": "x", "project": "p"},
+    cfg = OmegaConf.create({"task": {"metric": "return", **({"name": task} if task else {})},
+                            "logger": {"backend": "csv", "exp_name": "x", "project": "p"},
                             "eval": {"interval_frames": 10}, "collector": {"total_frames": 100},
                             "checkpoint": {"interval_batches": 1}, "threads": None})
     torch.manual_seed(0)
@@ -434,6 +439,24 @@ def test_resume_applies_the_configs_learning_rate_over_the_saved_optimizer(tmp_p
     run2, net2, opt2 = _tiny_run(tmp_path / "run", lr=3e-4, allow_resume=True)
     assert run2.resume() and run2.frames == 10
     assert opt2.param_groups[0]["lr"] == 3e-4  # the override, not the checkpoint's 1e-3
+
+
+def test_resume_refuses_a_run_whose_env_the_code_now_builds_differently(tmp_path, monkeypatch):
+    # the config holds only the knobs given: a changed builder default would go unnoticed
+    import torchrl_fmirl.training.run as run_mod
+
+    run, _, _ = _tiny_run(tmp_path / "run", allow_resume=False, task="hopper")
+    assert run.env_record == {"gym_id": "torchrl_fmirl/Hopper-v0", "knobs": {}, "settings": {"horizon": 1000}}
+    run.begin_iteration(10)
+    run.checkpoint()
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["env"] == run.env_record
+    os.close(run_mod._LOCKS.pop(run_mod._key(tmp_path / "run")))  # as if a new process
+    real = run_mod.run_env_settings
+    monkeypatch.setattr(run_mod, "run_env_settings", lambda cfg: {**real(cfg), "settings": {"horizon": 500}})
+    later, _, _ = _tiny_run(tmp_path / "run", allow_resume=True, task="hopper")
+    with pytest.raises(RuntimeError, match=r"builds the run's env differently \(horizon: 1000 -> 500\)"):
+        later.resume()
+    assert later.frames == 0  # nothing loaded
 
 
 def test_a_second_process_on_one_run_directory_is_refused(tmp_path):

@@ -26,7 +26,7 @@ from torchrl.envs import ClipTransform, ObservationNorm
 from tqdm import tqdm
 
 from torchrl_fmirl._validation import require_optional
-from torchrl_fmirl.envs import env_settings, make_env
+from torchrl_fmirl.envs import env_settings, make_env, task_spec
 from torchrl_fmirl.training.checkpoint import (
     backup_path,
     load_checkpoint_with_fallback,
@@ -191,19 +191,37 @@ def env_factory(cfg: DictConfig, normalization: ObservationNorm, num_envs: int, 
     backend = OmegaConf.select(cfg, "speed.env_backend", default="serial")
     if backend not in ("serial", "vector", "lean"):
         raise ValueError(f"config: speed.env_backend must be serial, vector or lean, got {backend!r}")
-    knobs = cast(dict, OmegaConf.to_container(cfg.env.knobs))
-    return TaskEnvFactory(cfg.task.name, knobs, num_envs, seed,
+    return TaskEnvFactory(cfg.task.name, task_knobs(cfg), num_envs, seed,
                           normalization.loc.detach().cpu(), normalization.scale.detach().cpu(), backend)
 
 
-def run_env_settings(cfg: DictConfig) -> dict:
-    """What a run's ``metrics.json`` records as ``summary.env``: :func:`~torchrl_fmirl.envs.env_settings`
-    of ``cfg.task.name`` with ``cfg.env.knobs`` (the builder's defaults included), as JSON values.
-    The config holds only the knobs given, so this is what tells a later reader that a default
-    changed under an unchanged config (``benchmarks/learning.py`` does not pool such runs)."""
+def task_knobs(cfg: DictConfig) -> dict:
+    """``cfg.env.knobs`` as a plain dict (interpolations resolved; ``{}`` where the config has none):
+    the knobs every env of the run is built with."""
     knobs = OmegaConf.select(cfg, "env.knobs", default=None)
-    knobs = cast(dict, OmegaConf.to_container(knobs, resolve=True)) if knobs is not None else {}
-    return json.loads(json.dumps(env_settings(cfg.task.name, **knobs), default=str))
+    return cast(dict, OmegaConf.to_container(knobs, resolve=True)) if knobs is not None else {}
+
+
+def run_env_settings(cfg: DictConfig) -> dict:
+    """What a run's ``metrics.json`` records as ``summary.env``, as JSON values: the task's
+    registered gymnasium id (versioned when its dynamics change), the knobs given, and
+    :func:`~torchrl_fmirl.envs.env_settings`, the builder's arguments with its defaults. The config
+    holds only the knobs given, so this is what tells a later reader that a default changed under
+    an unchanged config (``benchmarks/learning.py`` keeps such runs apart)."""
+    knobs = task_knobs(cfg)
+    record = {"gym_id": task_spec(cfg.task.name).gym_id, "knobs": knobs,
+              "settings": env_settings(cfg.task.name, **knobs)}
+    return json.loads(json.dumps(record, default=str))
+
+
+def env_record_changes(recorded: Mapping | None, now: Mapping | None) -> dict[str, list]:
+    """``{name: [then, now]}`` for the gym id and each builder setting two :func:`run_env_settings`
+    records both have and disagree on; empty where either is missing (a run from before the
+    record) or a setting is on one side only (a knob added or removed since)."""
+    if not recorded or not now:
+        return {}
+    then_, now_ = ({"gym_id": e.get("gym_id"), **(e.get("settings") or {})} for e in (recorded, now))
+    return {k: [then_[k], now_[k]] for k in sorted(then_.keys() & now_.keys()) if then_[k] != now_[k]}
 
 
 def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
@@ -214,7 +232,7 @@ def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
     error deep inside torch). ``kwargs`` override the subset options."""
     from torchrl_fmirl.data import load_demonstrations, subset_options
 
-    knobs = cast(dict, OmegaConf.to_container(cfg.env.knobs)) if "env" in cfg and "knobs" in cfg.env else {}
+    knobs = task_knobs(cfg)
     probe = make_env(cfg.task.name, **knobs)
     try:
         try:
@@ -422,7 +440,7 @@ class TrainingRun:
                  replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
         console_logging()
         reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient",
-                    "replay_buffer"} & set(state)
+                    "replay_buffer", "env"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
         self.cfg, self.run_dir, self.script, self.state = cfg, Path(run_dir), script, state
@@ -442,6 +460,8 @@ class TrainingRun:
                 "hydra.run.dir")
         self.eval_env, self.policy = eval_env, policy
         self.metric = cfg.task.metric
+        # summary.env, checked on --resume (None: a config without a task, as in unit tests)
+        self.env_record = run_env_settings(cfg) if OmegaConf.select(cfg, "task.name") else None
         self.demo_score = demo_score
         self.frames, self.iteration = 0, 0
         self.history: list[dict] = []
@@ -482,6 +502,13 @@ class TrainingRun:
                                f"--resume {self.run_dir}")
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
                                                    set_aside_unusable=True)
+        changed = env_record_changes(ckpt.get("env"), self.env_record)
+        if changed:
+            raise RuntimeError(
+                f"--resume {self.run_dir}: this code builds the run's env differently ("
+                + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+                + "), so the resumed part would train on another task; resume it with the code it ran at "
+                "(its cell.json or hydra/ files name the command) or start a new run")
         buffer_from = None
         # the loaded checkpoint's own buffer (or a refusal), before any state changes
         if self.replay_buffer is not None:
@@ -522,7 +549,7 @@ class TrainingRun:
             **{name: obj.state_dict() if obj is not None else {} for name, obj in self.state.items()},
             "frames": self.frames if frames is None else frames,
             "iteration": self.iteration if iteration is None else iteration,
-            "history": self.history, "rng": rng_state(),
+            "history": self.history, "rng": rng_state(), "env": self.env_record,
         }
         # what the next batch depends on besides the weights and RNGs (exact resume): the
         # simulators and pending step of the direct backend's collector, the eval env
@@ -720,7 +747,7 @@ class TrainingRun:
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
-            "command": reproducing_command(self.script), "env": run_env_settings(self.cfg),
+            "command": reproducing_command(self.script), "env": self.env_record,
             **(extra_summary or {}),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
