@@ -502,11 +502,11 @@ class TrainingRun:
                                f"--resume {self.run_dir}")
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
                                                    set_aside_unusable=True)
-        changed = env_record_changes(ckpt.get("env"), self.env_record)
-        if changed:
+        env_changed = env_record_changes(ckpt.get("env"), self.env_record)
+        if env_changed:
             raise RuntimeError(
                 f"--resume {self.run_dir}: this code builds the run's env differently ("
-                + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+                + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in env_changed.items())
                 + "), so the resumed part would train on another task; resume it with the code it ran at "
                 "(its cell.json or hydra/ files name the command) or start a new run")
         buffer_from = None
