@@ -91,6 +91,7 @@ def test_train_expert_smoke(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     history = json.loads((out / "eval.json").read_text())
     assert [h["frames"] for h in history] == [300, 500]  # evals at the first batch >= 250, then final
+    assert (out / "learning_curve.png").stat().st_size > 0  # redrawn at each evaluation
     assert "done: frames=500 updates=400" in (out / "train.log").read_text()
     ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
     assert ckpt["frames"] == 500

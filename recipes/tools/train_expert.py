@@ -24,7 +24,8 @@ from the one saved with the checkpoint it loads, never another one's; a checkpoi
 buffer (``--no-save-buffer``, or the shipped state of an older version) resumes with an empty one,
 and a checkpoint whose buffer is missing stops the resume with an error naming the folder unless
 ``--allow-empty-buffer``.
-``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``),
+``eval.json`` (frames -> deterministic-policy mean return over ``--eval-episodes``) and its plot
+``learning_curve.png``,
 ``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
 ``--export-dir`` copied there too), ``snapshots/<task>_sac_<frames>.pt`` + ``.json`` (the actor
 at every evaluation, for sub-optimal experts at chosen return levels). Training stops at ``--total-frames`` or after
@@ -52,6 +53,7 @@ from torchrl_fmirl.training import (
     find_paired_replay_buffer,
     load_checkpoint_with_fallback,
     load_replay_buffer,
+    plot_learning_curve,
     rng_state,
     save_checkpoint,
     save_checkpoint_and_replay_buffer,
@@ -62,6 +64,16 @@ from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY, backup_path
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
          ("next", "terminated"))
 
+
+
+def plot_eval_history(history: list[dict], path: Path, title: str = "") -> Path | None:
+    """``learning_curve.png`` of a training's ``eval.json`` rows (``frames``, ``return_mean`` ±
+    ``return_std``, and ``success_mean`` where the task has one: then the success rate is drawn)."""
+    metric = "success" if history and "success_mean" in history[-1] else "return"
+    rows = [{"frames": h["frames"], f"eval/{metric}_mean": h[f"{metric}_mean"],
+             **({"eval/return_std": h["return_std"]} if metric == "return" else {})}
+            for h in history if f"{metric}_mean" in h]
+    return plot_learning_curve(rows, path, metric, title=title, label="SAC actor (deterministic)")
 
 def better(success: float | None, ret: float, best: dict) -> bool:
     """Whether an evaluation beats the best so far: on tasks with a success flag by success
@@ -297,6 +309,7 @@ def main(argv=None) -> dict:
                                 **({"success_mean": success} if success is not None else {}),
                                 "minutes": round((time.time() - start) / 60, 2)})
                 (out_dir / "eval.json").write_text(json.dumps(history, indent=2) + "\n")
+                plot_eval_history(history, out_dir / "learning_curve.png", f"SAC expert, {args.task}")
                 log(f"EVAL frames={frames_done} return={mean:.1f} +- {std:.1f}"
                     + (f" success={success:.2f}" if success is not None else "") + f" ({args.eval_episodes} ep)")
                 snap = out_dir / "snapshots" / f"{args.task}_sac_{frames_done}"

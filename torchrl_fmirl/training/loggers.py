@@ -171,7 +171,8 @@ def truncate_csv_logs(run_dir: str | os.PathLike, max_step: int) -> int:
     return dropped
 
 
-def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: str, title: str = "") -> Path | None:
+def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: str, title: str = "",
+                        label: str = "student (deterministic)") -> Path | None:
     """PNG of ``eval/<metric>_mean`` (± std band) against frames from the run's eval history."""
     rows = [h for h in history if f"eval/{metric}_mean" in h]
     if not rows:
@@ -185,7 +186,7 @@ def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: st
     mean = [r[f"eval/{metric}_mean"] for r in rows]
     std = [r.get(f"eval/{metric}_std", 0.0) for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(frames, mean, marker="o", label="student (deterministic)")
+    ax.plot(frames, mean, marker="o", label=label)
     lo, hi = [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)]
     if metric == "success":  # a rate: keep the ± std band inside [0, 1]
         lo, hi = [max(0.0, v) for v in lo], [min(1.0, v) for v in hi]
