@@ -313,11 +313,14 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 
 # ---------------------------------------------------------------------------------- aggregate
-# config paths that do not change what a run learns: where it runs, how fast, what it logs
 # config paths that do not change what a run learns: where it runs, how fast, what it logs; and
 # task.demo_episodes, a default of demos.num_episodes, which holds the value used
 NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
                 "collector.backend", "collector.num_workers", "task.demo_episodes")
+
+# keys added after runs were recorded, with the value that does what a config without them did:
+# left out of the fingerprint at that value, so runs from before and after the key pool
+NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0}
 
 
 # discriminator keys of the flat section older runs recorded, under their per-kind names
@@ -360,13 +363,14 @@ def settings_fingerprint(raw: dict) -> str:
     except OmegaConfBaseException:  # a recipe's own resolver (fm_policy_rl's `lower`): as written
         cfg = raw
     cfg = canonical_settings(cfg)
-    for dotted in NOT_SETTINGS:
+    for dotted in (*NOT_SETTINGS, *NEUTRAL_ADDITIONS):
         *parents, leaf = dotted.split(".")
         node = cfg
         for part in parents:
             node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict):
-            node.pop(leaf, None)
+        if isinstance(node, dict) and leaf in node:
+            if dotted in NOT_SETTINGS or node[leaf] == NEUTRAL_ADDITIONS[dotted]:
+                node.pop(leaf)
     return hashlib.sha1(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:8]
 
 

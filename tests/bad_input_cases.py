@@ -257,6 +257,8 @@ CASES = [
      lambda: load_demonstrations("no_such_task"), V, "no_such_task"),
     ("demonstrations", "more episodes asked than stored",
      lambda: subset_demonstrations(maze_demos(), num_episodes=10_000), V, "num_episodes must be in"),
+    ("demonstrations", "subsample stride not a positive integer",
+     lambda: subset_demonstrations(maze_demos(), subsample=0), V, "subsample must be a positive integer"),
     # ---------------------------------------------------------------- envs
     ("envs", "unknown task",
      lambda: make_env("no_such_task"), V, "Unknown task 'no_such_task'"),

@@ -87,6 +87,28 @@ def test_subsets():
         subset_demonstrations(td, num_transitions=0)
 
 
+def test_subsample_keeps_every_kth_transition_of_each_episode():
+    td = _demos(episodes=(20, 7, 1))
+    td["position"] = torch.cat([torch.arange(20), torch.arange(7), torch.arange(1)])
+    kept = subset_demonstrations(td, subsample=5, subsample_seed=3)
+    for ep, length in enumerate((20, 7, 1)):
+        pos = kept["position"][kept["episode"] == ep]
+        assert pos.numel() >= 1, "every episode keeps a transition"
+        offset = int(pos[0])
+        assert offset < 5 and pos.tolist() == list(range(offset, length, 5)), (ep, pos.tolist())
+    # the offsets are random per episode, fixed by the seed
+    assert torch.equal(subset_demonstrations(td, subsample=5, subsample_seed=3)["position"], kept["position"])
+    offsets = {int(subset_demonstrations(td, subsample=5, subsample_seed=s)["position"][0]) for s in range(10)}
+    assert len(offsets) > 1
+    assert subset_demonstrations(td, subsample=1).shape == td.shape
+    # after num_episodes, before num_transitions
+    assert subset_demonstrations(td, num_episodes=1, subsample=5).shape == (4,)
+    assert subset_demonstrations(td, subsample=5, num_transitions=3).shape == (3,)
+    for bad in (0, -2, 2.5, True):
+        with pytest.raises(ValueError, match="subsample must be a positive integer"):
+            subset_demonstrations(td, subsample=bad)
+
+
 @pytest.mark.parametrize("task", ["pointmaze", "fetch_pick"])
 def test_shipped_sets(task):
     assert task in available_demonstrations()

@@ -301,6 +301,22 @@ def test_runs_recorded_with_the_flat_discriminator_section_pool_with_new_runs(tm
     assert learning.run_settings(_write_config(tmp_path / "changed", changed)) != same
 
 
+def test_runs_recorded_before_a_key_was_added_pool_with_runs_at_its_neutral_value(tmp_path):
+    # demos.subsample arrived after grid cells had run: a config without it must fingerprint as one
+    # holding its neutral value, and a value that acts on the run must still tell runs apart
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        new = OmegaConf.to_container(compose(config_name="fmirl_ppo"))
+    assert {"subsample", "subsample_seed"} <= set(new["demos"])
+    old = {**new, "demos": {k: v for k, v in new["demos"].items() if k not in ("subsample", "subsample_seed")}}
+    same = learning.run_settings(_write_config(tmp_path / "old", old))
+    assert same == learning.run_settings(_write_config(tmp_path / "new", new))
+    used = {**new, "demos": {**new["demos"], "subsample": 20}}
+    assert learning.run_settings(_write_config(tmp_path / "used", used)) != same
+
+
 def _entry(settings: str, command: str, *, date: str = "2026-12-17", seeds: int = 3) -> tuple[tuple, list[dict]]:
     runs = [{"seed": s, "score": 0.5, "frames": 204800, "train_steps": None, "run_date": date, "command": command}
             for s in range(seeds)]

@@ -255,13 +255,25 @@ def _check_against_metadata(td: TensorDictBase, meta: dict, path: Path) -> None:
 
 
 def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = None,
-                          num_episodes: int | None = None) -> TensorDictBase:
-    """The first ``num_episodes`` episodes, then the first ``num_transitions`` transitions."""
+                          num_episodes: int | None = None, subsample: int | None = None,
+                          subsample_seed: int = 0) -> TensorDictBase:
+    """The first ``num_episodes`` episodes, then one transition in every ``subsample`` of each
+    episode, then the first ``num_transitions`` transitions.
+
+    ``subsample = k`` is the protocol of Ho & Ermon's GAIL experiments: of each episode keep the
+    transitions at positions ``o, o + k, o + 2k, ...`` with a random offset ``o`` in ``[0, k)``
+    per episode (drawn with ``subsample_seed``). The kept pairs have the demonstrations' state-action
+    distribution but ``k`` times fewer of them, which starves behaviour cloning and leaves a
+    discriminator's target distribution unchanged. Per-episode sums of a subsampled set (e.g.
+    :func:`episode_returns`) cover only the kept transitions.
+    """
     if num_episodes is not None:
         ids = torch.unique_consecutive(td["episode"])
         if not 0 < num_episodes <= ids.numel():
             raise ValueError(f"num_episodes must be in [1, {ids.numel()}], got {num_episodes}.")
         td = td[td["episode"] <= ids[num_episodes - 1]]
+    if subsample is not None:
+        td = td[_subsample_mask(td["episode"], subsample, subsample_seed)]
     if num_transitions is not None:
         if not 0 < num_transitions <= td.shape[0]:
             raise ValueError(
@@ -271,7 +283,21 @@ def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = N
     return td
 
 
-SUBSET_OPTIONS = ("num_transitions", "num_episodes", "coverage", "coverage_seed")
+def _subsample_mask(episode: torch.Tensor, every: int, seed: int) -> torch.Tensor:
+    """``bool[N]``: the transitions at ``offset + j * every`` of each (contiguous) episode, one
+    offset in ``[0, every)`` per episode; an episode shorter than its offset keeps its first."""
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"subsample must be a positive integer (keep 1 transition in every k), got {every!r}.")
+    _, inverse, counts = torch.unique_consecutive(episode, return_inverse=True, return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    position = torch.arange(episode.numel()) - starts[inverse]
+    generator = torch.Generator().manual_seed(seed)
+    offset = torch.randint(every, (counts.numel(),), generator=generator)
+    offset = torch.minimum(offset, counts - 1)  # every episode keeps at least one transition
+    return (position >= offset[inverse]) & ((position - offset[inverse]) % every == 0)
+
+
+SUBSET_OPTIONS = ("num_transitions", "num_episodes", "subsample", "subsample_seed", "coverage", "coverage_seed")
 
 
 def subset_options(cfg) -> dict:
@@ -280,11 +306,14 @@ def subset_options(cfg) -> dict:
     out = {k: cfg[k] for k in SUBSET_OPTIONS if k in cfg and cfg[k] is not None}
     if "coverage" not in out:
         out.pop("coverage_seed", None)  # meaningless without a coverage level
+    if "subsample" not in out:
+        out.pop("subsample_seed", None)
     return out
 
 
 def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None = None,
-                        num_episodes: int | None = None, coverage: float | None = None,
+                        num_episodes: int | None = None, subsample: int | None = None,
+                        subsample_seed: int = 0, coverage: float | None = None,
                         coverage_seed: int = 0) -> TensorDictBase:
     """Loads a demonstration set into memory and validates it.
 
@@ -295,6 +324,9 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
             every action must lie inside its action space.
         num_transitions: keep only the first ``N`` transitions (after ``num_episodes``).
         num_episodes: keep only the first ``N`` episodes (after ``coverage``).
+        subsample: keep one transition in every ``k`` of each episode, at a random offset per
+            episode (GAIL's protocol; after ``num_episodes``, before ``num_transitions``).
+        subsample_seed: seed of those offsets.
         coverage: for PointMaze sets (metadata with ``maze_map``), keep only the episodes of
             the fraction ``coverage`` of start/goal scenarios chosen with ``coverage_seed``
             (:func:`torchrl_fmirl.data.coverage.subset_by_coverage`; applied first).
@@ -326,4 +358,5 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
                 + ("" if "maze_map" in meta else " without one") + "."
             )
         td = subset_by_coverage(td, meta["maze_map"], coverage, coverage_seed, meta.get("maze_size_scaling", 1.0))
-    return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes)
+    return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes,
+                                 subsample=subsample, subsample_seed=subsample_seed)

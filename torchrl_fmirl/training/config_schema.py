@@ -56,6 +56,8 @@ COMMON = {
     "demos.name": Str(),
     "demos.num_transitions": Nullable(POS_INT),
     "demos.num_episodes": Nullable(POS_INT),
+    "demos.subsample": Nullable(POS_INT),
+    "demos.subsample_seed": NONNEG_INT,
     "demos.coverage": Nullable(Float(0, 1, lo_open=True)),
     "demos.coverage_seed": NONNEG_INT,
     "task.name": Str(),
