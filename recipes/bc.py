@@ -45,6 +45,7 @@ from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
     acquire_run_lock,
+    env_change_refusal,
     non_finite_entries,
     reproducing_command,
     run_env_settings,
@@ -91,6 +92,7 @@ def train(cfg: DictConfig) -> dict:
 
     step, history, train_s, eval_s = 0, [], 0.0, 0.0
     ckpt_path = run_dir / "checkpoint.pt"
+    env_record = run_env_settings(cfg)  # checkpointed: a resume with an env built differently is refused
     try:  # one process per run directory (rerunning the same hydra.run.dir resumes it)
         acquire_run_lock(run_dir)
     except RuntimeError as err:
@@ -104,6 +106,9 @@ def train(cfg: DictConfig) -> dict:
             raise SystemExit(f"{used} is a policy={ckpt['policy_kind']} run; "
                              f"rerun it with policy={ckpt['policy_kind']} "
                              "or choose another hydra.run.dir")
+        refusal = env_change_refusal(f"rerunning {run_dir}", ckpt.get("env"), env_record)
+        if refusal:
+            raise SystemExit(refusal)
         policy.load_state_dict(ckpt["policy"])
         hyper = [{k: v for k, v in g.items() if k != "params"} for g in opt.param_groups]
         opt.load_state_dict(ckpt["optimizer"])
@@ -120,7 +125,7 @@ def train(cfg: DictConfig) -> dict:
     def checkpoint() -> None:
         state = {"policy": policy.state_dict(), "optimizer": opt.state_dict(), "step": step,
                  "history": history, "train_s": train_s, "eval_s": eval_s, "rng": rng_state(),
-                 "policy_kind": cfg.policy}
+                 "policy_kind": cfg.policy, "env": env_record}
         bad = non_finite_entries({"policy": state["policy"], "optimizer": state["optimizer"]})
         if bad:  # never written over the last good checkpoint
             raise FloatingPointError(f"step {step}: the state holds NaN ({', '.join(bad[:5])}); "
@@ -192,7 +197,7 @@ def train(cfg: DictConfig) -> dict:
         "policy": cfg.policy, "task": cfg.task.name, "seed": cfg.seed, "steps": step, "metric": metric,
         "deterministic_eval": bool(cfg.eval.deterministic), "final": final, "demo_score": demo_score,
         "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
-        "command": reproducing_command("recipes/bc.py"), "env": run_env_settings(cfg),
+        "command": reproducing_command("recipes/bc.py"), "env": env_record,
     }
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
     log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])

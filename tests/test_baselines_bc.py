@@ -238,3 +238,30 @@ def test_recipe_evaluates_in_the_env_of_its_knobs(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     final = json.loads((run_dir / "metrics.json").read_text())["summary"]["final"]
     assert 1 <= final["eval/length_mean"] <= 7
+
+
+@pytest.mark.slow  # subprocess smoke
+def test_rerun_refuses_a_checkpoint_whose_env_the_code_now_builds_differently(tmp_path):
+    # the config holds only the knobs given: without the env record in the checkpoint, a builder
+    # default changed between the two halves would silently train the rest on another task
+    from torchrl_fmirl.training.checkpoint import load_checkpoint, save_checkpoint
+
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+
+    def run(steps: int) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, str(ROOT / "recipes" / "bc.py"), "task=pointmaze", "policy=fp", *TINY, "export=false",
+             f"train.steps={steps}", f"hydra.run.dir={run_dir}"],
+            capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+
+    first = run(20)
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    assert ckpt["env"]["settings"]["horizon"] == 400  # what the code built then
+    ckpt["env"]["settings"]["horizon"] = 500  # as if that code's default had been 500
+    save_checkpoint(ckpt, run_dir / "checkpoint.pt")
+    second = run(40)
+    assert second.returncode != 0
+    assert "builds the run's env differently (horizon: 500 -> 400)" in second.stdout + second.stderr
+    assert load_checkpoint(run_dir / "checkpoint.pt")["step"] == 20  # nothing trained on, nothing written over

@@ -224,6 +224,19 @@ def env_record_changes(recorded: Mapping | None, now: Mapping | None) -> dict[st
     return {k: [then_[k], now_[k]] for k in sorted(then_.keys() & now_.keys()) if then_[k] != now_[k]}
 
 
+def env_change_refusal(what: str, recorded: Mapping | None, now: Mapping | None) -> str | None:
+    """Why resuming ``what`` (a run whose checkpoint recorded the env ``recorded``) with code that
+    builds ``now`` is refused, or ``None`` where :func:`env_record_changes` finds no difference: the
+    resumed part would otherwise train on another task than the part before it."""
+    changed = env_record_changes(recorded, now)
+    if not changed:
+        return None
+    return (f"{what}: this code builds the run's env differently ("
+            + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+            + "), so the resumed part would train on another task; resume it with the code it ran at "
+            "(its cell.json or hydra/ files name the command) or start a new run")
+
+
 def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
     """``load_demonstrations(cfg.demos.name, env=<the task's env>, **subset_options(cfg.demos))``:
     the demonstrations checked against the env of ``cfg.task.name`` (with ``cfg.env.knobs``)
@@ -502,13 +515,9 @@ class TrainingRun:
                                f"--resume {self.run_dir}")
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
                                                    set_aside_unusable=True)
-        env_changed = env_record_changes(ckpt.get("env"), self.env_record)
-        if env_changed:
-            raise RuntimeError(
-                f"--resume {self.run_dir}: this code builds the run's env differently ("
-                + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in env_changed.items())
-                + "), so the resumed part would train on another task; resume it with the code it ran at "
-                "(its cell.json or hydra/ files name the command) or start a new run")
+        refusal = env_change_refusal(f"--resume {self.run_dir}", ckpt.get("env"), self.env_record)
+        if refusal:
+            raise RuntimeError(refusal)
         buffer_from = None
         # the loaded checkpoint's own buffer (or a refusal), before any state changes
         if self.replay_buffer is not None:
