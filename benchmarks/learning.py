@@ -321,6 +321,8 @@ NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", 
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool
 NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0}
+# keys that act only where another is set (the subset's seed without a subset): left out while it is null
+ACTS_ONLY_WITH = {"demos.subsample_seed": "demos.subsample"}
 
 
 # discriminator keys of the flat section older runs recorded, under their per-kind names
@@ -363,13 +365,21 @@ def settings_fingerprint(raw: dict) -> str:
     except OmegaConfBaseException:  # a recipe's own resolver (fm_policy_rl's `lower`): as written
         cfg = raw
     cfg = canonical_settings(cfg)
-    for dotted in (*NOT_SETTINGS, *NEUTRAL_ADDITIONS):
+
+    def lookup(dotted: str):
+        node = cfg
+        for part in dotted.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        return node
+
+    inert = [k for k, needs in ACTS_ONLY_WITH.items() if lookup(needs) is None]
+    for dotted in (*NOT_SETTINGS, *NEUTRAL_ADDITIONS, *inert):
         *parents, leaf = dotted.split(".")
         node = cfg
         for part in parents:
             node = node.get(part) if isinstance(node, dict) else None
         if isinstance(node, dict) and leaf in node:
-            if dotted in NOT_SETTINGS or node[leaf] == NEUTRAL_ADDITIONS[dotted]:
+            if dotted in NOT_SETTINGS or dotted in inert or node[leaf] == NEUTRAL_ADDITIONS[dotted]:
                 node.pop(leaf)
     return hashlib.sha1(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:8]
 

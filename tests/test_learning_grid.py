@@ -315,6 +315,12 @@ def test_runs_recorded_before_a_key_was_added_pool_with_runs_at_its_neutral_valu
     assert same == learning.run_settings(_write_config(tmp_path / "new", new))
     used = {**new, "demos": {**new["demos"], "subsample": 20}}
     assert learning.run_settings(_write_config(tmp_path / "used", used)) != same
+    # the subset's seed acts only with a subset: without one, any seed is the same run
+    inert_seed = {**new, "demos": {**new["demos"], "subsample_seed": 3}}
+    assert learning.run_settings(_write_config(tmp_path / "inert_seed", inert_seed)) == same
+    other_seed = {**new, "demos": {**new["demos"], "subsample": 20, "subsample_seed": 3}}
+    other = learning.run_settings(_write_config(tmp_path / "other_seed", other_seed))
+    assert other not in (same, learning.run_settings(tmp_path / "used"))
 
 
 def _entry(settings: str, command: str, *, date: str = "2026-12-17", seeds: int = 3) -> tuple[tuple, list[dict]]:
