@@ -37,7 +37,8 @@ paper, learning curves and a JSON record.
 
 ``aggregate``: pools the finished runs under ``--out`` with the runs recorded in results.json by
 earlier aggregates (run directories do not outlive a machine; each ``final`` row keeps every seed's
-score, eval curve, command and commit), a fresh run replacing a recorded one of the same cell.
+score, eval curve, command, commit and the grid commands that ran it, ``grid_commands``, which the
+table's *Produced by* block lists), a fresh run replacing a recorded one of the same cell.
 Runs are pooled only within one *settings* fingerprint (a hash of the run's composed config without
 seed, logging, checkpointing, device and speed switches: ``run_settings``; a run whose recorded env,
 ``summary.env``, the current code builds differently for its knobs gets an entry of its own,
@@ -561,8 +562,23 @@ def settings_overrides(task: str, method: str, budget: str, command: str | None)
     return extra
 
 
+def grid_commands(cell: dict, invocations: list[dict]) -> list[str]:
+    """The grid invocations (``grid.json``) that ran ``cell``'s attempts: for each attempt, the
+    latest invocation started at or before it; distinct, in order."""
+    ordered = sorted(invocations, key=lambda inv: inv.get("date", ""))
+    found = []
+    for attempt in cell.get("attempts") or []:
+        before = [inv for inv in ordered if inv.get("date", "") <= attempt.get("date", "")]
+        if before:
+            found.append(shlex.join(before[-1]["argv"]))
+    return list(dict.fromkeys(found))
+
+
 def load_runs(out: Path) -> list[dict]:
-    """Every finished cell under ``out``: its coordinates, settings, final score and eval curve."""
+    """Every finished cell under ``out``: its coordinates, settings, final score and eval curve,
+    and the grid commands that ran it."""
+    grid_json = out / "grid.json"
+    invocations = json.loads(grid_json.read_text())["invocations"] if grid_json.exists() else []
     runs = []
     for metrics_path in sorted(out.glob("*/*/*/seed*/metrics.json")):
         run_dir = metrics_path.parent
@@ -590,11 +606,13 @@ def load_runs(out: Path) -> list[dict]:
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
             "run_commit": run_commit(cell), "run_date": ((cell.get("attempts") or [{}])[-1].get("date") or "")[:10],
+            "grid_commands": grid_commands(cell, invocations),
         })
     return runs
 
 
-RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env")
+RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env",
+              "grid_commands")
 
 
 def stored_runs(rows: list[dict]) -> list[dict]:
@@ -741,8 +759,6 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
         {k[0] for k in best} - set(_T3_COLUMNS))
     methods = [m for m in METHODS if any(k[1] == m for k in best)]
     run_commits = sorted({r["run_commit"] for runs in groups.values() for r in runs if r["run_commit"]})
-    invocations = [inv for out in outs if (out / "grid.json").exists()
-                   for inv in json.loads((out / "grid.json").read_text())["invocations"]]
     lines = [START, "## Learning benchmark (`benchmarks/learning.py`)", "",
              "Final score (success rate or return of the deterministic policy, the recipe's last evaluation) "
              "as mean ± std over seeds (population std; n = number of seeds), beside the paper's Table 3 "
@@ -750,8 +766,14 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
              "Our budgets are much smaller: see the budget lines below the table.", "",
              f"Produced by (runs at commit(s) {', '.join(f'`{c}`' for c in run_commits) or 'unknown'}; "
              f"aggregated at `{commit}` on {date}):", "", "```"]
-    commands = list(dict.fromkeys(shlex.join(inv["argv"]) for inv in invocations))  # distinct, in order
+    # the grid commands of the entries in the table, recorded with each run (stored runs keep theirs)
+    shown_runs = [r for _, runs in best.values() for r in runs]
+    commands = list(dict.fromkeys(c for r in shown_runs for c in r.get("grid_commands") or []))
     lines += commands or ["(no grid.json: runs made outside the runner)"]
+    unrecorded = sum(1 for r in shown_runs if not r.get("grid_commands"))
+    if commands and unrecorded:
+        lines.append(f"# and {unrecorded} run(s) recorded before their grid command was: each task's section "
+                     "names it, results.json each run's recipe command")
     lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(str(o)) for o in outs)}", "```", ""]
     header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)"
                            for t in tasks]

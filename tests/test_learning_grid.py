@@ -3,6 +3,7 @@ aggregation (table, curves PNG, JSON rows) into a temporary docs folder, and res
 import importlib.util
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -67,6 +68,9 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
         assert r["seeds"] == [0, 1] and r["metric"] == "success" and 0.0 <= r["mean"] <= 1.0 and r["std"] >= 0.0
         assert len(r["command"]) == 2 and all("recipes/fmirl_ppo.py" in c for c in r["command"])
         assert r["commit"] and r["date"] and len(r["run_commits"]) == 1
+        # each run keeps the grid command that ran it, for aggregates made after its folder is gone
+        assert all(len(run["grid_commands"]) == 1 and "run --tasks pointmaze --methods fmirl gail" in
+                   run["grid_commands"][0] for run in r["runs"])
 
     # equal-frames table: every run evaluated at 256 frames, and when it first scored >= 0
     assert learning.main([*agg, "--at-frames", "256", "--at-tasks", "pointmaze", "--reach", "0"]) == 0
@@ -95,6 +99,29 @@ def test_grid_runs_aggregates_and_resumes(tmp_path):
     rows2 = json.loads((docs / "results.json").read_text())
     assert len(rows2) == 3 and extra in rows2
     assert (docs / "results.md").read_text().count("<!-- learning-table:start -->") == 1
+
+    # the run folders gone, the stored runs still name the grid command that produced them
+    shutil.rmtree(out)
+    out.mkdir()
+    assert learning.main(agg) == 0
+    section = (docs / "results.md").read_text().split("<!-- learning-table:start -->")[1]
+    assert "benchmarks/learning.py run --tasks pointmaze --methods fmirl gail" in section.split("```")[1]
+
+
+def test_a_runs_grid_commands_are_the_invocations_started_before_its_attempts():
+    cmd = ["python", "benchmarks/learning.py", "run"]
+    inv = [{"date": "2026-12-01T10:00:00+00:00", "argv": [*cmd, "--seeds", "0"]},
+           {"date": "2026-12-01T12:00:00+00:00", "argv": [*cmd, "--seeds", "0", "1"]},
+           {"date": "2026-12-02T09:00:00+00:00", "argv": [*cmd, "--out", "a b"]}]
+    started_then_resumed = {"attempts": [{"date": "2026-12-01T11:00:00+00:00"}, {"date": "2026-12-01T13:00:00+00:00"},
+                                         {"date": "2026-12-01T14:00:00+00:00"}]}
+    assert learning.grid_commands(started_then_resumed, list(reversed(inv))) == [
+        "python benchmarks/learning.py run --seeds 0", "python benchmarks/learning.py run --seeds 0 1"]
+    assert learning.grid_commands({"attempts": [{"date": "2026-12-03T00:00:00+00:00"}]}, inv) == [
+        "python benchmarks/learning.py run --out 'a b'"]  # quoted as a shell would need it
+    before_any = {"attempts": [{"date": "2026-11-30T00:00:00+00:00"}]}
+    assert learning.grid_commands(before_any, inv) == []  # run outside the runner
+    assert learning.grid_commands({}, inv) == []
 
 
 def test_a_failing_cell_is_recorded_and_the_grid_goes_on(tmp_path, monkeypatch):
