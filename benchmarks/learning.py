@@ -315,9 +315,10 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------------- aggregate
 # config paths that do not change what a run learns: where it runs, how fast, what it logs; and
-# task.demo_episodes, a default of demos.num_episodes, which holds the value used
+# task.demo_episodes and task.demo_subsample, defaults of demos.num_episodes and demos.subsample,
+# which hold the values used
 NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
-                "collector.backend", "collector.num_workers", "task.demo_episodes")
+                "collector.backend", "collector.num_workers", "task.demo_episodes", "task.demo_subsample")
 
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool

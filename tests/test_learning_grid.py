@@ -395,3 +395,21 @@ def test_the_table_shows_the_default_settings_not_a_study_run_the_same_day(rever
     exact = _entry(learning.default_fingerprint("pointmaze", "fmirl", "default"), base, date="2026-12-01", seeds=1)
     best = learning.pick_for_table(dict([*entries, exact][::-1 if reverse else 1]))
     assert best[("pointmaze", "fmirl")][1] is exact[1]
+
+
+def test_a_presets_demo_subsample_is_the_default_of_demos_subsample(tmp_path):
+    # a task preset's demo_subsample reaches demos.subsample (the recipes read only the latter), the
+    # schema accepts it, and a run given the same subset on the command line is the same run
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.training.config_schema import check_config
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        preset = compose(config_name="fmirl_ppo", overrides=["task=hopper", "+task.demo_subsample=20"])
+        given = compose(config_name="fmirl_ppo", overrides=["task=hopper", "demos.subsample=20"])
+    assert preset.demos.subsample == 20 and given.demos.subsample == 20
+    check_config(preset, "fmirl_ppo")
+    fingerprints = [learning.run_settings(_write_config(tmp_path / name, OmegaConf.to_container(cfg)))
+                    for name, cfg in (("preset", preset), ("given", given))]
+    assert fingerprints[0] == fingerprints[1]
