@@ -315,10 +315,11 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------------- aggregate
 # config paths that do not change what a run learns: where it runs, how fast, what it logs; and
-# task.demo_episodes and task.demo_subsample, defaults of demos.num_episodes and demos.subsample,
-# which hold the values used
+# task.demo_episodes, task.demo_subsample and task.fast, defaults of demos.num_episodes,
+# demos.subsample and the fast profile's reward offset and clip, whose own keys hold the values used
 NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
-                "collector.backend", "collector.num_workers", "task.demo_episodes", "task.demo_subsample")
+                "collector.backend", "collector.num_workers", "task.demo_episodes", "task.demo_subsample",
+                "task.fast")
 
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool
@@ -376,10 +377,8 @@ def settings_fingerprint(raw: dict) -> str:
 
     inert = [k for k, needs in ACTS_ONLY_WITH.items() if lookup(needs) is None]
     for dotted in (*NOT_SETTINGS, *NEUTRAL_ADDITIONS, *inert):
-        *parents, leaf = dotted.split(".")
-        node = cfg
-        for part in parents:
-            node = node.get(part) if isinstance(node, dict) else None
+        parent, _, leaf = dotted.rpartition(".")
+        node = lookup(parent) if parent else cfg
         if isinstance(node, dict) and leaf in node:
             if dotted in NOT_SETTINGS or dotted in inert or node[leaf] == NEUTRAL_ADDITIONS[dotted]:
                 node.pop(leaf)

@@ -1,6 +1,6 @@
 """Behaviour-cloning baselines of the paper (Appendix G): FP and DP, from demonstrations only.
 
-    python recipes/bc.py policy=fp                     # flow-matching policy on pointmaze
+    python recipes/bc.py policy=fp                     # flow-matching policy on the default's 200 Hopper pairs
     python recipes/bc.py policy=dp dp.schedule=linear  # diffusion policy (DDPM ε-prediction)
     python recipes/bc.py policy=fp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
     fmirl-bc policy=fp                                 # installed: the same, as a command

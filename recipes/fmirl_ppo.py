@@ -1,11 +1,11 @@
 """FM-IRL with a PPO student (Algorithm 1 of the paper), from demonstrations only; the
 adversarial baselines run through the same loop (`method=gail|drail|airl|wail|vail`).
 
-    python recipes/fmirl_ppo.py                                  # embedded default: pointmaze
+    python recipes/fmirl_ppo.py                                  # embedded default: Hopper, 200 expert pairs
     python recipes/fmirl_ppo.py task=fetch_pick profile=reference_code seed=1
     python recipes/fmirl_ppo.py collector.total_frames=20000 logger.backend=wandb fm.coeff=0
     python recipes/fmirl_ppo.py method=gail                      # baseline: same envs, PPO, budget
-    python recipes/fmirl_ppo.py --resume runs/fmirl_ppo/pointmaze/<run>   # continue a run
+    python recipes/fmirl_ppo.py --resume runs/fmirl_ppo/hopper/<run>   # continue a run
     python recipes/fmirl_ppo.py --config-dir ~/my_tasks task=my_task      # a task preset of your own
     fmirl-ppo task=fetch_pick seed=1                             # installed: the same, as a command
 

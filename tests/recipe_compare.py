@@ -10,8 +10,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # pointmaze, 2 iterations of 256 frames, tiny networks: a few seconds per run
-TINY = ["collector.total_frames=512", "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2",
-        "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32",
+TINY = ["task=pointmaze", "collector.total_frames=512", "collector.frames_per_batch=256", "env.num_envs=2",
+        "ppo.epochs=2", "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32",
         "discriminator.num_layers=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=5",
         "reward.num_samples=4", "fm.steps=4", "eval.episodes=1", "eval.final_episodes=1",
         "task.max_episode_steps=20", "logger.backend="]

@@ -118,12 +118,12 @@ def test_installed_commands_train_the_default_and_a_user_task(installed):
     where = _command(venv, work, "python", "-c", "import torchrl_fmirl.recipes.fmirl_ppo as m; print(m.__file__)")
     assert Path(where.stdout.strip()).is_relative_to(venv)  # the installed copy, not the checkout
 
-    # 1. `fmirl-ppo`: the embedded default (pointmaze, profile fast), a tiny budget; run directory in the cwd
-    _command(venv, work, "fmirl-ppo", *TINY, "collector.total_frames=256")
-    (metrics,) = work.glob("runs/fmirl_ppo/pointmaze/*/metrics.json")
+    # 1. `fmirl-ppo`: the embedded default (Hopper's 200 pairs, profile fast), a tiny budget; run directory in the cwd
+    _command(venv, work, "fmirl-ppo", *(o for o in TINY if not o.startswith("task=")), "collector.total_frames=256")
+    (metrics,) = work.glob("runs/fmirl_ppo/hopper/*/metrics.json")
     run_dir = metrics.parent
     summary = json.loads(metrics.read_text())["summary"]
-    assert summary["task"] == "pointmaze" and summary["frames"] == 256
+    assert summary["task"] == "hopper" and summary["frames"] == 256
     sources = yaml.safe_load((run_dir / "hydra" / "hydra.yaml").read_text())["hydra"]["runtime"]["config_sources"]
     main = next(s for s in sources if s["provider"] == "main")
     assert main == {"path": "torchrl_fmirl.recipes.config", "schema": "pkg", "provider": "main"}  # package data

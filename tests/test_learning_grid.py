@@ -335,7 +335,7 @@ def test_runs_recorded_before_a_key_was_added_pool_with_runs_at_its_neutral_valu
     from omegaconf import OmegaConf
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        new = OmegaConf.to_container(compose(config_name="fmirl_ppo"))
+        new = OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=["task=pointmaze"]))
     assert {"subsample", "subsample_seed"} <= set(new["demos"])
     old = {**new, "demos": {k: v for k, v in new["demos"].items() if k not in ("subsample", "subsample_seed")}}
     same = learning.run_settings(_write_config(tmp_path / "old", old))
@@ -413,3 +413,22 @@ def test_a_presets_demo_subsample_is_the_default_of_demos_subsample(tmp_path):
     fingerprints = [learning.run_settings(_write_config(tmp_path / name, OmegaConf.to_container(cfg)))
                     for name, cfg in (("preset", preset), ("given", given))]
     assert fingerprints[0] == fingerprints[1]
+
+
+def test_the_embedded_default_trains_what_its_measured_comparison_ran():
+    # docs/results.md's comparison behind the default ran `task=hopper` with the subset, budget and
+    # reward as overrides: the preset must compose to that same config (beyond its own task
+    # section), or the README's numbers describe another run; and profile fast keeps 5 elsewhere
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    measured = ["task=hopper", "demos.num_episodes=4", "demos.subsample=20", "collector.total_frames=204800",
+                "reward.offset=2", "reward.logit_clip=2"]
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        default, given = (OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=o), resolve=True)
+                          for o in ([], measured))
+        hopper = compose(config_name="fmirl_ppo", overrides=["task=hopper"])
+    assert default["task"]["name"] == "hopper" and default["task"]["demo_subsample"] == 20
+    default.pop("task"), given.pop("task")
+    assert default == given
+    assert (hopper.reward.offset, hopper.reward.logit_clip, hopper.demos.subsample) == (5.0, 5.0, None)

@@ -14,8 +14,8 @@ from recipe_compare import for_method
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_ppo.py"
-TINY = [
-    "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
+TINY = [  # pointmaze unless a test names another task (a later task= wins)
+    "task=pointmaze", "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
     "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
     "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "reward.num_samples=4",
     "fm.steps=4", "fm.num_generated=64", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=2",
@@ -242,7 +242,7 @@ def test_every_task_profile_method_combination_composes_and_validates():
         for profile in ("paper", "reference_code", "fast"):
             for method in ("fmirl", "gail", "drail", "airl", "wail", "vail", "survival"):
                 cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
-                assert cfg.task.name == task
+                assert cfg.task.name == {"hopper_200_pairs": "hopper"}.get(task, task)
                 assert cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
                 if method != "fmirl":
                     assert cfg.fm.coeff == 0

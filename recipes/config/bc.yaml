@@ -1,12 +1,13 @@
 # Behaviour-cloning baselines of the paper (Appendix G): FP (flow-matching policy, Eq. 38) and
 # DP (diffusion policy, DDPM ε-prediction, Eq. 34–36), trained on the demonstrations only.
-#   python recipes/bc.py policy=fp                        # pointmaze, shipped demos
+#   python recipes/bc.py policy=fp                        # the embedded default's 200 Hopper pairs
 #   python recipes/bc.py policy=dp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
 defaults:
   - common/demos             # the demos and logger sections every recipe shares
   - common/logger
   - _self_                   # first, so the task preset below overrides it
-  - task: pointmaze          # the SAME presets as fmirl_ppo (name, metric, max_episode_steps are read)
+  - task: hopper_200_pairs   # the SAME presets as fmirl_ppo (name, metric, max_episode_steps, demo_* are
+                             # read): the embedded default's demonstrations
 
 policy: fp                   # fp | dp
 seed: 0

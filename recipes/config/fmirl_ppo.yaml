@@ -5,7 +5,8 @@ defaults:
   - common/demos             # the demos and logger sections every recipe shares
   - common/logger
   - _self_                   # first, so the task and profile presets below override it
-  - task: pointmaze          # pointmaze | hopper | walker2d | fetch_pick | hand_rotate | antgoal
+  - task: hopper_200_pairs   # hopper_200_pairs (the embedded default) | pointmaze | hopper | walker2d
+                             # | fetch_pick | hand_rotate | antgoal
   - student: ppo             # the student's section (ppo: this recipe; recipes/fmirl_sac.py: sac)
   - optional student_profile: ${student}_${profile}  # the profile's values for that student
   - discriminator: fm        # fm | gail | drail | airl | wail | vail: one typed section per kind

@@ -69,6 +69,8 @@ COMMON = {
     "task.max_episode_steps": POS_INT,
     "task.demo_episodes": Nullable(POS_INT),
     "task.demo_subsample": Nullable(POS_INT),
+    "task.fast.reward_offset": ANY_NUMBER,
+    "task.fast.logit_clip": POS,
     "task.reference_code.disc_lr": POS,
     "task.reference_code.reward_type": Str(),
     "task.reference_code.num_generated": POS_INT,
@@ -211,7 +213,8 @@ SCHEMAS: dict[str, dict[str, Spec]] = {
 # values only (bool, str, int, finite float, null), not validated further
 FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
 # task-preset keys a user's own preset may leave out (see docs/recipe.md, "Your own task")
-OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes", "task.demo_subsample")
+OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes", "task.demo_subsample",
+                      "task.fast")
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
     "fmirl_ppo": ("task", "profile", "scale", "method", "discriminator", "student"),

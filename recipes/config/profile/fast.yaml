@@ -9,7 +9,11 @@
 #  - the reward is the logit divided by its running root-mean-square, clipped to +-5
 #    (reward.logit_normalization=rms): the same for any D and T, sign kept; on Hopper/Walker2d
 #    (airl_positive) the offset equals the clip, so no step is ever paid below 0 (a negative
-#    reward pays the student to fall) and the discriminator's part is as large as the offset;
+#    reward pays the student to fall). Offset and clip are 5 unless the task preset's `fast:`
+#    section sets them: once the discriminator separates well, the normalized logit of every
+#    agent step sits near -1, so at 5 the reward is mostly survival bonus (task/hopper_200_pairs
+#    sets 2, where that decided the comparison; on the full-demonstration tasks 2 is not yet
+#    measured to be better, docs/results.md, "the size of the survival offset");
 #  - t on the authors' antithetic 100-step grid (tests/test_reward_scale.py's
 #    `generator_mean_error(cfg, updates=400)`: with stratified t the generator's mean ended
 #    0.30-0.37 expert std off, with antithetic t 0.13);
@@ -32,8 +36,8 @@ reward:
   num_samples: 10
   normalize: false
   logit_normalization: rms
-  logit_clip: 5.0
-  offset: 5.0
+  logit_clip: ${oc.select:task.fast.logit_clip,5.0}   # a task preset's `fast:` section may set both
+  offset: ${oc.select:task.fast.reward_offset,5.0}     # (task/hopper_200_pairs.yaml: 2)
 fm:
   coeff: 2.0
   steps: 40

@@ -1,5 +1,4 @@
-# PointMaze_Medium-v3 (maze2d-medium), success rate. The embedded default: fits in
-# 20 minutes on 2 CPU cores.
+# PointMaze_Medium-v3 (maze2d-medium), success rate. 204,800 frames: about 7 minutes on 2 CPU cores.
 name: pointmaze
 metric: success
 num_envs: 8
