@@ -13,9 +13,10 @@ paper, learning curves and a JSON record.
     python benchmarks/learning.py aggregate --out runs/grid
 
     # several grid folders at once (e.g. one per background runner, one per core), plus every RL
-    # method's evaluation at equal frame counts and when each seed first scored >= 3359
-    python benchmarks/learning.py aggregate --out runs/grid runs/grid_sac --at-frames 50000 100000 300000 \\
-        --at-tasks hopper --reach 3359
+    # method's evaluation at equal frame counts and when each seed first scored >= 0.9 x the
+    # demonstrations (per task: a return and a success rate need their own thresholds)
+    python benchmarks/learning.py aggregate --out runs/grid runs/grid_sac --at-frames 100000 300000 \\
+        --at-tasks hopper pointmaze --reach hopper=2814 pointmaze=0.9
 
     python benchmarks/learning.py list                        # methods and tasks known to the grid
 
@@ -57,7 +58,8 @@ and ``budget``); a table entry is mean ± std over seeds
 as the paper's Figure 3). ``--at-frames F ...`` (``--at-tasks T ...`` to restrict it) adds a table
 (between ``<!-- equal-frames:start/end -->``) of each RL
 method's evaluation at F frames (the evaluation within ±5 % of F; a run that has none there is left
-out), with ``--reach X`` each seed's first evaluated frame count scoring >= X; its rows go to
+out), with ``--reach [TASK=]X ...`` each seed's first evaluated frame count scoring >= X (per task,
+e.g. ``--reach hopper=2814 pointmaze=0.9``; a bare X for the tasks without their own); its rows go to
 results.json with ``"kind": "at_frames"``. ``--results-md``, ``--img-dir`` and ``--results-json`` redirect the
 three outputs (the tests write into a temporary folder). Only the section between
 ``<!-- learning-table:start -->`` and ``<!-- learning-table:end -->`` of the markdown file is
@@ -918,8 +920,8 @@ def aggregate(args: argparse.Namespace) -> int:
     rows = make_rows(groups, commit, date)
     if args.at_frames:
         at_groups = {k: v for k, v in groups.items() if not args.at_tasks or k[0] in args.at_tasks}
-        at_rows = at_frames_rows(at_groups, args.at_frames, args.reach, commit, date)
-        write_section(md_path, at_frames_section(at_rows, outs, commit, date, args.reach), AT_START, AT_END)
+        at_rows = at_frames_rows(at_groups, args.at_frames, reach_thresholds(args.reach), commit, date)
+        write_section(md_path, at_frames_section(at_rows, outs, commit, date), AT_START, AT_END)
         rows += at_rows
     merged = merge_rows(json_path, rows, rederived=not args.only_out)
     print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {len(fresh)} run(s) under "
@@ -940,10 +942,26 @@ def first_reaching(curve: list[tuple[int, float]], threshold: float) -> int | No
     return next((f for f, v in sorted(curve) if v >= threshold), None)
 
 
-def at_frames_rows(groups, frames_list: list[int], reach: float | None, commit: str, date: str) -> list[dict]:
+def reach_thresholds(values: list[str]) -> dict[str | None, float]:
+    """``--reach``'s values, each ``X`` (every task without its own) or ``TASK=X``, as
+    ``{task or None: X}``: one number cannot serve a return (thousands) and a success rate (0–1)."""
+    out: dict[str | None, float] = {}
+    for value in values:
+        task, _, number = value.rpartition("=")
+        if task and task not in TASKS:
+            raise ValueError(f"--reach {value}: unknown task {task!r}; known: {', '.join(TASKS)}")
+        try:
+            out[task or None] = float(number)
+        except ValueError:
+            raise ValueError(f"--reach {value}: expected X or TASK=X with a number X") from None
+    return out
+
+
+def at_frames_rows(groups, frames_list: list[int], reach: dict[str | None, float], commit: str,
+                   date: str) -> list[dict]:
     """Per (task, method) of the RL recipes (the longest budget run) and per F in ``frames_list``:
-    mean ± std over seeds of each run's evaluation at F; with ``reach``, each seed's first frame
-    count scoring >= reach."""
+    mean ± std over seeds of each run's evaluation at F; where ``reach`` (:func:`reach_thresholds`)
+    has a threshold for the task, each seed's first frame count scoring >= it."""
     rows = []
     for (task, method), (budget, runs) in sorted(pick_for_table(groups).items()):
         if METHODS[method].budget != "frames":
@@ -960,14 +978,16 @@ def at_frames_rows(groups, frames_list: list[int], reach: float | None, commit: 
                    "settings": runs[0]["settings"], "commit": commit, "date": date,
                    "command": [r["command"] for r, _ in sorted(scored, key=lambda x: x[0]["seed"])],
                    "run_commits": sorted({r["run_commit"] for r, _ in scored if r["run_commit"]})}
-            if reach is not None:
-                row["reach"] = reach
-                row["first_frames_reaching"] = {str(r["seed"]): first_reaching(r["curve"], reach) for r, _ in scored}
+            threshold = reach.get(task, reach.get(None))
+            if threshold is not None:
+                row["reach"] = threshold
+                row["first_frames_reaching"] = {str(r["seed"]): first_reaching(r["curve"], threshold)
+                                                for r, _ in scored}
             rows.append(row)
     return rows
 
 
-def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str, reach: float | None) -> str:
+def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str) -> str:
     frames_list = sorted({r["frames"] for r in rows})
     lines = [AT_START, "## At equal frames (`benchmarks/learning.py aggregate --at-frames`)", "",
              f"Each run's evaluation at F frames (the one within ±{AT_TOLERANCE:.0%} of F: a PPO batch "
@@ -976,6 +996,7 @@ def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str
     for task in sorted({r["task"] for r in rows}):
         task_rows = [r for r in rows if r["task"] == task]
         methods = [m for m in METHODS if any(r["method"] == m for r in task_rows)]
+        reach = task_rows[0].get("reach")
         lines += [f"**{PAPER_TASK_LABELS.get(task, task)}** ({task_rows[0]['metric']})", "",
                   "| method | " + " | ".join(f"{f:,} frames" for f in frames_list)
                   + (f" | first frames with score ≥ {reach:g} (per seed)" if reach is not None else "") + " |",
@@ -1027,8 +1048,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--at-frames", nargs="*", type=positive_int, default=[], metavar="F",
                    help="also tabulate every RL method's evaluation at these frame counts (equal-frames comparison)")
     a.add_argument("--at-tasks", nargs="*", default=[], metavar="TASK", help="with --at-frames: only these tasks")
-    a.add_argument("--reach", type=float, default=None,
-                   help="with --at-frames: each seed's first evaluated frame count scoring >= this")
+    a.add_argument("--reach", nargs="*", default=[], metavar="[TASK=]X",
+                   help="with --at-frames: each seed's first evaluated frame count scoring >= X, per task "
+                        "(TASK=X) or for every task without its own (X)")
     a.add_argument("--only-out", action="store_true",
                    help="use only the runs under --out, not those recorded in --results-json")
     a.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
@@ -1056,6 +1078,10 @@ def main(argv: list[str] | None = None) -> int:
         if len(set(args.seeds)) != len(args.seeds):
             parser.error(f"--seeds: repeated seed in {args.seeds}")
         return run_grid(args, sys.argv[1:] if argv is None else list(argv))
+    try:
+        reach_thresholds(args.reach)
+    except ValueError as err:
+        parser.error(str(err))
     return aggregate(args)
 
 

@@ -141,7 +141,7 @@ def test_installed_commands_train_the_default_and_a_user_task(installed):
         "max_episode_steps: 100\n"
         "reference_code: {reward_type: airl}   # profile=fast reads the reward type from here\n")
     user_run = work / "user_run"
-    preset_keys = ("collector.frames_per_batch=", "env.num_envs=")  # from the preset this time
+    preset_keys = ("task=", "collector.frames_per_batch=", "env.num_envs=")  # from the preset this time
     overrides = [o for o in TINY if not o.startswith(preset_keys)]
     _command(venv, work, "fmirl-ppo", "--config-dir", str(tasks), "task=tiny_maze", *overrides,
              f"hydra.run.dir={user_run}")

@@ -181,8 +181,8 @@ def test_score_at_frames_and_first_reaching():
 
 def test_equal_frames_table_lists_seeds_in_numeric_order():
     row = {"task": "hopper", "method": "fmirl", "frames": 1000, "metric": "return", "mean": 1.0, "std": 0.0,
-           "seeds": [2, 10], "run_frames": 1000, "first_frames_reaching": {"10": 500, "2": None}}
-    section = learning.at_frames_section([row], [Path("runs/grid")], "abc1234", "2026-12-15", reach=1.0)
+           "seeds": [2, 10], "run_frames": 1000, "reach": 1.0, "first_frames_reaching": {"10": 500, "2": None}}
+    section = learning.at_frames_section([row], [Path("runs/grid")], "abc1234", "2026-12-15")
     assert "s2: not within 1,000, s10: 500" in section
 
 
@@ -432,3 +432,22 @@ def test_the_embedded_default_trains_what_its_measured_comparison_ran():
     default.pop("task"), given.pop("task")
     assert default == given
     assert (hopper.reward.offset, hopper.reward.logit_clip, hopper.demos.subsample) == (5.0, 5.0, None)
+
+
+def test_reach_thresholds_are_per_task():
+    # one --reach number cannot serve a return in thousands and a success rate in [0, 1]: the
+    # Walker2d rows would report "≥ 0.9" reached at once, or the maze rows never reaching 3000
+    assert learning.reach_thresholds(["hopper=2814", "pointmaze=0.9", "100"]) == {"hopper": 2814.0,
+                                                                                 "pointmaze": 0.9, None: 100.0}
+    for bad in (["no_task=1"], ["hopper=abc"], ["abc"]):
+        with pytest.raises(ValueError, match="--reach"):
+            learning.reach_thresholds(bad)
+    rows = [{"task": task, "method": "fmirl", "frames": 1000, "metric": metric, "mean": 1.0, "std": 0.0,
+             "seeds": [0], "reach": reach, "first_frames_reaching": {"0": None}, "run_frames": 1000}
+            for task, metric, reach in (("hopper", "return", 2814.0), ("pointmaze", "success", 0.9))]
+    section = learning.at_frames_section(rows, [Path("runs/x")], "abc1234", "2026-12-24")
+    hopper, maze = section.split("**Maze2d**")
+    assert "score ≥ 2814 (per seed)" in hopper and "score ≥ 0.9 (per seed)" in maze
+    assert "0.9" not in hopper.split("**Hopper**")[1] and "2814" not in maze
+    with pytest.raises(SystemExit):
+        learning.main(["aggregate", "--out", "runs/x", "--reach", "no_task=1"])
