@@ -16,9 +16,8 @@ pytestmark = pytest.mark.slow  # subprocess smokes: `python -m pytest -m slow` (
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_sac.py"
 TINY = [
-    "task=pointmaze", "collector.frames_per_batch=100", "sac.init_random_frames=100", "sac.utd=0.5",
-    "sac.batch_size=64", "sac.hidden_sizes=[32,32]", "sac.buffer_size=2000", "discriminator.hidden_dim=32",
-    "discriminator.num_layers=2",
+    "collector.frames_per_batch=100", "sac.init_random_frames=100", "sac.utd=0.5", "sac.batch_size=64",
+    "sac.hidden_sizes=[32,32]", "sac.buffer_size=2000", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
     "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=5",
     "reward.num_samples=4", "fm.steps=4", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=1",
     "checkpoint.interval_batches=2",
