@@ -920,7 +920,7 @@ def aggregate(args: argparse.Namespace) -> int:
     rows = make_rows(groups, commit, date)
     if args.at_frames:
         at_groups = {k: v for k, v in groups.items() if not args.at_tasks or k[0] in args.at_tasks}
-        at_rows = at_frames_rows(at_groups, args.at_frames, reach_thresholds(args.reach), commit, date)
+        at_rows = at_frames_rows(at_groups, args.at_frames, args.reach, commit, date)
         write_section(md_path, at_frames_section(at_rows, outs, commit, date), AT_START, AT_END)
         rows += at_rows
     merged = merge_rows(json_path, rows, rederived=not args.only_out)
@@ -1079,7 +1079,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--seeds: repeated seed in {args.seeds}")
         return run_grid(args, sys.argv[1:] if argv is None else list(argv))
     try:
-        reach_thresholds(args.reach)
+        args.reach = reach_thresholds(args.reach)
     except ValueError as err:
         parser.error(str(err))
     return aggregate(args)
