@@ -125,12 +125,10 @@ def student_states(run_dir: Path, cfg: DictConfig, episodes: int, seed: int) -> 
 
 
 def expert_actions(expert, obs: torch.Tensor) -> torch.Tensor:
-    """The expert's deterministic action in each state of ``obs [N, ds]`` (the pointmaze planner's
-    ``act``, numpy in and out, or a TensorDict policy reading ``"observation"``)."""
+    """The expert's deterministic action in each state of ``obs [N, ds]`` (every expert of
+    :func:`make_expert` is a TensorDict policy reading ``"observation"``)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    if hasattr(expert, "act"):
-        return torch.as_tensor(expert.act(obs.double().numpy()), dtype=torch.float32)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         return expert(TensorDict({"observation": obs}, batch_size=obs.shape[:1]))["action"].float()
 
