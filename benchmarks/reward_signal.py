@@ -78,6 +78,10 @@ def trained_reward(run_dir: Path, cfg: DictConfig, demos):
     state = load_checkpoint(run_dir / "checkpoint.pt")
     parts.discriminator.load_state_dict(state["discriminator"])
     parts.reward_transform.logit_stats.load_state_dict(state["reward_stats"])
+    if parts.reward_transform.transition_keys:  # AIRL's f(s, a, s') - log pi(a|s): not a function of (s, a)
+        raise ValueError(f"{run_dir}: the {cfg.discriminator.kind} reward needs "
+                         f"{sorted(parts.reward_transform.transition_keys)} besides (s, a); this measure scores "
+                         "state-action rewards only")
     return parts.reward_transform.eval()
 
 
