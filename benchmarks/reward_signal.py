@@ -50,8 +50,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--states", type=int, default=1000, help="states per source (drawn without replacement)")
     p.add_argument("--random-actions", type=int, default=16, help="uniform actions scored per state")
     p.add_argument("--expert", default=None, metavar="KIND",
-                   help="an expert that acts on any state (pointmaze: planner; hopper, walker2d: sac): adds "
-                        "the student's own states")
+                   help="an expert that acts on any state (pointmaze: planner; fetch_pick: scripted; hopper, "
+                        "walker2d: sac): adds the student's own states")
     p.add_argument("--episodes", type=int, default=10, help="student episodes whose states are scored")
     p.add_argument("--differ", type=float, default=0.5, help="‖π(s) − a*‖ above which prefers_expert counts a state")
     p.add_argument("--seed", type=int, default=0)
