@@ -797,9 +797,11 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
               if id(runs) not in shown]
     if others or legacy:
         lines += ["", "Other entries (older settings or other budgets; not in the table above):", ""]
-        for (task, method, _, _), runs in others:
-            lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}, {METHODS[method].label}: {entry_text(runs)}, "
-                         f"{budget_text(runs)} ({provenance(runs)})")
+        for (task, method, budget, _), runs in others:
+            extra = settings_overrides(task, method, budget, runs[0].get("command"))
+            with_extra = f" with `{' '.join(extra)}`" if extra else ""
+            lines.append(f"- {PAPER_TASK_LABELS.get(task, task)}, {METHODS[method].label}{with_extra}: "
+                         f"{entry_text(runs)}, {budget_text(runs)} ({provenance(runs)})")
         for row in legacy:
             n = len(row.get("seeds") or []) or "?"
             budget = row.get("budget") or (f"{row['frames']:,} frames" if row.get("frames") else "—")

@@ -187,7 +187,7 @@ def test_equal_frames_table_lists_seeds_in_numeric_order():
 
 
 def fake_cell(out: Path, method: str, seed: int, score: float, *, date: str, temperature: float = 1.0,
-              frames: int = 1000, env: dict | None = None) -> Path:
+              frames: int = 1000, env: dict | None = None, overrides: str = "") -> Path:
     """A finished grid cell as the runner leaves it: metrics.json, cell.json, hydra/config.yaml."""
     run_dir = out / "hopper" / method / f"frames{frames}" / f"seed{seed}"
     (run_dir / "hydra").mkdir(parents=True)
@@ -195,7 +195,8 @@ def fake_cell(out: Path, method: str, seed: int, score: float, *, date: str, tem
         f"seed: {seed}\nthreads: 1\nlogger:\n  exp_name: x_s{seed}\ndiscriminator:\n  temperature: {temperature}\n")
     history = [{"frames": 0, "eval/return_mean": 0.0}, {"frames": frames, "eval/return_mean": score}]
     summary = {"metric": "return", "seed": seed, "frames": frames, "final": {"eval/return_mean": score},
-               "command": f"python recipes/fmirl_ppo.py seed={seed}", **({"env": env} if env else {})}
+               "command": f"python recipes/fmirl_ppo.py seed={seed} {overrides}".strip(),
+               **({"env": env} if env else {})}
     (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}))
     (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": date, "commit": "abc1234", "dirty": False}]}))
     return run_dir
@@ -216,7 +217,8 @@ def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
     first = tmp_path / "session1"
     fake_cell(first, "fmirl", 0, 100.0, date="2026-12-16")
     fake_cell(first, "fmirl", 3, 160.0, date="2026-12-16")  # only in the record after this session
-    fake_cell(first, "fmirl", 1, 300.0, date="2026-12-16", temperature=0.1)  # another profile: not pooled
+    fake_cell(first, "fmirl", 1, 300.0, date="2026-12-16", temperature=0.1,  # another profile: not pooled
+              overrides="discriminator.temperature=0.1")
     assert learning.main(agg(first)) == 0
     shutil.rmtree(first)  # the next session has only the record
 
@@ -237,6 +239,7 @@ def test_aggregate_pools_recorded_runs_and_labels_other_settings(tmp_path):
     assert "160.0 ± 32.7 (n=3)" in section.split("Other entries")[0]
     others = section.split("Other entries")[1]
     assert "300.0 ± 0.0 (n=1)" in others and "1933.2 ± 712.5 (n=3)" in others and f"`{other['settings']}`" in others
+    assert "FM-IRL with `discriminator.temperature=0.1`: 300.0" in others  # what sets the entry apart, by name
     assert (docs / "img" / "learning_hopper.png").exists()
 
 
