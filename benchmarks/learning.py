@@ -291,7 +291,7 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
             info.update({"task": task, "method": method, "seed": seed, "recipe": m.recipe, "budget_kind": m.budget,
                          "frames": args.frames, "train_steps": args.bc_steps if m.budget == "steps" else None})
             log(f"{tag}: {mode} -> {run_dir}")
-            t0 = time.time()
+            t0, started = time.time(), now_iso()
             with (run_dir / "recipe.log").open("a") as f:
                 f.write(f"\n=== {now_iso()} {mode}: {shlex.join(cmd)}\n")
                 f.flush()
@@ -299,7 +299,8 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
                                      stdin=subprocess.DEVNULL)
             minutes = (time.time() - t0) / 60
             ok = rc == 0 and (run_dir / "metrics.json").exists()
-            attempt = {"date": now_iso(), "mode": mode, "argv": cmd, "returncode": rc, "minutes": round(minutes, 3),
+            attempt = {"date": now_iso(), "started": started, "mode": mode, "argv": cmd, "returncode": rc,
+                       "minutes": round(minutes, 3),
                        **state}
             if not ok:
                 failed += 1
@@ -564,13 +565,45 @@ def settings_overrides(task: str, method: str, budget: str, command: str | None)
     return extra
 
 
+def attempt_start(attempt: dict) -> _dt.datetime | None:
+    """When a cell's attempt started: its ``started`` field, or, for records written before the
+    runner kept it, its ``date`` (the end) less its ``minutes``, 1 s of rounding allowed for."""
+    if attempt.get("started"):
+        return _dt.datetime.fromisoformat(attempt["started"])
+    if not attempt.get("date"):
+        return None
+    end = _dt.datetime.fromisoformat(attempt["date"])
+    return end - _dt.timedelta(minutes=attempt.get("minutes") or 0) + _dt.timedelta(seconds=1)
+
+
+def invocation_covers(argv: list[str], task: str | None, method: str | None, seed: int | None) -> bool:
+    """Whether a grid invocation's ``--tasks``/``--methods``/``--seeds`` include this cell (a flag
+    left out, or a coordinate not known, does not exclude it)."""
+    given: dict[str, list[str]] = {}
+    flag = None
+    for token in argv:
+        if token.startswith("--"):
+            flag = token
+            given.setdefault(flag, [])
+        elif flag is not None:
+            given[flag].append(token)
+    return all(value is None or flag not in given or str(value) in given[flag]
+               for flag, value in (("--tasks", task), ("--methods", method), ("--seeds", seed)))
+
+
 def grid_commands(cell: dict, invocations: list[dict]) -> list[str]:
     """The grid invocations (``grid.json``) that ran ``cell``'s attempts: for each attempt, the
-    latest invocation started at or before it; distinct, in order."""
-    ordered = sorted(invocations, key=lambda inv: inv.get("date", ""))
+    latest invocation naming the cell that started at or before the attempt did; distinct, in
+    order. (An attempt's ``date`` is when it ended, which is when the next invocation of a
+    sequential queue starts.)"""
+    ordered = sorted(((_dt.datetime.fromisoformat(inv["date"]), inv) for inv in invocations
+                      if inv.get("date") and invocation_covers(inv["argv"], cell.get("task"), cell.get("method"),
+                                                               cell.get("seed"))),
+                     key=lambda pair: pair[0])
     found = []
     for attempt in cell.get("attempts") or []:
-        before = [inv for inv in ordered if inv.get("date", "") <= attempt.get("date", "")]
+        start = attempt_start(attempt)
+        before = [inv for date, inv in ordered if start is not None and date <= start]
         if before:
             found.append(shlex.join(before[-1]["argv"]))
     return list(dict.fromkeys(found))
@@ -630,6 +663,9 @@ def stored_runs(rows: list[dict]) -> list[dict]:
                          "settings": base_settings(row.get("settings")), "metric": row["metric"], "run_dir": None,
                          **{k: r.get(k) for k in RUN_FIELDS},
                          "curve": [tuple(p) for p in r.get("curve") or []]})
+            if r.get("grid_commands"):  # records before `invocation_covers` may name the next cell's command
+                runs[-1]["grid_commands"] = [c for c in r["grid_commands"] if invocation_covers(
+                    shlex.split(c), row["task"], row["method"], r.get("seed"))]
     return runs
 
 
@@ -774,8 +810,9 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
     lines += commands or ["(no grid.json: runs made outside the runner)"]
     unrecorded = sum(1 for r in shown_runs if not r.get("grid_commands"))
     if commands and unrecorded:
-        lines.append(f"# and {unrecorded} run(s) recorded before their grid command was: each task's section "
-                     "names it, results.json each run's recipe command")
+        lines.append(f"# and {unrecorded} run(s) without a grid command on record (recorded before the runner kept "
+                     "it, or their record named another cell's): each task's section names it, results.json each "
+                     "run's recipe command")
     lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(str(o)) for o in outs)}", "```", ""]
     header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)"
                            for t in tasks]

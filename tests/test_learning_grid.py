@@ -3,6 +3,7 @@ aggregation (table, curves PNG, JSON rows) into a temporary docs folder, and res
 import importlib.util
 import json
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -122,6 +123,32 @@ def test_a_runs_grid_commands_are_the_invocations_started_before_its_attempts():
     before_any = {"attempts": [{"date": "2026-11-30T00:00:00+00:00"}]}
     assert learning.grid_commands(before_any, inv) == []  # run outside the runner
     assert learning.grid_commands({}, inv) == []
+    # a sequential queue: the next invocation starts the second this attempt ends (its `date`)
+    queue = [{"date": "2026-12-24T04:58:15+00:00", "argv": [*cmd, "--seeds", "1"]},
+             {"date": "2026-12-24T05:16:44+00:00", "argv": [*cmd, "--seeds", "2"]}]
+    ended_as_next_began = {"date": "2026-12-24T05:16:44+00:00", "minutes": 18.486}  # no `started`: older records
+    assert learning.grid_commands({"attempts": [ended_as_next_began]}, queue) == [
+        "python benchmarks/learning.py run --seeds 1"]
+    assert learning.grid_commands({"attempts": [{**ended_as_next_began, "started": "2026-12-24T04:58:15+00:00"}]},
+                                  queue) == ["python benchmarks/learning.py run --seeds 1"]
+    # an invocation that does not name the cell never ran it, whatever its date
+    cell = {"task": "fetch_pick", "method": "gail", "seed": 0,
+            "attempts": [{"date": "2026-12-24T05:16:44+00:00", "minutes": 0.0}]}
+    assert learning.grid_commands(cell, queue) == []
+    assert learning.grid_commands({**cell, "seed": 1}, queue) == ["python benchmarks/learning.py run --seeds 1"]
+
+
+def test_a_grid_invocation_covers_the_cells_it_names():
+    argv = shlex.split("python benchmarks/learning.py run --tasks pointmaze hopper --methods fmirl gail "
+                       "--seeds 0 2 --frames 1000000 --out runs/g --extra fm.coeff=0")
+    assert learning.invocation_covers(argv, "hopper", "gail", 2)
+    assert not learning.invocation_covers(argv, "hopper", "gail", 1)
+    assert not learning.invocation_covers(argv, "walker2d", "gail", 0)
+    assert not learning.invocation_covers(argv, "hopper", "drail", 0)
+    assert learning.invocation_covers(argv[:3], "hopper", "drail", 5)  # flags left out: the runner's defaults
+    row = {"task": "hopper", "method": "gail", "budget_name": "frames1000000", "settings": "abc", "metric": "return",
+           "runs": [{"seed": 1, "grid_commands": [shlex.join(argv), shlex.join(argv).replace("0 2", "1")]}]}
+    assert learning.stored_runs([row])[0]["grid_commands"] == [shlex.join(argv).replace("0 2", "1")]
 
 
 def test_a_failing_cell_is_recorded_and_the_grid_goes_on(tmp_path, monkeypatch):
