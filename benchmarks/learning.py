@@ -318,17 +318,19 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
 
 # ---------------------------------------------------------------------------------- aggregate
 # config paths that do not change what a run learns: where it runs, how fast, what it logs; and
-# task.demo_episodes, task.demo_subsample and task.fast, defaults of demos.num_episodes,
-# demos.subsample and the fast profile's reward offset and clip, whose own keys hold the values used
+# task.demo_episodes, task.demo_subsample, task.fast and task.paper_protocol, defaults of demos.num_episodes,
+# demos.subsample, the fast profile's reward offset and clip and protocol=paper's demos, whose own keys
+# hold the values used
 NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
                 "collector.backend", "collector.num_workers", "task.demo_episodes", "task.demo_subsample",
-                "task.fast")
+                "task.fast", "task.paper_protocol")
 
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool
-NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0}
+NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0, "demos.fraction": None,
+                     "demos.fraction_seed": 0, "protocol": "ours"}
 # keys that act only where another is set (the subset's seed without a subset): left out while it is null
-ACTS_ONLY_WITH = {"demos.subsample_seed": "demos.subsample"}
+ACTS_ONLY_WITH = {"demos.subsample_seed": "demos.subsample", "demos.fraction_seed": "demos.fraction"}
 
 
 # discriminator keys of the flat section older runs recorded, under their per-kind names
@@ -378,6 +380,9 @@ def settings_fingerprint(raw: dict) -> str:
             node = node.get(part) if isinstance(node, dict) else None
         return node
 
+    demos = cfg.get("demos")
+    if isinstance(demos, dict) and demos.get("fraction_seed") is not None and demos["fraction_seed"] == cfg.get("seed"):
+        demos["fraction_seed"] = "run seed"  # protocol=paper draws each seed's share with its own seed: one setting
     inert = [k for k, needs in ACTS_ONLY_WITH.items() if lookup(needs) is None]
     for dotted in (*NOT_SETTINGS, *NEUTRAL_ADDITIONS, *inert):
         parent, _, leaf = dotted.rpartition(".")

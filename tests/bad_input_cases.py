@@ -259,6 +259,8 @@ CASES = [
      lambda: subset_demonstrations(maze_demos(), num_episodes=10_000), V, "num_episodes must be in"),
     ("demonstrations", "subsample stride not a positive integer",
      lambda: subset_demonstrations(maze_demos(), subsample=0), V, "subsample must be a positive integer"),
+    ("demonstrations", "fraction outside (0, 1]",
+     lambda: subset_demonstrations(maze_demos(), fraction=1.5), V, "fraction must be in"),
     # ---------------------------------------------------------------- envs
     ("envs", "unknown task",
      lambda: make_env("no_such_task"), V, "Unknown task 'no_such_task'"),

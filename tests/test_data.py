@@ -264,3 +264,25 @@ def test_minari_missing_dataset(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     with pytest.raises(ValueError, match="No local Minari dataset"):
         from_minari("fmirl/none/missing-v0")
+
+
+def test_fraction_keeps_a_seeded_random_share_of_the_transitions_in_order():
+    td = _demos(episodes=(20, 7, 13))
+    td["position"] = torch.arange(40)
+    kept = subset_demonstrations(td, fraction=0.5, fraction_seed=1)
+    assert kept.shape == (20,)
+    pos = kept["position"]
+    assert torch.all(pos[1:] > pos[:-1]), "original order kept (episode ids stay sorted)"
+    assert len(set(kept["episode"].tolist())) > 1, "parts of several episodes, not whole first episodes"
+    assert pos.tolist() != list(range(20)), "a random share, not the first half"
+    assert torch.equal(subset_demonstrations(td, fraction=0.5, fraction_seed=1)["position"], pos)
+    assert not torch.equal(subset_demonstrations(td, fraction=0.5, fraction_seed=2)["position"], pos)
+    assert subset_demonstrations(td, fraction=1.0).shape == td.shape
+    # applied last: after num_episodes and num_transitions
+    assert subset_demonstrations(td, num_episodes=2, fraction=0.5).shape == (13,)
+    assert subset_demonstrations(td, num_transitions=10, fraction=0.3).shape == (3,)
+    for bad in (0, 1.5, -0.1, True, "half"):
+        with pytest.raises(ValueError, match="fraction must be in"):
+            subset_demonstrations(td, fraction=bad)
+    with pytest.raises(ValueError, match="keeps none"):
+        subset_demonstrations(td, fraction=0.01)

@@ -8,6 +8,7 @@ defaults:
   - _self_                   # first, so the task preset below overrides it
   - task: hopper_200_pairs   # the SAME presets as fmirl_ppo (name, metric, max_episode_steps, demo_* are
                              # read): the embedded default's demonstrations
+  - protocol: ours           # ours | paper (the authors' demonstration amounts): as in fmirl_ppo
 
 policy: fp                   # fp | dp
 seed: 0

@@ -9,6 +9,7 @@ defaults:
                              # torchrl_fmirl/training/discriminator_configs.py), with the values below
   - _self_                   # then this file, so the task and algo presets below override it
   - task: pointmaze          # the SAME presets as fmirl_ppo (pointmaze | hopper | walker2d | fetch_pick | ...)
+  - protocol: ours           # ours | paper (the authors' demonstration amounts): as in fmirl_ppo
   - algo: fm_ppo             # fm_ppo | fm_a2c | fpo
 
 algorithm: fm_ppo            # set by the algo group

@@ -7,6 +7,7 @@ defaults:
   - _self_                   # first, so the task and profile presets below override it
   - task: hopper_200_pairs   # hopper_200_pairs (the embedded default) | pointmaze | hopper | walker2d
                              # | fetch_pick | hand_rotate | antgoal
+  - protocol: ours           # ours (the task preset's demonstrations) | paper (the authors' amounts)
   - student: ppo             # the student's section (ppo: this recipe; recipes/fmirl_sac.py: sac)
   - optional student_profile: ${student}_${profile}  # the profile's values for that student
   - discriminator: fm        # fm | gail | drail | airl | wail | vail: one typed section per kind

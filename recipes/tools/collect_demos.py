@@ -35,6 +35,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--coverage", type=float, default=None,
                    help="pointmaze: draw the episodes' start/goal cells from this fraction of the scenarios")
     p.add_argument("--coverage-seed", type=int, default=0, help="seed of the scenario choice of --coverage")
+    p.add_argument("--actions", choices=("mean", "sampled"), default="mean",
+                   help="SAC experts: mean (the tanh of the Gaussian mean) or sampled (drawn from the actor's "
+                        "TanhNormal, as a stochastic evaluation pass writes them); the other experts act as they are")
     p.add_argument("--successful-only", action="store_true",
                    help="keep only the episodes that end in success (renumbered; the metadata records how many "
                         "of --num-episodes were kept)")
@@ -69,8 +72,13 @@ def main(argv=None) -> dict:
         probe.close()
         # without replacement: num_episodes >= the number of scenarios visits each one
         knobs.update(cell_pairs=coverage_scenarios(maze_map, args.coverage, args.coverage_seed), cycle_pairs=True)
+    torch.manual_seed(args.seed)  # the draws of a sampling expert
     env = make_env(args.task, seed=args.seed, **knobs)
-    expert = make_expert(args.task, args.expert, env)
+    if args.actions == "sampled" and not args.expert.startswith("sac"):
+        raise SystemExit(f"--actions sampled is for the SAC experts; the {args.expert!r} expert of {args.task!r} "
+                         "has no action distribution to sample (its own noise is a --knob or an expert option)")
+    expert = make_expert(args.task, args.expert, env,
+                         **({"deterministic": False} if args.actions == "sampled" else {}))
     start = time.time()
     td = collect_episodes(env, expert, args.num_episodes, progress=True)
     kept = None
@@ -88,6 +96,7 @@ def main(argv=None) -> dict:
             "horizon": spec.horizon,
             "metric": spec.metric,
             "expert": args.expert,
+            **({"actions": args.actions} if args.expert.startswith("sac") else {}),
             "seed": args.seed,
             **({"knobs": user_knobs} if user_knobs else {}),
             **(kept or {}),

@@ -256,9 +256,10 @@ def _check_against_metadata(td: TensorDictBase, meta: dict, path: Path) -> None:
 
 def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = None,
                           num_episodes: int | None = None, subsample: int | None = None,
-                          subsample_seed: int = 0) -> TensorDictBase:
+                          subsample_seed: int = 0, fraction: float | None = None,
+                          fraction_seed: int = 0) -> TensorDictBase:
     """The first ``num_episodes`` episodes, then one transition in every ``subsample`` of each
-    episode, then the first ``num_transitions`` transitions.
+    episode, then the first ``num_transitions`` transitions, then a random ``fraction`` of them.
 
     ``subsample = k`` is the protocol of Ho & Ermon's GAIL experiments: of each episode keep the
     transitions at positions ``o, o + k, o + 2k, ...`` with a random offset ``o`` in ``[0, k)``
@@ -266,6 +267,11 @@ def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = N
     distribution but ``k`` times fewer of them, which starves behaviour cloning and leaves a
     discriminator's target distribution unchanged. Per-episode sums of a subsampled set (e.g.
     :func:`episode_returns`) cover only the kept transitions.
+
+    ``fraction = f`` keeps ``int(f * N)`` of the ``N`` transitions drawn without replacement with
+    ``fraction_seed``, in their original order (so ``"episode"`` stays sorted): how the FM-IRL
+    authors' loader cuts a demonstration file by ``traj-frac`` (a shuffled index, the run's seed),
+    which keeps parts of every episode rather than whole episodes.
     """
     if num_episodes is not None:
         ids = torch.unique_consecutive(td["episode"])
@@ -280,7 +286,20 @@ def subset_demonstrations(td: TensorDictBase, *, num_transitions: int | None = N
                 f"num_transitions must be in [1, {td.shape[0]}], got {num_transitions}."
             )
         td = td[:num_transitions]
+    if fraction is not None:
+        td = td[_fraction_index(td.shape[0], fraction, fraction_seed)]
     return td
+
+
+def _fraction_index(n: int, fraction: float, seed: int) -> torch.Tensor:
+    """``int(fraction * n)`` of ``range(n)`` drawn without replacement with ``seed``, sorted."""
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1] (the share of transitions kept), got {fraction!r}.")
+    keep = int(fraction * n)
+    if keep < 1:
+        raise ValueError(f"fraction={fraction} of {n} transitions keeps none; use a larger fraction.")
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed))
+    return perm[:keep].sort().values
 
 
 def _subsample_mask(episode: torch.Tensor, every: int, seed: int) -> torch.Tensor:
@@ -297,7 +316,8 @@ def _subsample_mask(episode: torch.Tensor, every: int, seed: int) -> torch.Tenso
     return (position >= offset[inverse]) & ((position - offset[inverse]) % every == 0)
 
 
-SUBSET_OPTIONS = ("num_transitions", "num_episodes", "subsample", "subsample_seed", "coverage", "coverage_seed")
+SUBSET_OPTIONS = ("num_transitions", "num_episodes", "subsample", "subsample_seed", "coverage", "coverage_seed",
+                  "fraction", "fraction_seed")
 
 
 def subset_options(cfg) -> dict:
@@ -308,13 +328,16 @@ def subset_options(cfg) -> dict:
         out.pop("coverage_seed", None)  # meaningless without a coverage level
     if "subsample" not in out:
         out.pop("subsample_seed", None)
+    if "fraction" not in out:
+        out.pop("fraction_seed", None)
     return out
 
 
 def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None = None,
                         num_episodes: int | None = None, subsample: int | None = None,
                         subsample_seed: int = 0, coverage: float | None = None,
-                        coverage_seed: int = 0) -> TensorDictBase:
+                        coverage_seed: int = 0, fraction: float | None = None,
+                        fraction_seed: int = 0) -> TensorDictBase:
     """Loads a demonstration set into memory and validates it.
 
     Args:
@@ -331,6 +354,9 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
             the fraction ``coverage`` of start/goal scenarios chosen with ``coverage_seed``
             (:func:`torchrl_fmirl.data.coverage.subset_by_coverage`; applied first).
         coverage_seed: seed of that scenario choice (one seed gives nested levels).
+        fraction: keep a random ``int(fraction * N)`` of the ``N`` transitions left after the
+            options above (applied last; the FM-IRL authors' ``traj-frac``).
+        fraction_seed: seed of that draw (the authors draw it with the run's seed).
 
     Returns:
         A ``TensorDict`` with batch ``[N]`` and the keys listed in this module's docstring.
@@ -359,4 +385,5 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
             )
         td = subset_by_coverage(td, meta["maze_map"], coverage, coverage_seed, meta.get("maze_size_scaling", 1.0))
     return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes,
-                                 subsample=subsample, subsample_seed=subsample_seed)
+                                 subsample=subsample, subsample_seed=subsample_seed,
+                                 fraction=fraction, fraction_seed=fraction_seed)

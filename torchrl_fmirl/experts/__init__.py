@@ -13,14 +13,16 @@ __all__ = ["EXPERTS", "FetchPickExpert", "PointMazeExpert", "SACExpert", "load_s
 EXPERTS: dict[str, dict] = {
     "pointmaze": {"planner": lambda env, **kw: PointMazeExpert.from_env(env, **kw)},
     "fetch_pick": {"scripted": lambda env, **kw: FetchPickExpert(**kw)},
-    # SAC on the true reward (recipes/tools/train_expert.py), deterministic actions;
+    # SAC on the true reward (recipes/tools/train_expert.py), deterministic actions (deterministic=False:
+    # sampled);
     # weights in torchrl_fmirl/experts/checkpoints/hopper_sac.pt
     "hopper": {"sac": lambda env, **kw: load_sac_expert("hopper", **kw)},
     # the best actor, and five sub-optimal ones at spread-out returns (the robustness study's IDs
     # 1-5, recipes/tools/export_suboptimal_experts.py)
     "walker2d": {
         "sac": lambda env, **kw: load_sac_expert("walker2d", **kw),
-        **{f"sac_id{k}": (lambda env, k=k, **kw: load_sac_expert("walker2d", CHECKPOINT_DIR / f"walker2d_sac_id{k}.pt"))
+        **{f"sac_id{k}": (lambda env, k=k, **kw: load_sac_expert("walker2d", CHECKPOINT_DIR / f"walker2d_sac_id{k}.pt",
+                                                                 **kw))
            for k in range(1, 6)},
     },
     # SAC on the authors' envs (docs/experts.md): antgoal_sac.pt and hand_rotate_sac.pt ship

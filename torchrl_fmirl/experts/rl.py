@@ -85,24 +85,31 @@ class TanhMeanNetwork(nn.Module):
 
 
 class SACExpert(TensorDictModuleBase):
-    """Deterministic policy of a trained SAC actor (``"observation"`` -> ``"action"``)."""
+    """Policy of a trained SAC actor (``"observation"`` -> ``"action"``).
 
-    def __init__(self, actor: ProbabilisticActor, info: dict | None = None):
+    ``deterministic=True``: the tanh of the Gaussian mean; ``False``: an action drawn from the
+    actor's TanhNormal (inside the bounds by construction), as an expert whose demonstrations are
+    written by a stochastic evaluation pass (the FM-IRL authors' PPO experts)."""
+
+    def __init__(self, actor: ProbabilisticActor, info: dict | None = None, deterministic: bool = True):
         super().__init__()
         self.actor = actor
         self.info = dict(info or {})
+        self.deterministic = bool(deterministic)
         self.in_keys, self.out_keys = ["observation"], ["action"]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        mode = ExplorationType.DETERMINISTIC if self.deterministic else ExplorationType.RANDOM
+        with set_exploration_type(mode):
             out = self.actor(tensordict.select("observation").copy())
         tensordict.set("action", out["action"])
         return tensordict
 
 
-def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SACExpert:
-    """The shipped SAC expert of ``task`` (or the ``.pt`` at ``path``, with its ``.json`` beside it)."""
+def load_sac_expert(task: str = "hopper", path: str | Path | None = None, deterministic: bool = True) -> SACExpert:
+    """The shipped SAC expert of ``task`` (or the ``.pt`` at ``path``, with its ``.json`` beside it);
+    ``deterministic=False`` samples its actions (:class:`SACExpert`)."""
     pt = Path(path) if path is not None else CHECKPOINT_DIR / f"{task}_sac.pt"
     meta_path = pt.with_suffix(".json")
     if not pt.is_file() or not meta_path.is_file():
@@ -117,7 +124,7 @@ def load_sac_expert(task: str = "hopper", path: str | Path | None = None) -> SAC
                            arch["action_low"], arch["action_high"])
     actor.load_state_dict(torch.load(pt, map_location="cpu", weights_only=True))
     actor.eval()
-    return SACExpert(actor, info)
+    return SACExpert(actor, info, deterministic=deterministic)
 
 
 def list_snapshots(run: str | Path, task: str) -> list[dict]:

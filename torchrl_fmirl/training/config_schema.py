@@ -60,6 +60,9 @@ COMMON = {
     "demos.subsample_seed": NONNEG_INT,
     "demos.coverage": Nullable(Float(0, 1, lo_open=True)),
     "demos.coverage_seed": NONNEG_INT,
+    "demos.fraction": Nullable(Float(0, 1, lo_open=True)),
+    "demos.fraction_seed": NONNEG_INT,
+    "protocol": Choice(("ours", "paper")),
     "task.name": Str(),
     "task.metric": Choice(("success", "return")),
     "task.num_envs": POS_INT,
@@ -77,6 +80,11 @@ COMMON = {
     "task.paper_scale.total_frames": POS_INT,
     "task.paper_scale.num_envs": POS_INT,
     "task.paper_scale.frames_per_batch": POS_INT,
+    "task.paper_protocol.demo_episodes": Nullable(POS_INT),
+    "task.paper_protocol.demo_transitions": Nullable(POS_INT),
+    "task.paper_protocol.coverage": Nullable(Float(0, 1, lo_open=True)),
+    "task.paper_protocol.fraction": Nullable(Float(0, 1, lo_open=True)),
+    "task.paper_protocol.demos": Nullable(Str()),
 }
 COLLECTOR = {
     "device": Device(),
@@ -214,13 +222,13 @@ SCHEMAS: dict[str, dict[str, Spec]] = {
 FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
 # task-preset keys a user's own preset may leave out (see docs/recipe.md, "Your own task")
 OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes", "task.demo_subsample",
-                      "task.fast")
+                      "task.fast", "task.paper_protocol")
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
-    "fmirl_ppo": ("task", "profile", "scale", "method", "discriminator", "student"),
-    "fmirl_sac": ("task", "profile", "scale", "method", "discriminator", "student"),
-    "bc": ("task",),
-    "fm_policy_rl": ("task", "algo", "discriminator"),
+    "fmirl_ppo": ("task", "protocol", "profile", "scale", "method", "discriminator", "student"),
+    "fmirl_sac": ("task", "protocol", "profile", "scale", "method", "discriminator", "student"),
+    "bc": ("task", "protocol"),
+    "fm_policy_rl": ("task", "protocol", "algo", "discriminator"),
 }
 
 
@@ -336,6 +344,13 @@ def _get(data, key):
 
 def _cross_checks(data: dict, recipe: str) -> None:
     """What no single key's type can say: relations between keys."""
+    section = data.get("task")
+    task: Mapping = section if isinstance(section, Mapping) else {}
+    if data.get("protocol") == "paper" and "paper_protocol" not in task:
+        raise ValueError(
+            f"config: protocol=paper reads the task preset's `paper_protocol:` section (demo_episodes, and "
+            f"optionally demos, demo_transitions, coverage, fraction), which task {task.get('name')!r} has none of; add it to the "
+            "preset or use protocol=ours")
     if recipe == "bc":
         return
     total, batch = _get(data, "collector.total_frames"), _get(data, "collector.frames_per_batch")

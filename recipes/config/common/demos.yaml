@@ -9,3 +9,5 @@ subsample: ${oc.select:task.demo_subsample,null}   # keep 1 transition in every 
 subsample_seed: 0
 coverage: null             # maze sets: keep the episodes of this fraction of start/goal scenarios (Table 4)
 coverage_seed: 0
+fraction: null             # keep a random share of the transitions left (applied last; the authors' traj-frac)
+fraction_seed: 0           # seed of that draw (protocol=paper: the run's seed, as the authors' loader)
