@@ -41,7 +41,7 @@ from torchrl_fmirl.training import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback
+from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
     acquire_run_lock,
@@ -199,7 +199,8 @@ def train(cfg: DictConfig) -> dict:
         "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
         "command": reproducing_command("recipes/bc.py"), "env": env_record,
     }
-    (run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": history}, indent=1))
+    write_bytes_atomic(run_dir / "metrics.json",
+                       json.dumps({"summary": summary, "history": history}, indent=1).encode())
     log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])
     mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
     log.info(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "

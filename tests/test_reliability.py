@@ -338,11 +338,16 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
 
     tasks = tmp_path / "my_tasks"
     (tasks / "task").mkdir(parents=True)
+    (tasks / "task" / "my_task.yaml").write_text("name: my_task\n")
     run = tmp_path / "run"
     _config_dir_run(run, tasks, ["task=my_task", "seed=1", f"hydra.run.dir={run}"])
     cli = str(tmp_path / "venv" / "bin" / "fmirl-ppo")  # the console command: its name is no recipe's
     expected = [cli, "--config-dir", str(tasks), "task=my_task", "seed=1", "ppo.lr=3e-4", f"hydra.run.dir={run}"]
-    argv = rewrite_resume_flag([cli, "--resume", str(run), "ppo.lr=3e-4"], recipe="fmirl_ppo")
+    # the recorded folder is taken only when the command names it again (the record is the run's data)
+    with pytest.raises(SystemExit, match=rf"taken only when this command names it: --resume {run} --config-dir"):
+        rewrite_resume_flag([cli, "--resume", str(run), "ppo.lr=3e-4"], recipe="fmirl_ppo")
+    argv = rewrite_resume_flag([cli, "--resume", str(run), "--config-dir", str(tasks), "ppo.lr=3e-4"],
+                               recipe="fmirl_ppo")
     assert argv == expected
     args = get_args_parser().parse_args(argv[1:])  # Hydra's own parser takes it: the flag, then every override
     assert args.config_dir == str(tasks) and args.overrides == expected[3:]
@@ -354,10 +359,11 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
     with pytest.raises(SystemExit, match=rf"--config-dir other refused: the run was started with --config-dir {tasks}"):
         rewrite_resume_flag([cli, "--resume", str(run), "--config-dir", "other"], recipe="fmirl_ppo")
     # the safety checks of resume stay: overrides against the recipe's schema, no other Hydra flag
+    named = ["--config-dir", str(tasks)]
     with pytest.raises(SystemExit, match="'no_such.key' is not a key of recipes/fmirl_ppo.py's config schema"):
-        rewrite_resume_flag([cli, "--resume", str(run), "no_such.key=1"], recipe="fmirl_ppo")
+        rewrite_resume_flag([cli, "--resume", str(run), *named, "no_such.key=1"], recipe="fmirl_ppo")
     with pytest.raises(SystemExit, match="override '--cfg' refused"):
-        rewrite_resume_flag([cli, "--resume", str(run), "--cfg", "job"], recipe="fmirl_ppo")
+        rewrite_resume_flag([cli, "--resume", str(run), *named, "--cfg", "job"], recipe="fmirl_ppo")
     # the recorded folder is gone: said, not silently dropped (Hydra would not find task=my_task)
     tasks.rename(tmp_path / "moved")
     with pytest.raises(SystemExit,
@@ -376,8 +382,9 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
     # a config dir inside the run directory came with it: re-applied only when the command names it
     inside = tmp_path / "inside"
     _config_dir_run(inside, inside / "presets", ["task=t"])
-    (inside / "presets").mkdir()
-    with pytest.raises(SystemExit, match="lies inside the run directory"):
+    (inside / "presets" / "task").mkdir(parents=True)
+    (inside / "presets" / "task" / "t.yaml").write_text("name: t\n")
+    with pytest.raises(SystemExit, match="a folder inside the run directory, which came with it"):
         rewrite_resume_flag([cli, "--resume", str(inside)], recipe="fmirl_ppo")
     assert rewrite_resume_flag([cli, "--resume", str(inside), "--config-dir", str(inside / "presets")],
                                recipe="fmirl_ppo")[1:3] == ["--config-dir", str(inside / "presets")]

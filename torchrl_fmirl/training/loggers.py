@@ -202,6 +202,11 @@ def plot_learning_curve(history: list[dict], path: str | os.PathLike, metric: st
     ax.legend()
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:  # a finished file or none, and never a write through a link at `path`: os.replace swaps the name
+        fig.savefig(tmp, dpi=100, format="png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
     return path

@@ -35,6 +35,7 @@ from torchrl_fmirl.training.checkpoint import (
     save_checkpoint,
     save_checkpoint_and_replay_buffer,
     set_rng_state,
+    write_bytes_atomic,
 )
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
@@ -395,7 +396,11 @@ def acquire_run_lock(run_dir) -> Path:
     if key in _LOCKS:
         return lock
     run_dir.mkdir(parents=True, exist_ok=True)
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    check_no_links(run_dir)
+    try:  # O_NOFOLLOW: a .lock that is a link is refused, never truncated through
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as err:
+        raise RuntimeError(f"run directory {run_dir}: cannot open its lock file {lock} ({err.strerror})") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -410,6 +415,25 @@ def acquire_run_lock(run_dir) -> Path:
     os.write(fd, str(os.getpid()).encode())
     _LOCKS[key] = fd
     return lock
+
+
+def check_no_links(run_dir) -> None:
+    """Refuse a run directory holding a symbolic link whose target lies outside it.
+
+    A run writes, appends to and replaces files in its directory (the lock, logs, CSVs, metrics,
+    plots, checkpoints); a link placed there by whoever made the directory would carry those
+    writes to its target. Links that stay inside (wandb's ``latest-run`` and log links) are
+    harmless; the directory itself may be a link the user made."""
+    root = Path(run_dir)
+    inside = Path(os.path.realpath(root))
+    for folder, dirs, files in os.walk(root, followlinks=False):
+        for name in (*dirs, *files):
+            path = Path(folder) / name
+            if path.is_symlink() and not Path(os.path.realpath(path)).is_relative_to(inside):
+                raise RuntimeError(
+                    f"run directory {root}: {path} is a symbolic link to {os.readlink(path)}, outside the run "
+                    "directory; a run writes only inside its directory, and a write through the link would land "
+                    "there: remove the link or use another run directory")
 
 
 def holds_a_run(run_dir) -> str | None:
@@ -759,7 +783,8 @@ class TrainingRun:
             "command": reproducing_command(self.script), "env": self.env_record,
             **(extra_summary or {}),
         }
-        (self.run_dir / "metrics.json").write_text(json.dumps({"summary": summary, "history": self.history}, indent=1))
+        write_bytes_atomic(self.run_dir / "metrics.json",
+                           json.dumps({"summary": summary, "history": self.history}, indent=1).encode())
         log_run_artifacts(self.logger, f"{self.cfg.logger.exp_name}-student",
                           [self.run_dir / "student.pt2", self.run_dir / "metrics.json"])
         log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
@@ -812,6 +837,40 @@ def _parse_override(override, recipe: str, where: str) -> tuple[str, str]:
         raise SystemExit(f"--resume: {where}: override {override!r} refused: {key!r} is not a key of "
                          f"recipes/{recipe}.py's config schema{hint}")
     return key, value
+
+
+_OPTION_NAME = __import__("re").compile(r"^[A-Za-z0-9_]+$")
+
+
+def recipe_config_dir(script: str | None) -> Path | None:
+    """The folder of the recipes' own Hydra configs: beside ``script`` when it is a recipe file of
+    a checkout, else the installed ``torchrl_fmirl.recipes.config`` package's folder."""
+    if script and script.endswith(".py") and (Path(script).parent / "config").is_dir():
+        return Path(script).parent / "config"
+    import importlib.util
+
+    spec = importlib.util.find_spec("torchrl_fmirl.recipes.config")
+    locations = list(spec.submodule_search_locations or []) if spec else []
+    return Path(locations[0]) if locations else None
+
+
+def check_group_choice(key: str, value: str, recipe: str, where: str, config_dirs: Sequence[Path]) -> None:
+    """A recorded or repeated group choice (``task=...``) must name an option of the group: a
+    plain name (no path separator, no ``..``) with a ``<group>/<name>.yaml`` in the recipes' configs
+    or in the ``--config-dir`` named on this command line. A run directory is someone else's data:
+    a choice such as ``task=../../runs/X/presets/evil`` would load a preset from it, and a preset
+    can set ``hydra.*`` keys (callbacks) that run code."""
+    from torchrl_fmirl.training.config_schema import GROUPS
+
+    if key not in GROUPS.get(recipe, ()):
+        return
+    if not _OPTION_NAME.match(value):
+        raise SystemExit(f"--resume: {where}: group choice {key}={value!r} refused: an option is a plain name "
+                         "(letters, digits, _), never a path")
+    if not any((d / key / f"{value}.yaml").is_file() for d in config_dirs):
+        raise SystemExit(f"--resume: {where}: group choice {key}={value!r} refused: no {key}/{value}.yaml among the "
+                         f"recipe's configs or the --config-dir named on this command line "
+                         f"({', '.join(str(d) for d in config_dirs) or 'none found'})")
 
 
 def _split_config_dir(args: Sequence[str]) -> tuple[str | None, list[str]]:
@@ -872,20 +931,24 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
       config is then validated by the recipe like any other. Nothing is instantiated from it.
     - Overrides given with ``--resume`` are applied if their key is in :data:`RESUME_MUTABLE`
       (learning rates included: the optimizers take them over their loaded state), accepted
-      if they repeat the run's value, and refused with a message otherwise.
-    - The run directory is locked (``.lock``) before Hydra writes in it.
+      if they repeat the run's value, and refused with a message otherwise. A group choice
+      (``task=...``) must name an option of the recipes' configs or of the ``--config-dir`` named
+      on this command line (:func:`check_group_choice`).
+    - The run directory is locked (``.lock``) before Hydra writes in it, and refused if it holds a
+      symbolic link (:func:`check_no_links`).
     - A run directory with a config (``hydra/overrides.yaml``) but no checkpoint yet (a run
       killed before its first one) restarts from scratch with that config.
     - ``--allow-empty-buffer`` (with ``--resume`` only): an off-policy recipe whose checkpoint's
       replay buffer is missing continues with an empty buffer (``TrainingRun(allow_empty_buffer=)``)
       instead of stopping with the error that names the folder.
-    - ``--config-dir DIR`` (a folder of the user's own presets, e.g. ``DIR/task/my_task.yaml``): the
-      one the run was started with (:func:`recorded_config_dir`, a path, never code) is put back
-      in front of the overrides, where Hydra's parser takes flags. Given again with ``--resume``
-      it must be the same folder; one inside the run directory (it came with the run, and a
-      preset can set ``hydra.*`` keys) is re-applied only when the command line names it too.
+    - ``--config-dir DIR`` (a folder of the user's own presets, e.g. ``DIR/task/my_task.yaml``): a
+      run started with one (:func:`recorded_config_dir`, read as a path, never code) resumes only
+      when this command names the same folder again (a preset can set ``hydra.*`` keys, which run
+      code, and the run directory's record of it is someone else's data); it goes in front of the
+      overrides, where Hydra's parser takes flags.
 
-    Without ``--resume``, an explicit ``hydra.run.dir`` that already holds a run is refused, and a
+    Without ``--resume``, an explicit ``hydra.run.dir`` (also ``+``/``++hydra.run.dir``) is created
+    and locked before Hydra writes in it, one that already holds a run is refused, and a
     ``--config-dir`` is moved in front of the overrides. ``recipe`` (``fmirl_ppo``, ...) names the
     schema the overrides are checked against; by default the stem of ``argv[0]`` (the script).
     """
@@ -900,17 +963,18 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
                              "empty replay buffer anyway)")
         argv = [a for a in argv if a != "--allow-empty-buffer"]
     if "--resume" not in argv:
-        fresh_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.startswith("hydra.run.dir=")), None)
+        fresh_dir = next((a.split("=", 1)[1] for a in argv[1:] if a.lstrip("+").startswith("hydra.run.dir=")), None)
         if fresh_dir:
+            # locked before Hydra writes hydra/*.yaml into it: a second start into the same folder
+            # is refused here, before it could rewrite the live run's recorded config
+            try:
+                acquire_run_lock(fresh_dir)
+            except RuntimeError as err:
+                raise SystemExit(str(err)) from None
             marker = holds_a_run(fresh_dir)
             if marker:
                 raise SystemExit(f"{fresh_dir} already holds a run ({marker}); a fresh run would take over its "
                                  f"history. Continue it with --resume {fresh_dir}, or choose another hydra.run.dir")
-            if Path(fresh_dir).exists():
-                try:
-                    acquire_run_lock(fresh_dir)
-                except RuntimeError as err:
-                    raise SystemExit(str(err)) from None
         config_dir, others = _split_config_dir(argv[1:])
         # Hydra's parser takes its flags before the overrides or after all of them, not in between
         return argv[:1] + (["--config-dir", config_dir] if config_dir is not None else []) + others
@@ -944,11 +1008,14 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
         if not os.path.isdir(config_dir):
             raise SystemExit(f"--resume: the run was started with --config-dir {config_dir} (hydra/hydra.yaml), which "
                              "is not a folder any more; put its presets back there to resume")
-        if given_dir is None and Path(os.path.realpath(config_dir)).is_relative_to(os.path.realpath(run_dir)):
-            raise SystemExit(f"--resume: the recorded --config-dir {config_dir} lies inside the run directory (it came "
-                             "with the run, and a preset can set hydra.* keys, which run code); it is re-applied only "
-                             f"when the command names it: --resume {run_dir} --config-dir {config_dir}")
-        print(f"--resume: --config-dir {config_dir} (recorded in {run_dir / 'hydra' / 'hydra.yaml'})", file=sys.stderr)
+        if given_dir is None:
+            inside = Path(os.path.realpath(config_dir)).is_relative_to(os.path.realpath(run_dir))
+            raise SystemExit(
+                f"--resume: the run was started with --config-dir {config_dir} (recorded in its hydra/hydra.yaml"
+                + (", a folder inside the run directory, which came with it" if inside else "")
+                + "); presets can set hydra.* keys, which run code, so a config dir is taken only when this command "
+                f"names it: --resume {run_dir} --config-dir {config_dir}")
+    choice_dirs = [d for d in (recipe_config_dir(argv[0]), Path(config_dir) if config_dir else None) if d is not None]
     saved = run_dir / "hydra" / "overrides.yaml"
     previous: list[str] = []
     if saved.exists():
@@ -962,12 +1029,13 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
         for o in data:
             if isinstance(o, str) and o.startswith("hydra.run.dir="):
                 continue
-            _parse_override(o, recipe, str(saved))
+            check_group_choice(*_parse_override(o, recipe, str(saved)), recipe, str(saved), choice_dirs)
             previous.append(o)
     saved_values = dict(o.split("=", 1) for o in previous)
     saved_cfg = None
     for o in rest[1:]:
         key, value = _parse_override(o, recipe, "the command line")
+        check_group_choice(key, value, recipe, "the command line", choice_dirs)
         if key in RESUME_MUTABLE or saved_values.get(key) == value:
             continue
         if saved_cfg is None and (run_dir / "hydra" / "config.yaml").exists():

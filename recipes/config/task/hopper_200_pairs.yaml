@@ -1,6 +1,6 @@
 # Hopper-v5 from 200 expert (s, a) pairs, return. The embedded default: FM-IRL against behaviour
 # cloning and the adversarial baselines where cloning is starved (docs/results.md, "The embedded
-# default"); about 8 minutes on 2 CPU cores.
+# default").
 defaults:
   - hopper
   - _self_
