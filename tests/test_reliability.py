@@ -601,3 +601,24 @@ def test_killed_at_random_moments_then_resumed(tmp_path):
     history = json.loads((run_dir / "metrics.json").read_text())["history"]
     assert [r["frames"] for r in history] == list(range(0, 3073, 256))
     assert [r["iteration"] for r in history] == list(range(len(history)))
+
+
+@pytest.mark.parametrize("sections, what, key", [
+    ({"sac": {"lr": 3e-4}, "discriminator": {"lr": 1e-3}}, "sac", "sac.lr"),
+    ({"sac": {"lr": 3e-4}, "discriminator": {"lr": 1e-3}}, "discriminator", "discriminator.lr"),
+    ({"ppo": {"lr": 3e-4}, "discriminator": {"lr": 1e-3}}, "ppo", "ppo.lr"),
+    ({"optim": {"lr": 3e-4}}, "fm_ppo", "optim.lr"),
+])
+def test_the_nan_guard_advises_the_learning_rate_of_the_loss_that_failed(tmp_path, sections, what, key):
+    # a SAC run was told to lower ppo.lr, a key it does not have
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from torchrl_fmirl.training.run import NonFiniteLossError
+
+    run, _, _ = _tiny_run(tmp_path / "run", allow_resume=False)
+    run.cfg = OmegaConf.merge(run.cfg, sections)
+    run.begin_iteration(10)
+    run.checkpoint()
+    with pytest.raises(NonFiniteLossError, match=rf"--resume {tmp_path / 'run'} {key}=\.\.\.\)"):
+        run.total_loss(TensorDict({"loss_x": torch.tensor(float("nan"))}, []), what)

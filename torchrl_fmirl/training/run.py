@@ -6,6 +6,7 @@ the non-finite-loss guard. The recipes keep only their training loop.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -610,10 +611,20 @@ class TrainingRun:
         else:
             save_checkpoint(state, self.ckpt_path)
 
-    def _keep_last_good(self, state: dict | None = None) -> str:
+    def _lr_key(self, what: str | None) -> str:
+        """The learning-rate key of the optimizer behind ``what`` (``discriminator``, ``sac``,
+        ``ppo``, ...) in this run's config, for the NaN guard's advice; the student's otherwise."""
+        present = [k for k in ("discriminator.lr", "sac.lr", "ppo.lr", "optim.lr")
+                   if OmegaConf.select(self.cfg, k, default=None) is not None]
+        own = f"{what}.lr" if what else None
+        student = next((k for k in present if k != "discriminator.lr"), None)
+        return own if own in present else (student or (present[0] if present else "the learning rate"))
+
+    def _keep_last_good(self, state: dict | None = None, what: str | None = None) -> str:
         """On a non-finite loss: the live state goes to ``checkpoint.nonfinite.pt`` (for
         inspection; never loaded by --resume), the good checkpoints stay untouched. Returns the
-        sentence saying where the last good state is."""
+        sentence saying where the last good state is; ``what`` names the loss that failed, so the
+        advice names its learning rate."""
         bad_path = self.run_dir / "checkpoint.nonfinite.pt"
         try:
             save_checkpoint(state if state is not None else self._state(), bad_path, keep_backup=False)
@@ -626,7 +637,7 @@ class TrainingRun:
                 good = (f"the last good checkpoint {used} (frame {ckpt['frames']}, iteration "
                         f"{ckpt.get('iteration')}) was not written over; resume from it with --resume "
                         f"{self.run_dir} after fixing the cause (e.g. a lower learning rate: "
-                        f"--resume {self.run_dir} ppo.lr=...)")
+                        f"--resume {self.run_dir} {self._lr_key(what)}=...)")
             except Exception as err:  # noqa: BLE001
                 good = f"no usable checkpoint to fall back on ({err})"
         else:
@@ -701,7 +712,7 @@ class TrainingRun:
         return {"frames": self.frames, "iteration": self.iteration}
 
     def total_loss(self, losses: TensorDictBase, what: str):
-        return guarded_total_loss(losses, what, self.iteration, self._keep_last_good)
+        return guarded_total_loss(losses, what, self.iteration, functools.partial(self._keep_last_good, what=what))
 
     def end_iteration(self, row: dict, show: Mapping[str, str] | None = None) -> dict:
         """Add timing, evaluate when due, log, checkpoint when due, advance the progress bar;
