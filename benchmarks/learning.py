@@ -20,6 +20,10 @@ paper, learning curves and a JSON record.
 
     python benchmarks/learning.py list                        # methods and tasks known to the grid
 
+    # CIs over seeds, normalized scores, IQMs, P(improvement), performance profiles: from
+    # docs/results.json alone, into docs/results.md's report section (aggregate also runs it)
+    python benchmarks/learning.py report                      # = python benchmarks/report.py
+
 ``run``:
 - ``--frames N`` sets ``collector.total_frames=N`` of the RL recipes; without it each recipe's
   embedded default budget of the task is used (pointmaze: 204,800 frames). The BC baselines (FP,
@@ -49,6 +53,13 @@ table shows the entry of the current default settings (the cell's config compose
 counts and intervals not counted; then the newest: ``pick_for_table``), and every other entry (studies,
 older profiles, other budgets, rows recorded before per-run records) is listed under it, labelled.
 ``--only-out`` ignores the record.
+Each run also keeps ``untrained_score`` and ``demo_score`` (its ``metrics.json`` summary's; BC runs
+have no untrained student: null; null too for runs recorded before the fields, for which
+benchmarks/report.py falls back on the eval curve's frame-0 point and the demonstrations'
+metadata), each row its ``protocol`` (``paper`` where the run's composed config, or for older
+records its command, sets ``protocol=paper``; else ``ours``); ``current`` is picked per protocol.
+After the rows are merged, ``aggregate`` reruns benchmarks/report.py on them (where rliable is
+installed), so that the statistics section always describes the rows beside it.
 Final score of a run = ``summary.final["eval/<metric>_mean"]`` of its metrics.json
 (the last evaluation, ``eval.final_episodes`` episodes); a results.json row's ``frames`` is the
 runs' ``summary.frames`` (BC: the grid's ``--frames``, null without it, next to ``train_steps``
@@ -74,6 +85,7 @@ import dataclasses
 import datetime as _dt
 import functools
 import hashlib
+import importlib.util
 import json
 import os
 import shlex
@@ -641,7 +653,9 @@ def load_runs(out: Path) -> list[dict]:
             curve = [(r["frames"], r[key]) for r in metrics["history"] if key in r]
         runs.append({
             "task": task, "method": method, "budget": budget, "settings": run_settings(run_dir),
-            "env": summary.get("env"),
+            "env": summary.get("env"), "protocol": run_protocol(run_dir, summary.get("command")),
+            # the normalization anchors of benchmarks/report.py (BC runs have no untrained student: None)
+            "untrained_score": summary.get("untrained_score"), "demo_score": summary.get("demo_score"),
             "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
@@ -652,7 +666,32 @@ def load_runs(out: Path) -> list[dict]:
 
 
 RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env",
-              "grid_commands")
+              "grid_commands", "untrained_score", "demo_score")
+
+
+def command_protocol(commands) -> str:
+    """``paper`` when a recipe command (a string, or a list of them) sets ``protocol=paper``, else
+    ``ours`` (the default, and what every run recorded before the ``protocol`` group was)."""
+    for command in [commands] if isinstance(commands, str) else commands or []:
+        try:
+            tokens = shlex.split(command or "")
+        except ValueError:
+            tokens = (command or "").split()
+        if any(t.lstrip("+") == "protocol=paper" for t in tokens):
+            return "paper"
+    return "ours"
+
+
+def run_protocol(run_dir: Path, command: str | None) -> str:
+    """The run's data regime: its composed config's ``protocol`` (``hydra/config.yaml``), or, for a
+    run without one, :func:`command_protocol` of its command."""
+    import yaml
+
+    path = run_dir / "hydra" / "config.yaml"
+    cfg = (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+    if isinstance(cfg, dict) and cfg.get("protocol") in ("ours", "paper"):
+        return cfg["protocol"]
+    return command_protocol(command)
 
 
 def stored_runs(rows: list[dict]) -> list[dict]:
@@ -666,6 +705,7 @@ def stored_runs(rows: list[dict]) -> list[dict]:
         for r in row["runs"]:
             runs.append({"task": row["task"], "method": row["method"], "budget": row["budget_name"],
                          "settings": base_settings(row.get("settings")), "metric": row["metric"], "run_dir": None,
+                         "protocol": row.get("protocol") or command_protocol(r.get("command")),
                          **{k: r.get(k) for k in RUN_FIELDS},
                          "curve": [tuple(p) for p in r.get("curve") or []]})
             if r.get("grid_commands"):  # records before `invocation_covers` may name the next cell's command
@@ -726,8 +766,12 @@ def git_commit() -> str:
 def make_rows(groups, commit: str, date: str) -> list[dict]:
     """One ``final`` row per entry (task, method, budget, settings), with each seed's run (score,
     curve, command, commit) so a later aggregate can pool new seeds with it; ``current``: the
-    entry shown in the table for its (task, method), see :func:`pick_for_table`."""
-    picked = {id(runs) for _, runs in pick_for_table(groups).values()}
+    entry shown in the table for its (task, method), see :func:`pick_for_table`, picked within each
+    ``protocol`` (a ``protocol=paper`` entry is the current one of its regime, never a study of the
+    default one: benchmarks/report.py reports each protocol's current entries apart)."""
+    protocols = {runs[0].get("protocol") or "ours" for runs in groups.values()}
+    picked = {id(runs) for protocol in protocols for _, runs in pick_for_table(
+        {k: v for k, v in groups.items() if (v[0].get("protocol") or "ours") == protocol}).values()}
     rows = []
     for (task, method, budget, settings), runs in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
         mean, std = mean_std([r["score"] for r in runs])
@@ -735,6 +779,7 @@ def make_rows(groups, commit: str, date: str) -> list[dict]:
         frames = runs[0]["frames"]
         row = {"task": task, "method": method, "seeds": [r["seed"] for r in runs], "frames": frames,
                "budget_name": budget, "settings": settings, "current": id(runs) in picked,
+               "protocol": runs[0].get("protocol") or "ours",  # one per entry: the fingerprint holds it
                "metric": runs[0]["metric"], "mean": mean, "std": std, "commit": commit,
                "command": [r["command"] for r in runs], "date": date,
                "run_commits": sorted({r["run_commit"] for r in runs if r["run_commit"]}),
@@ -971,6 +1016,13 @@ def aggregate(args: argparse.Namespace) -> int:
     print(f"table: {md_path}; rows: {json_path} ({len(merged)} in all, {len(rows)} from {len(fresh)} run(s) under "
           f"{', '.join(map(str, outs))}" + ("" if args.only_out else f" and {len(runs) - len(fresh)} recorded in "
                                              f"{json_path.name}") + ")")
+    # the statistics section is a function of results.json: regenerated with it, so that it never
+    # describes other rows than the file beside it (tests/test_report.py checks the committed pair)
+    if importlib.util.find_spec("rliable") is None:
+        print("statistics: rliable is not installed (pip install -e '.[bench]'): run python benchmarks/report.py "
+              "once it is", file=sys.stderr)
+    else:
+        report_main(["--results-json", str(json_path), "--results-md", str(md_path), "--img-dir", str(img_dir)])
     return 0
 
 
@@ -1019,7 +1071,8 @@ def at_frames_rows(groups, frames_list: list[int], reach: dict[str | None, float
             row = {"task": task, "method": method, "kind": "at_frames", "frames": frames,
                    "seeds": sorted(r["seed"] for r, _ in scored), "metric": runs[0]["metric"], "mean": mean,
                    "std": std, "run_frames": runs[0]["frames"], "budget": budget, "budget_name": budget,
-                   "settings": runs[0]["settings"], "commit": commit, "date": date,
+                   "settings": runs[0]["settings"], "protocol": runs[0].get("protocol") or "ours",
+                   "commit": commit, "date": date,
                    "command": [r["command"] for r, _ in sorted(scored, key=lambda x: x[0]["seed"])],
                    "run_commits": sorted({r["run_commit"] for r, _ in scored if r["run_commit"]})}
             threshold = reach.get(task, reach.get(None))
@@ -1101,10 +1154,26 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
     a.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))
     sub.add_parser("list", help="known methods and tasks")
+    sub.add_parser("report", add_help=False,
+                   help="the statistics section from results.json alone: python benchmarks/report.py, whose options "
+                        "it takes (--help lists them)")
     return p
 
 
+def report_main(argv: list[str]) -> int:
+    """``benchmarks/report.py``'s ``main`` (imported here, not at the top: it needs rliable, scipy)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    try:
+        import report
+    finally:
+        sys.path.pop(0)
+    return report.main(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["report"]:  # every option is report.py's: passed on as given
+        return report_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "list":
@@ -1121,7 +1190,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown method(s) {bad_m}; known: {', '.join(METHODS)}")
         if len(set(args.seeds)) != len(args.seeds):
             parser.error(f"--seeds: repeated seed in {args.seeds}")
-        return run_grid(args, sys.argv[1:] if argv is None else list(argv))
+        return run_grid(args, argv)
     try:
         args.reach = reach_thresholds(args.reach)
     except ValueError as err:

@@ -13,6 +13,7 @@ from torchrl_fmirl.data import available_demonstrations, load_demonstrations, lo
 from torchrl_fmirl.envs import TASKS, make_env
 from torchrl_fmirl.experts import EXPERTS, make_expert
 from torchrl_fmirl.experts.rl import CHECKPOINT_DIR, SACExpert, load_sac_expert
+from torchrl_fmirl.training.checkpoint import save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,7 +112,7 @@ def test_train_expert_smoke(tmp_path):
     assert saved["env"] == {"horizon": 1000}
     saved["env"]["horizon"] = 900
     (tmp_path / "changed").mkdir()
-    torch.save(saved, tmp_path / "changed" / "checkpoint.pt")
+    save_checkpoint(saved, tmp_path / "changed" / "checkpoint.pt")  # verified, as the tool writes its own
     changed = [*cmd, "--resume"]
     changed[changed.index("--output") + 1] = str(tmp_path / "changed")
     other = subprocess.run(changed, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)

@@ -4,7 +4,9 @@
     python recipes/tools/evaluate.py --policy <run>/student.pt2 --task fetch_pick --noise-scale 1.5 --episodes 100
 
 The student file is the torch.export program written by the training recipes (raw observation →
-deterministic action); it loads with plain `torch.export.load(path).module()`. The last printed line is JSON.
+deterministic action; it loads with plain `torch.export.load(path).module()`), or a `.safetensors` student
+(`export_student(policy, "student.safetensors")`: an MLP's weights and architecture, rebuilt here without
+torch.export or pickle). Either is checked before anything in it is read as code. The last printed line is JSON.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from torchrl_fmirl.training.export import UnsafeStudentError
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="student.pt2 written by a training recipe")
+    p.add_argument("--policy", required=True, help="student.pt2 written by a training recipe, or a student.safetensors")
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=12345)
@@ -29,7 +31,8 @@ def main() -> None:
     args = p.parse_args()
 
     knobs = {} if args.noise_scale is None else {"noise_scale": args.noise_scale}
-    try:  # checked before torch opens it: no pickle, no guard code, ATen operators only
+    try:  # checked before torch opens it: no pickle, no guard code, ATen operators only, no
+        # shape text but size formulas; a .safetensors student: its metadata and tensors
         student = load_student(args.policy)
     except (UnsafeStudentError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate.py --policy: {err}") from None

@@ -1,4 +1,4 @@
-"""Atomic, pickle-free checkpoints and RNG state capture for resumable runs.
+"""Atomic, pickle-free, verified checkpoints and RNG state capture for resumable runs.
 
 Why not ``torchrl.checkpoint`` (torchrl 0.15's ``Checkpoint`` / ``RunCheckpointer`` /
 ``CheckpointRotation``)? Its default state-dict payload is a tensordict directory read back with
@@ -9,30 +9,81 @@ could run code when opened. The single-file format here is read with
 fallback to the backup are implemented below, and so is the pairing of a checkpoint with the
 replay buffer saved with it (:func:`save_checkpoint_and_replay_buffer`,
 :func:`load_paired_replay_buffer`).
+
+The file format (``torchrl_fmirl.checkpoint/1``): the torch zip archive ``torch.save`` writes,
+whose zip comment (the end-of-central-directory record's, which torch never writes and ignores
+on load, so ``torch.load(path, weights_only=True)`` still reads the file) holds an integrity
+record::
+
+    torchrl_fmirl.checkpoint/1\\n{"method": ..., "recipe": ..., "student": ..., ...}\\n<sha256 hex>
+
+The SHA-256 covers every byte of the file before it (the whole archive, the comment's length
+field and the JSON identity of the run that wrote it), so a bit flip anywhere is detected
+without unpickling anything: in the archive or the JSON (the hash differs), in the hash itself
+(it no longer matches), in the record's framing (no record at the end of a zip: refused).
+
+:func:`load_checkpoint` checks, in this order: the hash; the recipe / method / student the
+caller expects; ``torch.load(weights_only=True)`` (pickled code is refused by name, whatever
+torch's wording); then the content: no NaN in any tensor, counters (``frames``,
+``iteration``, ...) non-negative integers. A failure is a :class:`CheckpointLoadError` naming the
+file and the field; :func:`load_checkpoint_with_fallback` then uses the backup. Files without
+the record (plain ``torch.save``, versions before 0.1.0's verified checkpoints) are refused
+unless ``allow_unverified=True``.
+
+A write that fails (full disk, read-only or foreign-owned run directory) is a one-line
+:class:`CheckpointWriteError` naming the path and the cause (``ENOSPC``, ``EROFS``, ``EACCES``,
+...); the previous checkpoint and its backup are never written over. Replay buffers (which
+torchrl writes through memory maps, where a full disk is a ``SIGBUS`` rather than an error)
+get their disk space reserved first.
 """
 from __future__ import annotations
 
+import errno
+import hashlib
+import io
+import json
 import logging
+import math
 import os
 import pickle
 import random
+import re
 import shutil
 import tempfile
 import warnings
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 
 from torchrl_fmirl._safe_files import UnsafeFileError, check_tensordict_dir
+from torchrl_fmirl._version import __version__ as _PACKAGE_VERSION
 
 log = logging.getLogger("torchrl_fmirl")
 
 
 class CheckpointLoadError(ValueError):
-    """A checkpoint file is missing, corrupt, or holds pickled code; the message names the file."""
+    """A checkpoint file is missing, corrupt, altered, holds pickled code or values out of range;
+    the message names the file (and the field)."""
+
+
+class CheckpointMismatchError(CheckpointLoadError):
+    """A checkpoint written by another recipe, method or student kind than the run loading it."""
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint or replay buffer could not be written (``errno``: the cause, e.g.
+    ``ENOSPC``); the message (one line) names the path, the cause, and what was kept."""
+
+    def __init__(self, code: int | None, message: str):
+        super().__init__(code, message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def rng_state() -> dict:
@@ -77,15 +128,50 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _write_atomic(path: Path, write, *, keep_backup: bool, mode: int | None = None) -> Path:
+# ---------------------------------------------------------------- write errors
+_CAUSES = {errno.ENOSPC: "no space left on device", errno.EROFS: "read-only file system",
+           errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+           errno.EDQUOT: "disk quota exceeded", errno.EIO: "input/output error",
+           errno.EFBIG: "file too large", errno.ENAMETOOLONG: "file name too long"}
+
+
+def _cause(err: OSError) -> str:
+    """``no space left on device (ENOSPC)``: the errno's meaning and name."""
+    code = err.errno
+    if code is None:
+        return " ".join(str(err).split()) or type(err).__name__
+    return f"{_CAUSES.get(code) or os.strerror(code).lower()} ({errno.errorcode.get(code, code)})"
+
+
+def _write_error(err: OSError, target: Path, what: str, kept: str) -> CheckpointWriteError:
+    if isinstance(err, CheckpointWriteError):
+        return err
+    return CheckpointWriteError(err.errno, f"{target}: cannot write {what}: {_cause(err)}; {kept}")
+
+
+def _kept_checkpoint(path: Path) -> str:
+    """What a failed checkpoint write left, for its message."""
+    backup = backup_path(path)
+    if path.exists():
+        return (f"the previous checkpoint {path}{' and its backup are' if backup.exists() else ' is'} unchanged "
+                "(fix the cause, then --resume the run)")
+    if backup.exists():
+        return f"the previous checkpoint is kept as {backup} (fix the cause, then --resume the run)"
+    return "no checkpoint was there before"
+
+
+def _write_atomic(path: Path, write, *, keep_backup: bool, mode: int | None = None,
+                  what: str = "the file", kept=None) -> Path:
     """``write(file)`` into a temporary file beside ``path``, fsync'd, then renamed over
     ``path`` (the replaced file kept as :func:`backup_path` with ``keep_backup``); ``mode``: the
-    new file's permissions (default: ``mkstemp``'s owner-only 0600)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for stale in path.parent.glob(path.name + ".*.tmp"):  # left by a writer killed mid-write
-        stale.unlink(missing_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    new file's permissions (default: ``mkstemp``'s owner-only 0600). An ``OSError`` (full disk,
+    read-only folder, ...) is a :class:`CheckpointWriteError`; ``path`` stays as it was."""
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for stale in path.parent.glob(path.name + ".*.tmp"):  # left by a writer killed mid-write
+            stale.unlink(missing_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
         if mode is not None:
             os.chmod(tmp, mode)
         with os.fdopen(fd, "wb") as f:
@@ -96,9 +182,15 @@ def _write_atomic(path: Path, write, *, keep_backup: bool, mode: int | None = No
             os.replace(path, backup_path(path))  # killed here: the backup is found by the loader
         os.replace(tmp, path)
         _fsync_dir(path.parent)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    except BaseException as err:
+        if tmp is not None and os.path.exists(tmp):
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        if isinstance(err, OSError):
+            raise _write_error(err, path, what, kept(path) if kept is not None else
+                               f"{path} is unchanged" if path.exists() else "nothing was written over") from None
         raise
     return path
 
@@ -111,52 +203,385 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     return _write_atomic(path, lambda f: f.write(data), keep_backup=False, mode=mode)
 
 
-def save_checkpoint(state: dict, path: str | os.PathLike, *, keep_backup: bool = True) -> Path:
+# ---------------------------------------------------------------- the integrity record
+FORMAT = "torchrl_fmirl.checkpoint/1"
+_MAGIC = (FORMAT + "\n").encode()
+_EOCD = b"PK\x05\x06"  # the zip end-of-central-directory record: 22 bytes + its comment
+_HEX64 = re.compile(rb"[0-9a-f]{64}")
+IDENTITY_FIELDS = ("recipe", "method", "student")
+
+
+def _seal(body: bytes, record: dict) -> bytes:
+    """``body`` (a ``torch.save`` zip archive) with the integrity record as its zip comment."""
+    if len(body) < 22 or body[-22:-18] != _EOCD or body[-2:] != b"\0\0":
+        raise RuntimeError("save_checkpoint: torch.save did not write a zip archive ending in a comment-free "
+                           "end-of-central-directory record; the integrity record cannot be added")
+    meta = json.dumps(record, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+    comment_len = len(_MAGIC) + len(meta) + 1 + 64
+    if comment_len > 0xFFFF:
+        raise ValueError(f"save_checkpoint: the checkpoint's metadata is too long ({len(meta)} bytes of JSON)")
+    prefix = body[:-2] + comment_len.to_bytes(2, "little") + _MAGIC + meta + b"\n"
+    return prefix + hashlib.sha256(prefix).hexdigest().encode()
+
+
+def _inspect(data: bytes) -> tuple[str, Any]:
+    """``("ok", record)``, ``("mismatch", (recorded, actual))``, ``("damaged", why)`` or
+    ``("none", None)`` (no record: a plain ``torch.save`` archive, or not a zip archive at all)."""
+    recorded = data[-64:]
+    actual = hashlib.sha256(data[:-64]).hexdigest()
+    at = data.rfind(_MAGIC, max(0, len(data) - 0xFFFF - 64))
+    if _HEX64.fullmatch(recorded) and recorded.decode() == actual:
+        eocd = at - 22
+        if at < 22 or data[eocd:eocd + 4] != _EOCD or \
+                int.from_bytes(data[eocd + 20:eocd + 22], "little") != len(data) - at:
+            return "damaged", "its integrity record is not the zip comment it should be"
+        try:
+            record = json.loads(data[at + len(_MAGIC):-65].decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            return "damaged", "its integrity record's JSON is unreadable"
+        if not isinstance(record, dict):
+            return "damaged", "its integrity record's JSON is not an object"
+        return "ok", record
+    if at >= 0:
+        return "mismatch", (recorded.decode("ascii", "replace"), actual)
+    eocd = data.rfind(_EOCD, max(0, len(data) - 0xFFFF - 22))
+    if eocd >= 0 and eocd + 22 < len(data):  # a zip with a comment (torch writes none): ours, damaged
+        return "damaged", "its integrity record (the zip comment) is damaged"
+    return "none", None
+
+
+def checkpoint_info(path: str | os.PathLike) -> dict:
+    """The integrity record of a checkpoint written by :func:`save_checkpoint` (``recipe``,
+    ``method``, ``student``, ``torchrl_fmirl_version``, ..., and ``sha256``), read and checked
+    without unpickling anything; a :class:`CheckpointLoadError` if the file has no intact one."""
+    path = Path(path)
+    data = _read(path)
+    status, detail = _inspect(data)
+    if status != "ok":
+        raise CheckpointLoadError(_integrity_refusal(path, status, detail))
+    return {**detail, "sha256": data[-64:].decode()}
+
+
+def _integrity_refusal(path: Path, status: str, detail) -> str:
+    if status == "mismatch":
+        return (f"{path}: SHA-256 mismatch (the file's content differs from the hash recorded in it): it was altered "
+                "or corrupted after it was written (a bit flip on disk, a partial copy); not loaded")
+    if status == "damaged":
+        return f"{path}: {detail}; the file was altered or corrupted after it was written; not loaded"
+    return (f"{path}: no SHA-256 integrity record (written by plain torch.save, or by torchrl_fmirl before "
+            "checkpoints were verified); refused, its content cannot be checked. If you trust where it came from, "
+            "load_checkpoint(path, allow_unverified=True) reads it and save_checkpoint rewrites it verified")
+
+
+# ---------------------------------------------------------------- save
+STUDENT_SECTIONS = ("sac", "ppo")  # a recipe config's student section (recipes/config/student/<kind>.yaml)
+
+
+def run_identity(script: str | os.PathLike | None, cfg: Any = None) -> dict[str, Any]:
+    """The ``recipe`` / ``method`` / ``student`` keywords of :func:`save_checkpoint` and
+    :func:`load_checkpoint_with_fallback` for a run of ``script`` (``"recipes/fmirl_sac.py"`` ->
+    ``"fmirl_sac"``) with the config ``cfg``: ``method`` is ``cfg.algorithm`` (``fmirl``,
+    ``gail``, ``fm_ppo``, ...), ``student`` the student section the config holds (``sac`` or
+    ``ppo``); ``None`` where there is none (not recorded, not checked)."""
+    def select(key):
+        if cfg is None:
+            return None
+        try:
+            from omegaconf import OmegaConf
+
+            if OmegaConf.is_config(cfg):
+                return OmegaConf.select(cfg, key, default=None)
+        except ImportError:  # pragma: no cover - omegaconf comes with hydra, a dependency
+            pass
+        return cfg.get(key) if isinstance(cfg, Mapping) else None
+
+    method = select("algorithm")
+    return {"recipe": Path(script).stem if script else None,
+            "method": str(method) if method is not None else None,
+            "student": next((kind for kind in STUDENT_SECTIONS if select(kind) is not None), None)}
+
+
+def _identity(recipe, method, student, metadata) -> dict:
+    record: dict[str, Any] = {}
+    for key, value in {**(metadata or {}), "recipe": recipe, "method": method, "student": student}.items():
+        if value is None:
+            continue
+        if not isinstance(key, str) or not isinstance(value, (str, int, float, bool)):
+            raise TypeError(f"save_checkpoint: metadata {key!r} = {value!r} must be a string, number or bool")
+        record[key] = value
+    record.setdefault("torchrl_fmirl_version", _PACKAGE_VERSION)
+    record.setdefault("torch_version", torch.__version__)
+    return record
+
+
+def save_checkpoint(state: dict, path: str | os.PathLike, *, keep_backup: bool = True, recipe: str | None = None,
+                    method: str | None = None, student: str | None = None,
+                    metadata: Mapping[str, Any] | None = None) -> Path:
     """Write ``state`` (tensors, state dicts, numbers, strings, lists, dicts) to ``path``
     atomically: a temporary file in the same folder, fsync'd, then renamed over ``path``. With
     ``keep_backup`` the checkpoint it replaces is kept as ``<stem>.prev<suffix>`` (rotation: the
     newest and one backup), which :func:`load_checkpoint_with_fallback` uses when the newest is
-    corrupt."""
-    return _write_atomic(Path(path), lambda f: torch.save(state, f), keep_backup=keep_backup)
+    unusable.
 
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Load a checkpoint written by :func:`save_checkpoint` without unpickling code
-    (``torch.load(weights_only=True)``). A missing file is a ``FileNotFoundError``; a file that
-    is not a torch checkpoint, is truncated, or holds anything but tensors and plain containers
-    (a pickled object: its code is never run) is a :class:`CheckpointLoadError` naming it."""
+    The file carries an integrity record (see the module docstring): the SHA-256 of everything
+    before it and the identity of the run that wrote it, ``recipe`` (e.g. ``"fmirl_ppo"``),
+    ``method`` (``cfg.algorithm``: ``"fmirl"``, ``"gail"``, ...) and ``student`` (``"ppo"`` /
+    ``"sac"``), which :func:`load_checkpoint` compares with the ones it is given; ``metadata``:
+    other strings or numbers to record. A failed write (full disk, read-only folder) is a
+    :class:`CheckpointWriteError` naming the path and the cause; ``path`` and its backup are then
+    unchanged."""
     path = Path(path)
+    record = _identity(recipe, method, student, metadata)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    data = _seal(buf.getvalue(), record)
+    return _write_atomic(path, lambda f: f.write(data), keep_backup=keep_backup, what="the checkpoint",
+                         kept=_kept_checkpoint)
+
+
+# ---------------------------------------------------------------- load
+def _read(path: Path) -> bytes:
     if not path.is_file():
         raise FileNotFoundError(f"No checkpoint at {path}.")
-    if path.stat().st_size == 0:
-        raise CheckpointLoadError(f"{path}: empty file (0 bytes), not a checkpoint.")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        import re
+        data = path.read_bytes()
+    except OSError as err:
+        raise CheckpointLoadError(f"{path}: cannot be read: {_cause(err)}") from None
+    if not data:
+        raise CheckpointLoadError(f"{path}: empty file (0 bytes), not a checkpoint.")
+    return data
 
-        found = re.search(r"Unsupported (global|class): \S+( \S+)?", str(err))
-        if found:
-            raise CheckpointLoadError(
-                f"{path}: refused, it holds pickled objects other than tensors ({found.group(0).strip()}); "
-                "checkpoints are loaded with weights_only=True and no code from them is run."
-            ) from None
-        raise CheckpointLoadError(f"{path}: corrupt or not a torch checkpoint (neither a torch zip archive nor a "
-                                  "readable stream of tensors).") from None
-    except (RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile, KeyError, AttributeError) as err:
-        msg = " ".join(str(err).split())[:200]
-        raise CheckpointLoadError(f"{path}: corrupt or not a torch checkpoint ({type(err).__name__}: {msg}).") from None
+
+def _allowed_globals() -> tuple[set[str], bool]:
+    """The ``module.name`` globals ``torch.load(weights_only=True)`` accepts, and whether that set
+    is torch's own (a private API; otherwise a conservative approximation)."""
+    names: set[str] = set()
+    exact = False
+    try:
+        from torch import _weights_only_unpickler as wou
+
+        names |= set(wou._get_allowed_globals())
+        exact = True
+    except Exception:  # noqa: BLE001 - moved or renamed in another torch version
+        pass
+    try:
+        for entry in torch.serialization.get_safe_globals():
+            obj, name = entry if isinstance(entry, tuple) else (entry, None)
+            names.add(name or f"{getattr(obj, '__module__', '')}.{getattr(obj, '__qualname__', '')}")
+    except Exception:  # noqa: BLE001
+        pass
+    return names, exact
+
+
+_STRING_OPS = {"SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "UNICODE", "SHORT_BINSTRING", "BINSTRING", "STRING"}
+_NO_PUSH_OPS = {"PROTO", "FRAME", "MEMOIZE", "PUT", "BINPUT", "LONG_BINPUT", "STOP"}
+
+
+def _pickle_globals(blob: bytes) -> list[str] | None:
+    """The ``module.name`` of each global the pickle stream(s) in ``blob`` would import, read with
+    :mod:`pickletools` (nothing is executed); ``None`` if ``blob`` does not start with a readable
+    pickle. Several pickles one after the other (torch's legacy format) are all read."""
+    import pickletools
+
+    found: list[str] = []
+    pos, streams = 0, 0
+    while pos < len(blob) and streams < 8:
+        stack: list[Any] = []  # the strings on the stack (None: anything else), enough for STACK_GLOBAL
+        memo: dict[int, Any] = {}
+        try:
+            for op, arg_, at_ in pickletools.genops(io.BytesIO(blob[pos:])):
+                name, arg, at = op.name, cast(Any, arg_), cast(int, at_)
+                if name in ("GLOBAL", "INST"):
+                    found.append(str(arg).replace(" ", "."))
+                    stack.append(None)
+                elif name == "STACK_GLOBAL":
+                    mod, attr = (stack[-2], stack[-1]) if len(stack) >= 2 else (None, None)
+                    del stack[-2:]
+                    found.append(f"{mod}.{attr}" if isinstance(mod, str) and isinstance(attr, str) else "<global>")
+                    stack.append(None)
+                elif name in _STRING_OPS:
+                    stack.append(arg if isinstance(arg, str) else arg.decode("latin-1"))
+                elif name in ("PUT", "BINPUT", "LONG_BINPUT"):
+                    memo[arg] = stack[-1] if stack else None
+                elif name == "MEMOIZE":
+                    memo[len(memo)] = stack[-1] if stack else None
+                elif name in ("GET", "BINGET", "LONG_BINGET"):
+                    stack.append(memo.get(arg))
+                elif name not in _NO_PUSH_OPS:
+                    stack.append(None)
+                if name == "STOP":
+                    pos += at + 1
+                    break
+            else:
+                break
+        except Exception:  # noqa: BLE001 - not (or no longer) a pickle stream
+            if streams == 0:
+                return None
+            break
+        streams += 1
+    return found if streams else None
+
+
+def _refusal_of_load_error(path: Path, data: bytes, err: BaseException) -> str:
+    """Why ``torch.load(weights_only=True)`` failed, worded by what the file holds (its pickle is
+    read with :mod:`pickletools`), not by torch's message."""
+    blob = data
+    if data[:4] == b"PK\x03\x04":
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                name = next((n for n in archive.namelist() if n.endswith("data.pkl")), None)
+                blob = archive.read(name) if name is not None else b""
+        except Exception:  # noqa: BLE001 - a damaged archive: classified as corrupt below
+            blob = b""
+    names = _pickle_globals(blob) if blob else None
+    if names is not None:
+        allowed, exact = _allowed_globals()
+        foreign = sorted({n for n in names if n not in allowed
+                          and (exact or not (n.startswith("torch.") or n == "collections.OrderedDict"))})
+        if foreign or isinstance(err, pickle.UnpicklingError):
+            what = f" ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''})" if foreign else ""
+            return (f"{path}: refused, it holds pickled objects other than tensors{what}: pickled code or objects, "
+                    "which weights_only loading refuses; checkpoints are read with torch.load(weights_only=True) and "
+                    "nothing from this one was run")
+    if isinstance(err, pickle.UnpicklingError):
+        return (f"{path}: corrupt or not a torch checkpoint (neither a torch zip archive nor a readable stream of "
+                "tensors).")
+    msg = " ".join(str(err).split())[:200]
+    return f"{path}: corrupt or not a torch checkpoint ({type(err).__name__}: {msg})."
+
+
+COUNTERS = ("frames", "iteration", "step", "updates", "epoch")
+DURATIONS = ("train_s", "eval_s")
+
+
+def _is_count(value) -> bool:
+    if isinstance(value, torch.Tensor):
+        if value.numel() != 1 or value.dim() > 1 or value.dtype == torch.bool or value.is_floating_point() \
+                or value.is_complex():
+            return False
+        value = int(value)
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2 ** 62
+
+
+def _field_errors(state: dict) -> list[str]:
+    """What is wrong with the counters and the well-known top-level fields of a loaded state."""
+    bad = []
+    for key in COUNTERS:
+        if key in state and not _is_count(state[key]):
+            bad.append(f"{key!r} = {_short(state[key])} is not a counter (an integer >= 0)")
+    for key in DURATIONS:
+        v = state.get(key)
+        if key in state and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0):
+            bad.append(f"{key!r} = {_short(v)} is not a duration (a finite number >= 0)")
+    if "history" in state and not isinstance(state["history"], list):
+        bad.append(f"'history' = {_short(state['history'])} is not a list (of logged rows)")
+    if "rng" in state and not isinstance(state["rng"], dict):
+        bad.append(f"'rng' = {_short(state['rng'])} is not a dict (of RNG states)")
+    if REPLAY_BUFFER_KEY in state and state[REPLAY_BUFFER_KEY] is not None:
+        record = state[REPLAY_BUFFER_KEY]
+        if not (isinstance(record, dict) and _is_count(record.get("frames"))
+                and isinstance(record.get("id"), str) and re.fullmatch(r"[0-9a-f]{1,64}", record["id"])):
+            bad.append(f"{REPLAY_BUFFER_KEY!r} = {_short(record)} is not None or {{'frames': int >= 0, 'id': hex}}")
+    return bad
+
+
+def _short(value) -> str:
+    if isinstance(value, torch.Tensor):
+        return f"tensor {value.dtype} {list(value.shape)}" if value.numel() != 1 else f"tensor({value.item()!r})"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def nan_entries(state: Any, prefix: str = "") -> list[str]:
+    """Names (``policy.0.weight``, ``history[3]``) of the floating-point or complex tensors of a
+    nested state that hold NaN. ``+-inf`` is legit (the action bounds of unbounded spaces)."""
+    bad: list[str] = []
+    if isinstance(state, torch.Tensor):
+        if (state.is_floating_point() or state.is_complex()) and torch.isnan(state).any():
+            bad.append(prefix or "<tensor>")
+    elif isinstance(state, Mapping):
+        for k, v in state.items():
+            bad += nan_entries(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(state, (list, tuple)):
+        for i, v in enumerate(state):
+            bad += nan_entries(v, f"{prefix}[{i}]")
+    return bad
+
+
+def _identity_refusal(path: Path, record: dict, expected: dict) -> str | None:
+    wrong = [f"its {k} is {record.get(k)!r} but this run's is {v!r}" if record.get(k) is not None
+             else f"it records no {k} (this run's is {v!r})"
+             for k, v in expected.items() if v is not None and record.get(k) != v]
+    if not wrong:
+        return None
+    return (f"{path}: a checkpoint of another kind of run: {', '.join(wrong)}; resuming it would silently skip the "
+            "state this run does not have (e.g. a SAC student's networks in a PPO run). Resume it with the recipe, "
+            "method and student that wrote it, or choose another run directory")
+
+
+def load_checkpoint(path: str | os.PathLike, *, recipe: str | None = None, method: str | None = None,
+                    student: str | None = None, allow_unverified: bool = False, check_finite: bool = True) -> dict:
+    """Load and verify a checkpoint written by :func:`save_checkpoint`, without unpickling code.
+
+    A missing file is a ``FileNotFoundError``; otherwise a :class:`CheckpointLoadError` naming the
+    file (and the field) when:
+
+    * its SHA-256 record is missing (``allow_unverified=True`` accepts that; the other checks
+      still apply), damaged, or disagrees with the file (a bit flip, random bytes: not loaded);
+    * ``recipe`` / ``method`` / ``student`` are given and the record holds others (or none):
+      :class:`CheckpointMismatchError`, checked before anything is unpickled;
+    * ``torch.load(weights_only=True)`` fails: a file holding pickled objects (code such as
+      ``os.system``) is refused naming them, whatever torch's wording, and nothing from it runs;
+      other failures are "corrupt or not a torch checkpoint";
+    * it is not a dict, a tensor holds NaN (``check_finite``; ``+-inf`` is accepted), or a
+      counter (``frames``, ``iteration``, ``step``, ``updates``, ``epoch``) is not an integer
+      ``>= 0``, a duration (``train_s``, ``eval_s``) not a finite number ``>= 0``, ``history``
+      not a list, ``rng`` not a dict, ``replay_buffer`` not its record."""
+    path = Path(path)
+    data = _read(path)
+    status, detail = _inspect(data)
+    if status in ("mismatch", "damaged"):
+        raise CheckpointLoadError(_integrity_refusal(path, status, detail))
+    expected = {"recipe": recipe, "method": method, "student": student}
+    if status == "ok":
+        refusal = _identity_refusal(path, detail, expected)
+        if refusal:
+            raise CheckpointMismatchError(refusal)
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - every failure is named by what the file holds
+        raise CheckpointLoadError(_refusal_of_load_error(path, data, err)) from None
+    if status == "none":
+        if not allow_unverified:
+            raise CheckpointLoadError(_integrity_refusal(path, status, None))
+        refusal = _identity_refusal(path, {}, expected)
+        if refusal:
+            raise CheckpointMismatchError(refusal)
     if not isinstance(state, dict):
         raise CheckpointLoadError(f"{path}: expected a dict of states, got {type(state).__name__}.")
+    bad = _field_errors(state)
+    if bad:
+        raise CheckpointLoadError(f"{path}: field {'; field '.join(bad)}; not loaded")
+    if check_finite:
+        nan = nan_entries(state)
+        if nan:
+            raise CheckpointLoadError(f"{path}: tensor {', '.join(nan[:5])}{', ...' if len(nan) > 5 else ''} holds "
+                                      "NaN; not a good checkpoint, not loaded")
     return state
 
 
 def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[str, ...] = (),
-                                  set_aside_unusable: bool = False) -> tuple[dict, Path]:
-    """The newest loadable checkpoint of ``path`` and its backup ``<stem>.prev<suffix>``:
-    ``(state, file_used)``. If the newest is missing, corrupt or lacks a ``required`` key, the
-    backup is used with a warning naming both; if neither loads, a :class:`CheckpointLoadError`
-    names both files and their errors.
+                                  set_aside_unusable: bool = False, recipe: str | None = None,
+                                  method: str | None = None, student: str | None = None,
+                                  allow_unverified: bool = False) -> tuple[dict, Path]:
+    """The newest usable checkpoint of ``path`` and its backup ``<stem>.prev<suffix>``:
+    ``(state, file_used)``, each checked by :func:`load_checkpoint` (hash, identity, pickles,
+    NaN, counters). If the newest is missing, unusable or lacks a ``required`` key, the backup
+    is used with a warning naming both files and the newest one's reason; if neither loads, a
+    :class:`CheckpointLoadError` names both files and their reasons.
+
+    A checkpoint of another recipe / method / student (:class:`CheckpointMismatchError`) is not
+    a damaged file: it is raised at once, nothing is set aside and the backup is not tried.
 
     ``set_aside_unusable`` (for a run about to continue from the backup): the unusable newest
     file is renamed ``<stem>.unusable<suffix>``, so that the next :func:`save_checkpoint` does not
@@ -169,10 +594,13 @@ def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[st
             errors.append(f"{candidate}: missing")
             continue
         try:
-            state = load_checkpoint(candidate)
+            state = load_checkpoint(candidate, recipe=recipe, method=method, student=student,
+                                    allow_unverified=allow_unverified)
             missing = [k for k in required if k not in state]
             if missing:
                 raise CheckpointLoadError(f"{candidate}: lacks {missing}")
+        except CheckpointMismatchError:
+            raise
         except CheckpointLoadError as err:
             errors.append(str(err))
             continue
@@ -189,13 +617,65 @@ def load_checkpoint_with_fallback(path: str | os.PathLike, *, required: tuple[st
     raise CheckpointLoadError("no usable checkpoint: " + "; ".join(errors))
 
 
-def _write_replay_buffer(buffer, folder: Path, frames: int | None) -> None:
-    """``buffer.dumps(folder)`` without ``prefetch.pkl``, plus ``frames.json``."""
-    import json
+# ---------------------------------------------------------------- replay buffers
+_SPACE_CHECK = ".space-check."
 
+
+def _buffer_nbytes(buffer) -> int:
+    """Bytes of the tensors ``buffer.dumps`` writes (its storage; 0 if unknown)."""
+    from tensordict import TensorDictBase
+
+    storage = getattr(buffer, "storage", None) or getattr(buffer, "_storage", None)
+    data = getattr(storage, "_storage", None)
+    if isinstance(data, torch.Tensor):
+        return data.numel() * data.element_size()
+    if isinstance(data, TensorDictBase):
+        leaves = [t for t in data.values(True, True) if isinstance(t, torch.Tensor)]
+        return sum(t.numel() * t.element_size() for t in leaves) + 4096 * len(leaves)
+    return 0
+
+
+def _reserve_space(folder: Path, nbytes: int) -> None:
+    """Make sure ``nbytes`` can be written in ``folder`` (``posix_fallocate`` of a scratch file,
+    removed again; where unsupported, the free space): torchrl writes a buffer's storage through
+    memory maps of sparse files, where a full disk kills the process with ``SIGBUS`` (rc 135)
+    instead of raising. Raises ``OSError(ENOSPC)`` / the folder's own error."""
+    for stale in folder.glob(_SPACE_CHECK + "*.tmp"):  # left by a process killed during the check
+        stale.unlink(missing_ok=True)
+    if nbytes <= 0:
+        return
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=_SPACE_CHECK, suffix=".tmp")
+    try:
+        try:
+            if not hasattr(os, "posix_fallocate"):
+                raise OSError(errno.EOPNOTSUPP, "posix_fallocate unavailable")
+            os.posix_fallocate(fd, 0, nbytes)
+        except OSError as err:
+            if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+                raise OSError(err.errno, os.strerror(err.errno)) from None
+            if shutil.disk_usage(folder).free < nbytes:  # fallocate unsupported here: the free space
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)) from None
+    finally:
+        os.close(fd)
+        os.unlink(tmp)
+
+
+def _buffer_write_error(err: OSError, where: Path, nbytes: int, kept: str, frames=None) -> CheckpointWriteError:
+    size = f"{nbytes / 2 ** 20:.1f} MiB" if nbytes else ""
+    which = f"saved with the checkpoint of frame {frames}" if frames is not None else ""
+    detail = f" ({', '.join(x for x in (which, size) if x)})" if which or size else ""
+    return _write_error(err, where, f"the replay buffer{detail}", kept)
+
+
+def _write_replay_buffer(buffer, folder: Path, frames: int | None) -> None:
+    """``buffer.dumps(folder)`` without ``prefetch.pkl``, plus ``frames.json``; the disk space
+    of its storage is reserved first (:func:`_reserve_space`: a full disk is an ``OSError``,
+    not the ``SIGBUS`` of a memory-mapped write)."""
     if getattr(buffer, "_prefetch_cap", 0):
         raise ValueError("save_replay_buffer: buffers with prefetch are not supported (torchrl pickles the "
                          "prefetch queue to prefetch.pkl, which load_replay_buffer refuses)")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    _reserve_space(folder.parent, _buffer_nbytes(buffer) + 2 ** 20)  # + the JSON metadata, blocks
     buffer.dumps(folder)
     (folder / "prefetch.pkl").unlink(missing_ok=True)  # torchrl writes it even without prefetch (None state)
     (folder / "frames.json").write_text(json.dumps({"frames": frames}))
@@ -212,7 +692,13 @@ def save_replay_buffer(buffer, path: str | os.PathLike, frames: int | None = Non
     path = Path(path)
     tmp, old = path.with_name(path.name + ".tmp"), path.with_name(path.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
-    _write_replay_buffer(buffer, tmp, frames)
+    try:
+        _write_replay_buffer(buffer, tmp, frames)
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise _buffer_write_error(err, path, _buffer_nbytes(buffer),
+                                  f"the previous copy {path} is unchanged" if path.exists()
+                                  else "nothing was written over") from None
     if path.exists():  # only then is .old stale: path is a complete copy while .old goes
         shutil.rmtree(old, ignore_errors=True)
         os.replace(path, old)
@@ -231,7 +717,13 @@ def check_replay_buffer_dir(path: str | os.PathLike) -> None:
     ``transform.t``, sampler ``.pt`` files, non-tensor or truncated storage leaves. Only JSON
     metadata and a plain-tensor memmap storage pass."""
     path = Path(path)
+    if path.is_symlink():
+        raise UnsafeFileError(f"{path}: refused, a symbolic link (a saved replay buffer is read only through its "
+                              "own files)")
     for child in path.iterdir():
+        if child.is_symlink():
+            raise UnsafeFileError(f"{child}: refused, a symbolic link in a saved replay buffer (it could point "
+                                  "outside the folder)")
         if child.is_file() and child.name in _RB_FILES:
             continue
         if child.is_file() and child.name == "transform.t":  # the buffer transform's state dict
@@ -246,7 +738,7 @@ def check_replay_buffer_dir(path: str | os.PathLike) -> None:
             continue
         if child.is_dir() and child.name in _RB_DIRS:
             for sub in child.iterdir():
-                if not (sub.is_file() and sub.name in _RB_DIRS[child.name]):
+                if sub.is_symlink() or not (sub.is_file() and sub.name in _RB_DIRS[child.name]):
                     raise UnsafeFileError(f"{sub}: refused, replay-buffer {child.name} state other than JSON "
                                           "metadata would be unpickled or torch.load'ed")
             continue
@@ -261,8 +753,6 @@ def load_replay_buffer(buffer, path: str | os.PathLike) -> int | None | bool:
     a writer killed mid-swap left), after :func:`check_replay_buffer_dir` (pickles such as
     ``prefetch.pkl`` are refused, naming the file). Returns the ``frames`` recorded with it
     (``None`` if none was), or ``False`` if there is no saved buffer."""
-    import json
-
     path = Path(path)
     for candidate in (path, path.with_name(path.name + ".old")):
         if candidate.is_dir():
@@ -294,8 +784,6 @@ def paired_replay_buffer_path(path: str | os.PathLike, frames: int, pair_id: str
 def _marker(folder: Path) -> tuple:
     """``(frames, id)`` recorded in a saved buffer's ``frames.json`` (``id`` None for a buffer
     saved by :func:`save_replay_buffer`); ``(None, None)`` if unreadable."""
-    import json
-
     try:
         data = json.loads((folder / "frames.json").read_text())
         return data["frames"], data.get("id")
@@ -311,8 +799,6 @@ def _record_key(checkpoint: dict):
         return None
     if record is _NOT_RECORDED:
         return int(checkpoint["frames"]), None
-    import re
-
     pair_id = str(record.get("id")) if isinstance(record, dict) else ""
     if not isinstance(record, dict) or not re.fullmatch(r"[0-9a-f]{1,64}", pair_id):
         raise CheckpointLoadError(f"the checkpoint's replay-buffer record {record!r} "
@@ -324,8 +810,6 @@ def _buffer_folders(path: Path) -> list[tuple[Path, bool]]:
     """``(folder, complete)`` of every replay-buffer folder of ``path`` in its parent: the paired
     ``<name>.frames-<F>.<id>`` folders, the single-folder layout of older versions ``<name>`` /
     ``<name>.old`` (all complete) and the ``.tmp`` leftovers of a killed writer."""
-    import re
-
     pattern = re.compile(re.escape(path.name) + r"(\.frames-\d+\.[0-9a-f]+)?(\.tmp|\.old)?")
     if not path.parent.is_dir():
         return []
@@ -338,7 +822,7 @@ def _buffer_folders(path: Path) -> list[tuple[Path, bool]]:
 
 
 def save_checkpoint_and_replay_buffer(state: dict, path: str | os.PathLike, buffer,
-                                      buffer_path: str | os.PathLike) -> Path:
+                                      buffer_path: str | os.PathLike, **identity) -> Path:
     """Save a checkpoint and the replay buffer it belongs to as a pair, so that
     :func:`load_paired_replay_buffer` always gives a resumed run the buffer of the checkpoint it
     loaded (``checkpoint.pt``, or ``checkpoint.prev.pt`` when the newest is unusable).
@@ -357,8 +841,13 @@ def save_checkpoint_and_replay_buffer(state: dict, path: str | os.PathLike, buff
     No existing folder is written over: a kill anywhere leaves each checkpoint with its own
     buffer (a buffer written but not yet paired is deleted by the next save). With
     ``buffer=None`` the checkpoint records that no buffer was saved with it
-    (``state["replay_buffer"] = None``: its resume starts with an empty buffer)."""
-    import json
+    (``state["replay_buffer"] = None``: its resume starts with an empty buffer).
+
+    ``identity``: ``recipe``, ``method``, ``student``, ``metadata`` of :func:`save_checkpoint`.
+    A failed write (full disk: the buffer's space is reserved before torchrl's memory-mapped
+    write, which would otherwise die of ``SIGBUS``; read-only folder) is a
+    :class:`CheckpointWriteError` naming the folder and the cause; the previous checkpoint, its
+    backup and their buffers are then unchanged."""
     import secrets
 
     path, buffer_path = Path(path), Path(buffer_path)
@@ -372,11 +861,16 @@ def save_checkpoint_and_replay_buffer(state: dict, path: str | os.PathLike, buff
             _write_replay_buffer(buffer, tmp, frames)
             (tmp / "frames.json").write_text(json.dumps(record))
             os.replace(tmp, folder)
-        except BaseException:
+        except BaseException as err:
             shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(err, OSError):
+                kept = ("the previous checkpoint and the replay buffers saved with it are unchanged (fix the cause, "
+                        "then --resume the run)" if path.exists() or backup_path(path).exists()
+                        else "no checkpoint was there before")
+                raise _buffer_write_error(err, buffer_path, _buffer_nbytes(buffer), kept, frames) from None
             raise
         _fsync_dir(folder.parent)
-    save_checkpoint({**state, REPLAY_BUFFER_KEY: record}, path)
+    save_checkpoint({**state, REPLAY_BUFFER_KEY: record}, path, **identity)
     keep = {(record["frames"], record["id"])} if record is not None else set()
     try:
         backup = _record_key(load_checkpoint(backup_path(path)))

@@ -4,8 +4,12 @@
 resolved config and raises ``ValueError("config: <key> ...")`` for a key the schema does not
 know, a value of the wrong type (``ppo.epochs=1.5``, ``ppo.lr=abc``), or a value out of range
 (``threads=-1``, ``discriminator.temperature=inf``, ``ppo.hidden_sizes=[0]``,
-``device=cuda:abc``), plus the cross-key checks no single type can say (``collector.total_frames``
-below one batch). Sections named in :data:`FREE_SECTIONS` (``env.knobs``, ``speed``) take any
+``device=cuda:abc``, and above every numeric key's physical upper bound: ``seed=2**70``,
+``threads=10000``, ``eval.episodes=1000000000``, ``discriminator.lr=1e30``; the bounds and their
+reasons are in :mod:`~torchrl_fmirl.training.config_specs`), plus the cross-key checks no single
+type can say (``collector.total_frames`` below one batch, ``sac.buffer_size`` below
+``sac.batch_size``, a generated-pair draw larger than ``fm.pool_size``). Each error is one line
+that names the key. Sections named in :data:`FREE_SECTIONS` (``env.knobs``, ``speed``) take any
 scalar values. ``is_known_key`` lets ``--resume`` check a run directory's saved overrides
 against the same schema.
 """
@@ -13,29 +17,56 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NoReturn
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.training.config_specs import (
-    ANY_NUMBER,
-    NONNEG,
-    NONNEG_INT,
-    POS,
-    POS_INT,
+    ADAM_EPS,
+    BATCH_FRAMES,
+    BUFFER,
+    CLIP_EPSILON,
+    COEFF,
+    DEMO_COUNT,
+    ENVS,
+    EPISODE_STEPS,
+    EPISODES,
+    EPOCHS,
+    FRAMES,
+    GRAD_NORM,
+    GRAD_STEPS,
+    LAYERS,
+    LOG_STD,
+    LR,
+    MAGNITUDE,
+    MAX_FRAMES,
+    MAX_POOL,
+    MINIBATCH,
+    NONNEG_POOL,
+    ODE_STEPS,
+    OFFSET,
+    POOL,
+    SAMPLES,
+    SEED,
     SIZES,
+    THREADS,
     UNIT,
+    UTD,
+    WIDTH,
+    WORKERS,
     Bool,
     Choice,
     Device,
     Float,
+    Int,
     Label,
     List,
     Nullable,
     OneOf,
     Spec,
     Str,
+    _one_line,
     fail,
 )
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
@@ -44,9 +75,10 @@ __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SEC
 
 
 # ---------------------------------------------------------------- shared sections
+# every numeric key has an upper bound (config_specs.py, "physical bounds", says why each)
 COMMON = {
-    "seed": NONNEG_INT,
-    "threads": Nullable(POS_INT),
+    "seed": SEED,
+    "threads": Nullable(THREADS),
     "logger.backend": Nullable(Choice(("csv", "wandb", ""))),
     "logger.project": Str(),
     "logger.exp_name": Str(),
@@ -54,49 +86,49 @@ COMMON = {
     "logger.group": Nullable(Str()),
     "logger.tags": List(Str(), min_len=0),
     "demos.name": Str(),
-    "demos.num_transitions": Nullable(POS_INT),
-    "demos.num_episodes": Nullable(POS_INT),
-    "demos.subsample": Nullable(POS_INT),
-    "demos.subsample_seed": NONNEG_INT,
+    "demos.num_transitions": Nullable(DEMO_COUNT),
+    "demos.num_episodes": Nullable(DEMO_COUNT),
+    "demos.subsample": Nullable(EPISODE_STEPS),  # a stride within an episode
+    "demos.subsample_seed": SEED,
     "demos.coverage": Nullable(Float(0, 1, lo_open=True)),
-    "demos.coverage_seed": NONNEG_INT,
+    "demos.coverage_seed": SEED,
     "demos.fraction": Nullable(Float(0, 1, lo_open=True)),
-    "demos.fraction_seed": NONNEG_INT,
+    "demos.fraction_seed": SEED,  # protocol=paper: ${seed}
     "protocol": Choice(("ours", "paper")),
     "task.name": Str(),
     "task.metric": Choice(("success", "return")),
-    "task.num_envs": POS_INT,
-    "task.frames_per_batch": POS_INT,
-    "task.total_frames": POS_INT,
-    "task.eval_interval": POS_INT,
-    "task.max_episode_steps": POS_INT,
-    "task.demo_episodes": Nullable(POS_INT),
-    "task.demo_subsample": Nullable(POS_INT),
-    "task.fast.reward_offset": ANY_NUMBER,
-    "task.fast.logit_clip": POS,
-    "task.reference_code.disc_lr": POS,
+    "task.num_envs": ENVS,
+    "task.frames_per_batch": BATCH_FRAMES,
+    "task.total_frames": FRAMES,
+    "task.eval_interval": FRAMES,
+    "task.max_episode_steps": EPISODE_STEPS,
+    "task.demo_episodes": Nullable(DEMO_COUNT),
+    "task.demo_subsample": Nullable(EPISODE_STEPS),
+    "task.fast.reward_offset": OFFSET,
+    "task.fast.logit_clip": MAGNITUDE,
+    "task.reference_code.disc_lr": LR,
     "task.reference_code.reward_type": Str(),
-    "task.reference_code.num_generated": POS_INT,
-    "task.paper_scale.total_frames": POS_INT,
-    "task.paper_scale.num_envs": POS_INT,
-    "task.paper_scale.frames_per_batch": POS_INT,
-    "task.paper_protocol.demo_episodes": Nullable(POS_INT),
-    "task.paper_protocol.demo_transitions": Nullable(POS_INT),
+    "task.reference_code.num_generated": POOL,
+    "task.paper_scale.total_frames": FRAMES,
+    "task.paper_scale.num_envs": ENVS,
+    "task.paper_scale.frames_per_batch": BATCH_FRAMES,
+    "task.paper_protocol.demo_episodes": Nullable(DEMO_COUNT),
+    "task.paper_protocol.demo_transitions": Nullable(DEMO_COUNT),
     "task.paper_protocol.coverage": Nullable(Float(0, 1, lo_open=True)),
     "task.paper_protocol.fraction": Nullable(Float(0, 1, lo_open=True)),
     "task.paper_protocol.demos": Nullable(Str()),
 }
 COLLECTOR = {
     "device": Device(),
-    "env.num_envs": POS_INT,
-    "collector.total_frames": POS_INT,
-    "collector.frames_per_batch": POS_INT,
+    "env.num_envs": ENVS,
+    "collector.total_frames": FRAMES,
+    "collector.frames_per_batch": BATCH_FRAMES,
     "collector.backend": Choice(("direct", "process", "ray")),
-    "collector.num_workers": POS_INT,
-    "eval.interval_frames": POS_INT,
-    "eval.episodes": POS_INT,
-    "eval.final_episodes": POS_INT,
-    "checkpoint.interval_batches": POS_INT,
+    "collector.num_workers": WORKERS,
+    "eval.interval_frames": FRAMES,
+    "eval.episodes": EPISODES,
+    "eval.final_episodes": EPISODES,
+    "checkpoint.interval_batches": FRAMES,  # a count of batches: no more batches than frames
 }
 FMIRL_PPO = {
     **COMMON, **COLLECTOR,
@@ -104,101 +136,101 @@ FMIRL_PPO = {
     "compile": Bool(),
     "update_order": Choice(("authors", "paper")),
     "reward.type": Choice(("airl", "gail", "airl_positive", "raw", "wail", "airl_f", "airl_g", "constant")),
-    "reward.num_samples": POS_INT,
-    "reward.offset": ANY_NUMBER,
+    "reward.num_samples": SAMPLES,
+    "reward.offset": OFFSET,
     "reward.logit_normalization": Choice(("none", "rms")),
-    "reward.logit_clip": POS,
+    "reward.logit_clip": MAGNITUDE,
     "reward.logit_momentum": Float(0, 1, lo_open=True),
     "reward.normalize": Bool(),
-    "reward.clip": Nullable(POS),
-    "fm.coeff": NONNEG,
-    "fm.num_generated": OneOf((Choice(("minibatch",)), POS_INT)),
-    "fm.steps": POS_INT,
+    "reward.clip": Nullable(MAGNITUDE),
+    "fm.coeff": COEFF,
+    "fm.num_generated": OneOf((Choice(("minibatch",)), POOL)),
+    "fm.steps": ODE_STEPS,
     "fm.solver": Choice(("euler", "midpoint")),
     "fm.reduction": Choice(("sum", "mean")),
     "fm.action": Choice(("mean", "sample")),
     "fm.allow_unfitted_generator": Bool(),
-    "fm.pool_size": OneOf((Choice(("epoch",)), NONNEG_INT)),
-    "ppo.lr": POS,
+    "fm.pool_size": OneOf((Choice(("epoch",)), NONNEG_POOL)),
+    "ppo.lr": LR,
     "ppo.anneal_lr": Bool(),
-    "ppo.adam_eps": POS,
-    "ppo.epochs": POS_INT,
-    "ppo.num_minibatches": POS_INT,
+    "ppo.adam_eps": ADAM_EPS,
+    "ppo.epochs": EPOCHS,
+    "ppo.num_minibatches": BATCH_FRAMES,  # and <= collector.frames_per_batch (_cross_checks)
     "ppo.gamma": UNIT,
     "ppo.lmbda": UNIT,
-    "ppo.clip_epsilon": POS,
-    "ppo.entropy_coeff": NONNEG,
-    "ppo.critic_coeff": NONNEG,
-    "ppo.max_grad_norm": POS,
+    "ppo.clip_epsilon": CLIP_EPSILON,
+    "ppo.entropy_coeff": COEFF,
+    "ppo.critic_coeff": COEFF,
+    "ppo.max_grad_norm": GRAD_NORM,
     "ppo.hidden_sizes": SIZES,
-    "ppo.log_std_init": ANY_NUMBER,
+    "ppo.log_std_init": LOG_STD,
     "ppo.minibatch_sampler": Choice(("slice", "replay_buffer")),
 }
 FMIRL_SAC = {
     **{k: v for k, v in FMIRL_PPO.items() if not k.startswith("ppo.")},
-    "fm.pool_size": NONNEG_INT,  # a number of pairs (0: sac.batch_size x 16); no `epoch` without PPO epochs
-    "sac.lr": POS,
+    "fm.pool_size": NONNEG_POOL,  # a number of pairs (0: sac.batch_size x 16); no `epoch` without PPO epochs
+    "sac.lr": LR,
     "sac.gamma": UNIT,
     "sac.tau": Float(0, 1, lo_open=True),
-    "sac.batch_size": POS_INT,
-    "sac.buffer_size": POS_INT,
-    "sac.utd": POS,
-    "sac.init_random_frames": NONNEG_INT,
-    "sac.alpha_init": POS,
+    "sac.batch_size": MINIBATCH,  # and <= sac.buffer_size, fm.pool_size (_cross_checks)
+    "sac.buffer_size": BUFFER,
+    "sac.utd": UTD,
+    "sac.init_random_frames": Int(0, MAX_FRAMES),
+    "sac.alpha_init": MAGNITUDE,
     "sac.hidden_sizes": SIZES,
 }
 BC = {
     **COMMON,
     "policy": Choice(("fp", "dp")),
-    "network.hidden_dim": POS_INT,
-    "network.num_layers": POS_INT,
-    "network.num_time_frequencies": POS_INT,
-    "fp.steps": POS_INT,
-    "dp.num_steps": POS_INT,
+    "network.hidden_dim": WIDTH,
+    "network.num_layers": LAYERS,
+    "network.num_time_frequencies": WIDTH,  # the embedding's first Linear is 2 x this wide
+    "fp.steps": ODE_STEPS,
+    "dp.num_steps": ODE_STEPS,
     "dp.schedule": Choice(("cosine", "linear")),
     "dp.clip_sample": Bool(),
-    "train.steps": POS_INT,
-    "train.batch_size": POS_INT,
-    "train.lr": POS,
+    "train.steps": GRAD_STEPS,
+    "train.batch_size": MINIBATCH,
+    "train.lr": LR,
     "train.lr_schedule": Choice(("cosine", "constant")),
-    "train.weight_decay": NONNEG,
-    "train.max_grad_norm": Nullable(POS),
-    "eval.interval_steps": POS_INT,
-    "eval.episodes": POS_INT,
-    "eval.final_episodes": POS_INT,
-    "eval.num_envs": POS_INT,
+    "train.weight_decay": COEFF,  # Adam's L2 weight (coupled)
+    "train.max_grad_norm": Nullable(GRAD_NORM),
+    "eval.interval_steps": GRAD_STEPS,
+    "eval.episodes": EPISODES,
+    "eval.final_episodes": EPISODES,
+    "eval.num_envs": ENVS,
     "eval.deterministic": Bool(),
     "export": Bool(),
-    "checkpoint.interval_steps": POS_INT,
+    "checkpoint.interval_steps": GRAD_STEPS,
 }
 FM_POLICY_RL = {
     **COMMON, **COLLECTOR,
     "algorithm": Choice(("fm_ppo", "fm_a2c", "fpo")),
     "reward": OneOf((Choice((True,)), Choice(("true", "learned", "True", "Learned")))),
     "normalization": Choice(("demos", "none")),
-    "policy.steps": POS_INT,
-    "policy.hidden_dim": POS_INT,
-    "policy.num_layers": POS_INT,
-    "policy.num_time_frequencies": POS_INT,
+    "policy.steps": ODE_STEPS,
+    "policy.hidden_dim": WIDTH,
+    "policy.num_layers": LAYERS,
+    "policy.num_time_frequencies": WIDTH,
     "critic.hidden_sizes": SIZES,
-    "optim.lr": POS,
-    "optim.adam_eps": POS,
-    "optim.epochs": POS_INT,
-    "optim.num_minibatches": POS_INT,
-    "optim.max_grad_norm": POS,
+    "optim.lr": LR,
+    "optim.adam_eps": ADAM_EPS,
+    "optim.epochs": EPOCHS,
+    "optim.num_minibatches": BATCH_FRAMES,  # and <= collector.frames_per_batch (_cross_checks)
+    "optim.max_grad_norm": GRAD_NORM,
     "optim.gamma": UNIT,
     "optim.lmbda": UNIT,
-    "optim.critic_coeff": NONNEG,
+    "optim.critic_coeff": COEFF,
     "fm_ppo.clip_epsilon": Float(0, 1, lo_open=True, hi_open=True),
-    "fm_ppo.entropy_coeff": NONNEG,
+    "fm_ppo.entropy_coeff": COEFF,
     "fm_ppo.trace_estimator": Choice(("hutchinson", "exact")),
-    "fm_ppo.num_probes": POS_INT,
+    "fm_ppo.num_probes": SAMPLES,
     "fpo.clip_epsilon": Float(0, 1, lo_open=True, hi_open=True),
-    "fpo.num_samples": POS_INT,
+    "fpo.num_samples": SAMPLES,
     "fpo.cfm_reduction": Choice(("mean", "sum")),
     "learned_reward.type": Choice(("airl", "gail", "airl_positive", "raw")),
-    "learned_reward.num_samples": POS_INT,
-    "learned_reward.offset": ANY_NUMBER,
+    "learned_reward.num_samples": SAMPLES,
+    "learned_reward.offset": OFFSET,
 }
 # the recipes whose `discriminator` section may be any kind of DISCRIMINATOR_CONFIGS (read when a
 # config is checked, so kinds registered with components.register_discriminator_kind count); its
@@ -220,6 +252,13 @@ SCHEMAS: dict[str, dict[str, Spec]] = {
 # sections whose keys are free (task knobs; the speed options another module reads): scalar
 # values only (bool, str, int, finite float, null), not validated further
 FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
+# what the error says a free section must be when it is given a scalar (env.knobs=5)
+FREE_SECTION_VALUES = {
+    "env.knobs": "a mapping of task knob names to values, given as +env.knobs.noise_scale=1.5 or "
+                 "'+env.knobs={noise_scale:1.5}' ({} for none)",
+    "speed": "a mapping of speed switches (speed.<name>=<value>)",
+    "fm_a2c": "a mapping ({}: FM-A2C has no settings of its own)",
+}
 # task-preset keys a user's own preset may leave out (see docs/recipe.md, "Your own task")
 OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes", "task.demo_subsample",
                       "task.fast", "task.paper_protocol")
@@ -317,23 +356,43 @@ def check_config(cfg, recipe: str) -> None:
     data.pop("hydra", None)
     schema = recipe_schema(recipe, data, composed_section_kind(cfg))
     seen = set()
-    for key, value in _leaves(data):
-        if _free_section(key) is not None:
+    # top-level keys first: an error in `seed` is reported as `seed`, not as the key interpolating it
+    # (protocol=paper's demos.fraction_seed: ${seed})
+    for key, value in sorted(_leaves(data), key=lambda leaf: "." in leaf[0]):
+        section = _free_section(key)
+        if section is not None:
             if isinstance(value, Mapping):
                 continue
+            if key == section:  # env.knobs=5: the section itself given a scalar (task_knobs needs a mapping)
+                fail(key, FREE_SECTION_VALUES.get(key, "a mapping of name: value"), value)
             _check_free(key, value)
             continue
         spec = schema.get(key)
         if spec is None:
-            raise ValueError(
-                f"config: unknown key {key!r} (value {value!r}); the schema of recipes/{recipe}.py "
-                "(torchrl_fmirl/training/config_schema.py) has no such key: add it there with its type and range")
+            _unknown_key(schema, data, key, value, recipe)
         spec.check(key, value)
         seen.add(key)
     missing = sorted(k for k in schema if k not in seen and not k.startswith(OPTIONAL_TASK_KEYS))
     if missing:
         raise ValueError(f"config: missing key(s) {missing} for recipes/{recipe}.py")
     _cross_checks(data, recipe)
+
+
+def _unknown_key(schema: Mapping[str, Spec], data: Mapping, key: str, value, recipe: str) -> NoReturn:
+    """The error for a leaf the schema has no spec for: a section given a scalar (``eval=5``), a
+    scalar key given a mapping (``seed={a: 1}``), or a key the schema does not know."""
+    subkeys = sorted(k[len(key) + 1:] for k in schema if k.startswith(key + "."))
+    if subkeys:
+        names = ", ".join(subkeys[:6]) + (", ..." if len(subkeys) > 6 else "")
+        fail(key, f"a section (a mapping of {names})", value)
+    parts = key.split(".")
+    for i in range(1, len(parts)):
+        parent = ".".join(parts[:i])
+        if parent in schema:
+            schema[parent].check(parent, _get(data, parent))
+    raise ValueError(
+        f"config: unknown key {key!r} (value {_one_line(repr(value))}); the schema of recipes/{recipe}.py "
+        "(torchrl_fmirl/training/config_schema.py) has no such key: add it there with its type and range")
 
 
 def _get(data, key):
@@ -349,8 +408,8 @@ def _cross_checks(data: dict, recipe: str) -> None:
     if data.get("protocol") == "paper" and "paper_protocol" not in task:
         raise ValueError(
             f"config: protocol=paper reads the task preset's `paper_protocol:` section (demo_episodes, and "
-            f"optionally demos, demo_transitions, coverage, fraction), which task {task.get('name')!r} has none of; add it to the "
-            "preset or use protocol=ours")
+            f"optionally demos, demo_transitions, coverage, fraction), which task {task.get('name')!r} has none "
+            "of; add it to the preset or use protocol=ours")
     if recipe == "bc":
         return
     total, batch = _get(data, "collector.total_frames"), _get(data, "collector.frames_per_batch")
@@ -368,6 +427,9 @@ def _cross_checks(data: dict, recipe: str) -> None:
                          f"({_get(data, minibatches_key)} > {batch})")
     if recipe not in ("fmirl_ppo", "fmirl_sac"):
         return
+    if recipe == "fmirl_sac":
+        _sac_checks(data, total)
+    _pool_checks(data, recipe, batch)
     kind = _get(data, "discriminator.kind")
     if kind != "fm" and _get(data, "fm.coeff") > 0:
         raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is {kind!r}; "
@@ -376,3 +438,65 @@ def _cross_checks(data: dict, recipe: str) -> None:
         raise ValueError("config: update_order=paper updates the discriminator after PPO, but AIRL's loss needs the "
                          "log-probs of the policy that collected the batch; use update_order=authors with method=airl")
     check_generator_fitted(data)
+
+
+def _sac_checks(data: dict, total: int) -> None:
+    """The SAC recipe updates once the buffer holds ``max(sac.batch_size, sac.init_random_frames)``
+    transitions: a buffer or a run too small for that would never train the student."""
+    batch, size = _get(data, "sac.batch_size"), _get(data, "sac.buffer_size")
+    random_frames = _get(data, "sac.init_random_frames")
+    if size < batch:
+        raise ValueError(f"config: sac.buffer_size ({size}) is smaller than one SAC minibatch (sac.batch_size = "
+                         f"{batch}): the buffer never holds a minibatch, so SAC would never update. Set "
+                         "sac.buffer_size >= sac.batch_size.")
+    if size < random_frames:
+        raise ValueError(f"config: sac.init_random_frames ({random_frames}) exceeds sac.buffer_size ({size}): SAC "
+                         "starts once the buffer holds that many transitions, which it never would. Set "
+                         "sac.init_random_frames <= sac.buffer_size.")
+    warmup = max(batch, random_frames)
+    if total < warmup:
+        which = "sac.batch_size" if batch >= random_frames else "sac.init_random_frames"
+        raise ValueError(f"config: {which} ({warmup}) exceeds collector.total_frames ({total}): SAC starts updating "
+                         f"once the buffer holds max(sac.batch_size, sac.init_random_frames) = {warmup} transitions, "
+                         "so the run would end before the student's first update. Lower it or raise "
+                         "collector.total_frames.")
+
+
+def _pool_checks(data: dict, recipe: str, batch: int) -> None:
+    """The FM regularizer's generated pairs (fm.coeff > 0): one draw (a PPO minibatch's
+    ``fm.num_generated``, a SAC step's ``sac.batch_size``) of more pairs than the pool holds repeats
+    pairs, and the pool that ``fm.pool_size`` implies (``epoch``: one epoch's draws; SAC's 0:
+    ``sac.batch_size x 16``) is solved in one batched pass, so it is bounded like a number."""
+    if _get(data, "fm.coeff") <= 0:  # no generator, no pool
+        return
+    pool = _get(data, "fm.pool_size")
+    if recipe == "fmirl_sac":
+        num, what, num_key = _get(data, "sac.batch_size"), "each SAC step", "sac.batch_size"
+        drawn = f"sac.batch_size ({num})"
+        if pool == 0:
+            pool, implied = num * 16, f"fm.pool_size=0 makes the pool sac.batch_size x 16 = {num * 16} pairs"
+        else:
+            implied = None
+    else:
+        minibatches = _get(data, "ppo.num_minibatches")
+        what, num_key = "each PPO minibatch", "fm.num_generated"
+        if _get(data, "fm.num_generated") == "minibatch":
+            num = max(1, batch // minibatches)
+            drawn = (f"fm.num_generated=minibatch ({num} pairs: collector.frames_per_batch // "
+                     f"ppo.num_minibatches = {batch} // {minibatches})")
+        else:
+            num = _get(data, "fm.num_generated")
+            drawn = f"fm.num_generated ({num})"
+        if pool == 0:  # a fresh solve of num pairs per minibatch: no pool
+            return
+        if pool == "epoch":
+            pool, implied = num * minibatches, (f"fm.pool_size=epoch makes the pool {num} x ppo.num_minibatches = "
+                                                f"{num * minibatches} pairs")
+        else:
+            implied = None
+    if implied is not None and pool > MAX_POOL:
+        raise ValueError(f"config: {implied}, more than one batched ODE solve may hold (at most {MAX_POOL}); "
+                         f"set fm.pool_size to a number <= {MAX_POOL}")
+    if num > pool:
+        raise ValueError(f"config: {drawn} exceeds fm.pool_size ({pool}): {what} would draw more generated pairs "
+                         f"than the pool holds, repeating them; raise fm.pool_size or lower {num_key}")

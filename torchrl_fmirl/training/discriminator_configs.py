@@ -21,11 +21,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 from torchrl_fmirl.training.config_specs import (
-    NONNEG,
-    NONNEG_INT,
-    POS,
-    POS_INT,
+    COEFF,
+    LAYERS,
+    LR,
+    MAGNITUDE,
+    MINIBATCH,
+    NOISE_SCALE,
+    NONNEG_GRAD_STEPS,
+    ODE_STEPS,
+    SAMPLES,
     SIZES,
+    TEMPERATURE,
+    UPDATES,
+    WIDTH,
     Bool,
     Choice,
     Float,
@@ -58,15 +66,15 @@ class DiscriminatorConfig:
 
     kind: str = "fm"
     """Which discriminator this section configures; set by the group option, not changed by hand."""
-    lr: float = spec_field(1e-4, POS)
+    lr: float = spec_field(1e-4, LR)
     """Adam learning rate."""
     adam_betas: list[float] = spec_field([0.9, 0.999], List(Float(0, 1, hi_open=True), length=2))
     """Adam betas."""
-    batch_size: int = spec_field(256, POS_INT)
+    batch_size: int = spec_field(256, MINIBATCH)
     """Expert and agent minibatch size of each update."""
-    updates_per_batch: int = spec_field(8, NONNEG_INT)
+    updates_per_batch: int = spec_field(8, UPDATES)
     """Discriminator steps per collected batch."""
-    gp_coeff: float = spec_field(0.0, NONNEG)
+    gp_coeff: float = spec_field(0.0, COEFF)
     """Gradient penalty λ."""
     normalize_observations: bool = spec_field(True, Bool())
     """Inputs standardized with the demonstrations' statistics."""
@@ -79,31 +87,31 @@ class FMDiscriminatorConfig(DiscriminatorConfig):
     """FM-IRL's conditional flow-matching teacher (Eq. 27/31), ``kind: fm``."""
 
     kind: str = "fm"
-    hidden_dim: int = spec_field(128, POS_INT)
+    hidden_dim: int = spec_field(128, WIDTH)
     """Width of the vector field's residual blocks."""
-    num_layers: int = spec_field(4, POS_INT)
+    num_layers: int = spec_field(4, LAYERS)
     """Residual blocks of the vector field."""
-    num_samples: int = spec_field(1, POS_INT)
+    num_samples: int = spec_field(1, SAMPLES)
     """S of the Dist estimate inside the BCE."""
     time_sampling: str = spec_field("stratified", Choice(("stratified", "antithetic", "uniform")))
     """How the FM times t are drawn."""
-    time_grid_size: int = spec_field(100, POS_INT)
+    time_grid_size: int = spec_field(100, ODE_STEPS)
     """Antithetic: t on a grid of this many steps."""
-    noise_scale: float = spec_field(0.5, POS)
+    noise_scale: float = spec_field(0.5, NOISE_SCALE)
     """Std of the source noise x0."""
-    temperature: float = spec_field(0.1, POS)
+    temperature: float = spec_field(0.1, TEMPERATURE)
     """T of logit = (Dist0 − Dist1) / T."""
     dim_reduction: str = spec_field("sum", Choice(("sum", "mean")))
     """Squared error over the D inputs: sum (the paper's norm) | mean (the authors' code)."""
     common_random_numbers: bool = spec_field(True, Bool())
     """The same (x0, t) for both labels."""
-    fm_bc_coeff: float = spec_field(0.0, NONNEG)
+    fm_bc_coeff: float = spec_field(0.0, COEFF)
     """Weight of the c = 1 FM loss on expert data added to the BCE (what fits the generator)."""
-    fm_agent_coeff: float = spec_field(0.0, NONNEG)
+    fm_agent_coeff: float = spec_field(0.0, COEFF)
     """Weight of the c = 0 FM loss on agent data added to the BCE."""
-    pretrain_steps: int = spec_field(0, NONNEG_INT)
+    pretrain_steps: int = spec_field(0, NONNEG_GRAD_STEPS)
     """c = 1 FM steps on the demonstrations before the first rollout."""
-    pretrain_batch_size: int = spec_field(512, POS_INT)
+    pretrain_batch_size: int = spec_field(512, MINIBATCH)
     """Minibatch size of those steps."""
 
 
@@ -115,9 +123,9 @@ class DRAILDiscriminatorConfig(FMDiscriminatorConfig):
     kind: str = "drail"
     time_sampling: str = spec_field("antithetic", Choice(("stratified", "antithetic", "uniform")))
     """How the diffusion times t are drawn."""
-    noise_scale: float = spec_field(1.0, POS)
+    noise_scale: float = spec_field(1.0, NOISE_SCALE)
     """Std of the diffusion noise (DDPM: 1)."""
-    temperature: float = spec_field(1.0, POS)
+    temperature: float = spec_field(1.0, TEMPERATURE)
     """T of the logit."""
     dim_reduction: str = spec_field("mean", Choice(("sum", "mean")))
     """Squared error over the D inputs."""
@@ -140,7 +148,7 @@ class WAILDiscriminatorConfig(GAILDiscriminatorConfig):
     kind: str = "wail"
     adam_betas: list[float] = spec_field([0.5, 0.9], List(Float(0, 1, hi_open=True), length=2))
     """Adam betas."""
-    gp_coeff: float = spec_field(10.0, NONNEG)
+    gp_coeff: float = spec_field(10.0, COEFF)
     """Gradient penalty λ."""
 
 
@@ -160,13 +168,14 @@ class VAILDiscriminatorConfig(GAILDiscriminatorConfig):
     """VAIL's bottlenecked discriminator (Peng et al. 2019), ``kind: vail``."""
 
     kind: str = "vail"
-    latent_dim: int = spec_field(32, POS_INT)
+    latent_dim: int = spec_field(32, WIDTH)
     """Size of the bottleneck z."""
-    information_constraint: float = spec_field(0.5, NONNEG)
-    """I_c of β (KL − I_c)."""
-    beta_lr: float = spec_field(1e-5, NONNEG)
-    """α_β of β ← max(0, β + α_β (KL − I_c))."""
-    beta_init: float = spec_field(0.0, NONNEG)
+    information_constraint: float = spec_field(0.5, Float(0, MAGNITUDE.hi))
+    """I_c of β (KL − I_c) (nats; bounded as the other reward-scale values)."""
+    beta_lr: float = spec_field(1e-5, Float(0, 1))
+    """α_β of β ← max(0, β + α_β (KL − I_c)) (at most 1: β is an O(1) loss weight, and a dual step of 1
+    per nat of excess KL already moves it by its own size each update; VAIL: 1e-5)."""
+    beta_init: float = spec_field(0.0, COEFF)
     """Initial β (a discriminator buffer, checkpointed)."""
 
 

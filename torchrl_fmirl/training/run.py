@@ -29,10 +29,13 @@ from tqdm import tqdm
 from torchrl_fmirl._validation import require_optional
 from torchrl_fmirl.envs import env_settings, make_env, task_spec
 from torchrl_fmirl.training.checkpoint import (
+    CheckpointWriteError,
     backup_path,
     load_checkpoint_with_fallback,
     load_paired_replay_buffer,
+    nan_entries,
     rng_state,
+    run_identity,
     save_checkpoint,
     save_checkpoint_and_replay_buffer,
     set_rng_state,
@@ -134,7 +137,12 @@ def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
     ``torchrl_fmirl`` logger reaches the console (:func:`console_logging`). Returns the Hydra run
     directory and the device."""
     console_logging()
-    check_config(cfg, recipe)
+    try:
+        check_config(cfg, recipe)
+    except ValueError as err:
+        if _FROM_CLI:  # one line on the console (SystemExit passes Hydra's traceback printer); a caller gets the error
+            raise SystemExit(f"{recipe}: {err}") from None
+        raise
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     seed_everything(cfg.seed)
     if cfg.get("threads"):
@@ -145,9 +153,14 @@ def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
 def recipe_cli(main: Callable[[], Any], recipe: str) -> None:
     """A recipe's console command (``fmirl-ppo`` ...): ``--resume RUN_DIR`` rewritten into the
     run's saved overrides (and its ``--config-dir``), then the recipe's Hydra ``main``."""
+    global _FROM_CLI
     os.environ.setdefault("WANDB_SILENT", "true")
     sys.argv = rewrite_resume_flag(sys.argv, recipe=recipe)
+    _FROM_CLI = True
     main()
+
+
+_FROM_CLI = False  # set by recipe_cli: a config error ends the command with one line, not a traceback
 
 
 @dataclasses.dataclass
@@ -359,19 +372,9 @@ def guarded_total_loss(losses: TensorDictBase, what: str, iteration: int, on_err
     return sum(terms.values())
 
 
-def non_finite_entries(state: Any, prefix: str = "") -> list[str]:
-    """Names of the floating-point tensors of a (nested) state that hold NaN."""
-    bad = []
-    if isinstance(state, torch.Tensor):
-        if state.is_floating_point() and torch.isnan(state).any():  # +-inf is legit (unbounded action spaces)
-            bad.append(prefix or "<tensor>")
-    elif isinstance(state, dict):
-        for k, v in state.items():
-            bad += non_finite_entries(v, f"{prefix}.{k}" if prefix else str(k))
-    elif isinstance(state, (list, tuple)):
-        for i, v in enumerate(state):
-            bad += non_finite_entries(v, f"{prefix}[{i}]")
-    return bad
+# names of the tensors of a nested state holding NaN (+-inf is legit: unbounded action spaces); the
+# checkpoint loader's own check, used by the NaN guard before a checkpoint is written
+non_finite_entries = nan_entries
 
 
 # ---------------------------------------------------------------- run-directory ownership
@@ -500,6 +503,9 @@ class TrainingRun:
         self.metric = cfg.task.metric
         # summary.env, checked on --resume (None: a config without a task, as in unit tests)
         self.env_record = run_env_settings(cfg) if OmegaConf.select(cfg, "task.name") else None
+        # recorded in every checkpoint, checked on --resume: a checkpoint of another recipe / method / student
+        # (a SAC run's into a PPO run) is refused instead of its state being skipped
+        self.identity = run_identity(script, cfg)
         self.demo_score = demo_score
         self.frames, self.iteration = 0, 0
         self.history: list[dict] = []
@@ -539,7 +545,7 @@ class TrainingRun:
             raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
                                f"--resume {self.run_dir}")
         ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
-                                                   set_aside_unusable=True)
+                                                   set_aside_unusable=True, **self.identity)
         refusal = env_change_refusal(f"--resume {self.run_dir}", ckpt.get("env"), self.env_record)
         if refusal:
             raise RuntimeError(refusal)
@@ -606,10 +612,16 @@ class TrainingRun:
             raise NonFiniteLossError(
                 f"the state at iteration {self.iteration} holds NaN ({', '.join(bad[:5])}"
                 f"{', ...' if len(bad) > 5 else ''}); {self._keep_last_good(state)}")
-        if self.replay_buffer is not None:
-            save_checkpoint_and_replay_buffer(state, self.ckpt_path, self.replay_buffer, self.replay_buffer_dir)
-        else:
-            save_checkpoint(state, self.ckpt_path)
+        try:
+            if self.replay_buffer is not None:
+                save_checkpoint_and_replay_buffer(state, self.ckpt_path, self.replay_buffer, self.replay_buffer_dir,
+                                                  **self.identity)
+            else:
+                save_checkpoint(state, self.ckpt_path, **self.identity)
+        except CheckpointWriteError as err:  # disk full, read-only: one line on the console, the last state kept
+            if _FROM_CLI:
+                raise SystemExit(str(err)) from None
+            raise
 
     def _lr_key(self, what: str | None) -> str:
         """The learning-rate key of the optimizer behind ``what`` (``discriminator``, ``sac``,
@@ -627,13 +639,14 @@ class TrainingRun:
         advice names its learning rate."""
         bad_path = self.run_dir / "checkpoint.nonfinite.pt"
         try:
-            save_checkpoint(state if state is not None else self._state(), bad_path, keep_backup=False)
+            save_checkpoint(state if state is not None else self._state(), bad_path, keep_backup=False,
+                            **self.identity)
             dumped = f"the non-finite state was written to {bad_path.name} for inspection"
         except Exception as err:  # noqa: BLE001 - the message matters more than the dump
             dumped = f"the non-finite state could not be dumped ({err})"
         if self.ckpt_path.exists():
             try:
-                ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames",))
+                ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames",), **self.identity)
                 good = (f"the last good checkpoint {used} (frame {ckpt['frames']}, iteration "
                         f"{ckpt.get('iteration')}) was not written over; resume from it with --resume "
                         f"{self.run_dir} after fixing the cause (e.g. a lower learning rate: "
@@ -782,8 +795,9 @@ class TrainingRun:
         final = {k: v for k, v in self.history[-1].items() if k.startswith("eval/")} if self.history else {}
         if not final:
             final = self.evaluate(self.cfg.eval.final_episodes)
-        if student is not None:
+        if student is not None:  # the program (torch.export) and the weights with their architecture (no code)
             export_student(student, self.run_dir / "student.pt2")
+            export_student(student, self.run_dir / "student.safetensors")
         plot_learning_curve(self.history, self.run_dir / "learning_curve.png", self.metric, title=title)
         untrained = self.history[0].get(f"eval/{self.metric}_mean") if self.history else None
         summary = {
@@ -797,7 +811,8 @@ class TrainingRun:
         write_bytes_atomic(self.run_dir / "metrics.json",
                            json.dumps({"summary": summary, "history": self.history}, indent=1).encode())
         log_run_artifacts(self.logger, f"{self.cfg.logger.exp_name}-student",
-                          [self.run_dir / "student.pt2", self.run_dir / "metrics.json"])
+                          [self.run_dir / "student.pt2", self.run_dir / "student.safetensors",
+                           self.run_dir / "metrics.json"])
         log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
         log.info(f"run directory: {self.run_dir}")
         return summary

@@ -1,0 +1,804 @@
+"""Statistics that decide: from ``docs/results.json`` alone (no run directories), per protocol, per
+task and method a 95 % confidence interval over seeds and a normalized score, and across tasks
+the interquartile mean (IQM) of normalized scores with stratified-bootstrap intervals, the
+probability that FM-IRL improves on each baseline and performance profiles (rliable, Agarwal et
+al. 2021, "Deep RL at the edge of the statistical precipice"). Written into ``docs/results.md``
+between ``<!-- report:start -->`` and ``<!-- report:end -->`` (appended if missing) and into
+``docs/img/report_iqm_<protocol>.png`` / ``report_profile_<protocol>.png``.
+
+    python benchmarks/report.py            # the section and plots from docs/results.json
+    python benchmarks/report.py --check    # exit 1 unless the committed section traces to the committed rows
+    python benchmarks/learning.py report   # the same as the first; `learning.py aggregate` also runs it
+
+What is reported: the ``current`` final rows (per protocol, task and method the entry that
+``learning.py aggregate`` picks for its table) of the standard methods :data:`STANDARD`; the
+current rows of every other method (β ablations, the survival control, FM-IRL-SAC, ...) get a
+per-task table of their own and stay out of the across-task statistics, which compare the
+paper's methods. ``protocol=paper`` rows (the FM-IRL authors' demonstration amounts) are another
+data regime: every statistic is computed per protocol, never pooled across them.
+
+Rules, and why:
+
+- **CI over seeds**: mean ± t(0.975, n-1) · s / √n, s the sample std (ddof = 1): Student's t
+  because n is 2 to 5 seeds, where the normal quantile would understate the width by a third or
+  more. One seed has no CI (printed as such), not a zero-width one.
+- **Normalized score** = (score − U) / (D − U), one anchor pair per task and protocol, the same for
+  every method, so that within a task it is one affine map (a method's order and its CI overlaps
+  are those of its raw scores) and 0 means "no better than the untrained student", 1 "as good as
+  the demonstrations". U: mean over that task's and protocol's RL runs (every method's, its
+  current rows) of the untrained student's evaluation: the run's recorded ``untrained_score``
+  (``metrics.json`` summary), for runs recorded before it the eval curve's point at frame 0;
+  BC runs (FP, DP) have no untrained student and are normalized with this task mean. D: the mean
+  of the runs' recorded ``demo_score``, for runs recorded before it the demonstration set's
+  ``metadata.json`` ``<metric>_mean`` (``torchrl_fmirl.data.load_metadata(task)``). A task
+  without U or with D = U has no normalized score and is left out of the across-task statistics.
+- **Across tasks**: over the tasks with a normalized score and the standard methods present on
+  every one of them (a method missing on a task is named and left out rather than scored on
+  fewer tasks: the IQM of another task set is another number). rliable needs one
+  (runs × tasks) matrix per method with as many runs on every task: each entry contributes its
+  first n seeds in seed order, n the fewest seeds any entry of the aggregate has (the same n
+  for every method, so that each IQM pools as many runs); the seeds left out are listed.
+  Intervals: rliable's stratified bootstrap over runs within each task, percentile method,
+  :data:`BOOTSTRAP_REPS` replicates, numpy's global RNG seeded with :data:`BOOTSTRAP_SEED` before
+  each estimate (rliable 1.2's StratifiedBootstrap draws with ``np.random.choice``: its
+  ``random_state`` argument does not fix the draws), so the section is a deterministic function
+  of results.json.
+- **Separated or not**: per task, FM-IRL's CI against the CI of the baseline with the best mean;
+  across tasks, whether the CI of P(FM-IRL > baseline) excludes 0.5 and whether the CI of the IQM
+  difference (FM-IRL − baseline) excludes 0. Overlapping intervals are printed "not separated".
+
+:func:`trace_check` recomputes every number of the section's tables from the rows on its own
+(scipy and rliable directly, not the functions that wrote them) and lists each cell it cannot
+derive: ``--check`` and ``tests/test_report.py`` run it on the committed pair.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import re
+import statistics
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from learning import (  # noqa: E402  (benchmarks/ is a folder of scripts, not a package)
+    _T3_COLUMNS,
+    METHODS,
+    PAPER_TASK_LABELS,
+    ROOT,
+    command_protocol,
+    fmt,
+    write_section,
+)
+
+sys.path.pop(0)
+
+START, END = "<!-- report:start -->", "<!-- report:end -->"
+STANDARD = ("fmirl", "drail", "gail", "wail", "vail", "airl", "fp", "dp")  # the paper's Table 3 methods
+FMIRL = "fmirl"
+PROTOCOLS = {"ours": "the task presets' demonstration sets (`protocol=ours`, the default)",
+             "paper": "the FM-IRL authors' demonstration amounts (`protocol=paper`)"}
+CONFIDENCE = 0.95
+BOOTSTRAP_REPS = 2000
+BOOTSTRAP_SEED = 0
+PROFILE_POINTS = 101
+
+# table headers: the renderer writes them, trace_check recognizes each table by its header
+H_ANCHORS = "| task | metric | untrained (= 0) | its runs | demonstrations (= 1) | from |"
+H_TASKS = "| task | method | n | seeds | mean | 95 % CI | normalized | normalized 95 % CI |"
+H_SEPARATION = "| task | FM-IRL 95 % CI | best baseline | its 95 % CI | verdict |"
+H_IQM = "| method | runs × tasks | IQM of normalized scores | 95 % CI |"
+H_POI = ("| baseline | P(FM-IRL > baseline) | 95 % CI | verdict | IQM difference (FM-IRL − baseline) | 95 % CI "
+         "| verdict |")
+
+
+# ---------------------------------------------------------------------------------- the rows
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One current results.json row: a (protocol, task, method) cell and its seeds' final scores."""
+
+    protocol: str
+    task: str
+    method: str
+    metric: str
+    seeds: tuple[int, ...]
+    scores: tuple[float, ...]
+    row: dict = dataclasses.field(compare=False, repr=False)
+
+
+def row_protocol(row: dict) -> str:
+    """A row's ``protocol``; rows recorded before the field: ``paper`` iff a run's command set it."""
+    return row.get("protocol") or command_protocol(row.get("command"))
+
+
+def report_rows(rows: list[dict]) -> list[dict]:
+    """The rows the report reads: ``final`` rows (kind null or "final") marked ``current`` with
+    per-run records, of a method the grid knows. Legacy rows without runs carry no seeds' scores."""
+    return [r for r in rows if r.get("kind", "final") in (None, "final") and r.get("current") is True
+            and r.get("runs") and r.get("method") in METHODS]
+
+
+def rows_digest(rows: list[dict]) -> str:
+    """A short hash of the rows a section was computed from: a changed row changes it."""
+    return hashlib.sha1(json.dumps(rows, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def entries_of(rows: list[dict]) -> list[Entry]:
+    """:func:`report_rows` as entries, each with its runs in seed order."""
+    out = []
+    for row in report_rows(rows):
+        runs = sorted(row["runs"], key=lambda r: r["seed"])
+        out.append(Entry(row_protocol(row), row["task"], row["method"], row["metric"],
+                         tuple(r["seed"] for r in runs), tuple(float(r["score"]) for r in runs), row))
+    return out
+
+
+def task_order(tasks) -> list[str]:
+    """The paper's Table 3 column order, then any other task by name (the bootstrap's column order)."""
+    tasks = set(tasks)
+    return [t for t in _T3_COLUMNS if t in tasks] + sorted(tasks - set(_T3_COLUMNS))
+
+
+def method_order(methods) -> list[str]:
+    """FM-IRL, the baselines as :data:`STANDARD` lists them, then the others in the grid's order."""
+    methods = set(methods)
+    return [m for m in STANDARD if m in methods] + [m for m in METHODS if m in methods and m not in STANDARD]
+
+
+# ---------------------------------------------------------------------------------- per task
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    low: float
+    high: float
+
+    def overlaps(self, other: Interval) -> bool:
+        return self.low <= other.high and other.low <= self.high
+
+
+def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> Interval | None:
+    """The Student-t confidence interval of the mean over seeds, ``None`` for one seed: with 2-5
+    seeds the t quantile (4.30 for n = 3) is what keeps the interval honest, not 1.96."""
+    from scipy import stats
+
+    n = len(values)
+    if n < 2:
+        return None
+    mean, sd = statistics.fmean(values), statistics.stdev(values)
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * sd / math.sqrt(n)
+    return Interval(mean - half, mean + half)
+
+
+@dataclasses.dataclass(frozen=True)
+class Anchor:
+    """A task's normalization anchors (score U → 0, D → 1) and where each came from."""
+
+    untrained: float | None
+    runs: int  # RL runs averaged into U
+    recorded: int  # of which with a recorded untrained_score (the others: their curve at frame 0)
+    demo: float | None
+    demo_from: str
+
+    def normalize(self, score: float) -> float | None:
+        """(score − U) / (D − U); ``None`` where an anchor is missing or D = U."""
+        if self.untrained is None or self.demo is None or self.demo == self.untrained:
+            return None
+        return (score - self.untrained) / (self.demo - self.untrained)
+
+
+def run_untrained(run: dict) -> tuple[float | None, bool]:
+    """A run's untrained evaluation and whether it was recorded as such: ``untrained_score``, or
+    for runs recorded before that field the eval curve's point at frame 0 (the evaluation before
+    the first update); (None, False) for a BC run or a curve that does not start at 0."""
+    if run.get("untrained_score") is not None:
+        return float(run["untrained_score"]), True
+    first = next((v for f, v in run.get("curve") or [] if f == 0), None)
+    return (None if first is None else float(first)), False
+
+
+def demo_fallback(task: str, metric: str) -> float | None:
+    """The demonstrations' mean ``metric`` from the shipped set's metadata (rows recorded before
+    runs kept their ``demo_score``); ``None`` for a task without a readable set."""
+    from torchrl_fmirl.data import load_metadata
+
+    try:
+        value = load_metadata(task).get(f"{metric}_mean")
+    except (OSError, ValueError, KeyError):
+        return None
+    return None if value is None else float(value)
+
+
+def task_anchor(entries: list[Entry]) -> Anchor:
+    """The anchors of one (protocol, task) from its entries (see the module docstring)."""
+    untrained, recorded = [], 0
+    for e in entries:
+        if METHODS[e.method].budget != "frames":
+            continue  # BC: no untrained student
+        for run in e.row["runs"]:
+            value, was_recorded = run_untrained(run)
+            if value is not None:
+                untrained.append(value)
+                recorded += was_recorded
+    demos = [float(r["demo_score"]) for e in entries for r in e.row["runs"] if r.get("demo_score") is not None]
+    if demos:
+        demo, demo_from = statistics.fmean(demos), "the runs' `demo_score`"
+    else:
+        demo = demo_fallback(entries[0].task, entries[0].metric)
+        demo_from = f"metadata.json `{entries[0].metric}_mean` (rows before `demo_score`)" if demo is not None else "—"
+    return Anchor(statistics.fmean(untrained) if untrained else None, len(untrained), recorded, demo, demo_from)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskStats:
+    entry: Entry
+    mean: float
+    ci: Interval | None
+    normalized: tuple[float, ...] | None  # per seed
+    normalized_mean: float | None
+    normalized_ci: Interval | None
+
+
+def task_stats(entry: Entry, anchor: Anchor) -> TaskStats:
+    """Mean and t-interval of an entry's scores, and of its normalized scores."""
+    normalized = [anchor.normalize(s) for s in entry.scores]
+    norm = None if any(v is None for v in normalized) else tuple(float(v) for v in normalized if v is not None)
+    return TaskStats(entry, statistics.fmean(entry.scores), t_interval(entry.scores), norm,
+                     statistics.fmean(norm) if norm else None, t_interval(norm) if norm else None)
+
+
+def separation_verdict(fmirl: Interval | None, baseline: Interval | None) -> str:
+    """Whether two intervals over seeds tell the methods apart (overlap: "not separated")."""
+    if fmirl is None or baseline is None:
+        return "no CI (one seed)"
+    if fmirl.overlaps(baseline):
+        return "not separated (CIs overlap)"
+    return "FM-IRL above" if fmirl.low > baseline.high else "FM-IRL below"
+
+
+# ---------------------------------------------------------------------------------- across tasks
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of every run's score on every task (rliable's aggregate_iqm)."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(scores))
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) + ½ P(X = Y) per task over all pairs of runs, averaged over tasks: rliable's
+    ``metrics.probability_of_improvement`` (its Mann-Whitney U / (n_x n_y)) vectorized, which the
+    bootstrap calls thousands of times (scipy's mannwhitneyu takes ~2 ms a call);
+    tests/test_report.py checks the two agree."""
+    gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(gt + 0.5 * eq))
+
+
+def bootstrap(scores: np.ndarray | list[np.ndarray], func: Callable[..., float]) -> tuple[float, Interval | None]:
+    """``func``'s point estimate and its stratified-bootstrap CI (rliable's get_interval_estimates;
+    a list of matrices: each resampled independently), the global RNG seeded first so that every
+    estimate's draws are the same whatever was computed before; no CI with one run per task."""
+    from rliable import library as rly
+
+    matrices = scores if isinstance(scores, list) else [scores]
+    point = func(*matrices)
+    if min(m.shape[0] for m in matrices) < 2:
+        return point, None
+    np.random.seed(BOOTSTRAP_SEED)
+    _, cis = rly.get_interval_estimates({"x": scores}, lambda *m: np.array([func(*m)]), reps=BOOTSTRAP_REPS,
+                                        confidence_interval_size=CONFIDENCE)
+    return point, Interval(float(cis["x"][0, 0]), float(cis["x"][1, 0]))
+
+
+def iqm_difference(x: np.ndarray, y: np.ndarray) -> float:
+    return iqm(x) - iqm(y)
+
+
+def null_verdict(ci: Interval | None, null: float) -> str:
+    """Whether an across-task CI excludes the no-difference value (0.5 for P, 0 for a difference)."""
+    if ci is None:
+        return "no CI (one seed)"
+    if ci.low > null:
+        return "FM-IRL better"
+    if ci.high < null:
+        return "FM-IRL worse"
+    return "not separated"
+
+
+@dataclasses.dataclass
+class Aggregate:
+    """The across-task statistics of one protocol."""
+
+    tasks: list[str]
+    methods: list[str]
+    left_out: dict[str, list[str]]  # method -> the tasks it has (not all)
+    tasks_without_norm: list[str]
+    n: int
+    dropped: dict[tuple[str, str], tuple[int, ...]]  # (task, method) -> seeds not used
+    matrices: dict[str, np.ndarray]
+    iqm: dict[str, tuple[float, Interval | None]]
+    poi: dict[str, tuple[float, Interval | None]]
+    iqm_diff: dict[str, tuple[float, Interval | None]]
+
+
+def score_matrices(stats: dict[tuple[str, str], TaskStats], tasks: list[str],
+                   methods: list[str]) -> tuple[int, dict[tuple[str, str], tuple[int, ...]], dict[str, np.ndarray]]:
+    """(n, the seeds left out per entry, a runs × tasks matrix per method): each entry's first n
+    normalized scores in seed order, n the fewest seeds of any entry (rliable needs equal runs)."""
+    n = min(len(stats[(t, m)].entry.seeds) for t in tasks for m in methods)
+    dropped = {(t, m): stats[(t, m)].entry.seeds[n:] for t in tasks for m in methods
+               if len(stats[(t, m)].entry.seeds) > n}
+    matrices = {m: np.array([[stats[(t, m)].normalized[i] for t in tasks] for i in range(n)]) for m in methods}
+    return n, dropped, matrices
+
+
+def aggregate(stats: dict[tuple[str, str], TaskStats]) -> Aggregate | None:
+    """IQMs, P(FM-IRL > baseline) and IQM differences over the tasks with normalized scores and
+    the standard methods on all of them; ``None`` when no method is on every such task."""
+    standard = {k: s for k, s in stats.items() if k[1] in STANDARD}
+    all_tasks = task_order({t for t, _ in standard})
+    no_norm = [t for t in all_tasks if any(s.normalized is None for (tt, _), s in standard.items() if tt == t)]
+    tasks = [t for t in all_tasks if t not in no_norm]
+    present = {m: [t for t in tasks if (t, m) in standard] for m in method_order({m for _, m in standard})}
+    methods = [m for m, ts in present.items() if tasks and len(ts) == len(tasks)]
+    if not methods:
+        return None
+    n, dropped, matrices = score_matrices(standard, tasks, methods)
+    result = Aggregate(tasks, methods, {m: ts for m, ts in present.items() if m not in methods}, no_norm, n,
+                       dropped, matrices, {m: bootstrap(matrices[m], iqm) for m in methods}, {}, {})
+    if FMIRL in methods:
+        for b in methods:
+            if b != FMIRL:
+                result.poi[b] = bootstrap([matrices[FMIRL], matrices[b]], probability_of_improvement)
+                result.iqm_diff[b] = bootstrap([matrices[FMIRL], matrices[b]], iqm_difference)
+    return result
+
+
+# ---------------------------------------------------------------------------------- plots
+def profile_taus(matrices: dict[str, np.ndarray]) -> np.ndarray:
+    """Thresholds from min(0, lowest score) to max(1, highest score)."""
+    values = np.concatenate([m.ravel() for m in matrices.values()])
+    return np.linspace(min(0.0, float(values.min())), max(1.0, float(values.max())), PROFILE_POINTS)
+
+
+def plot_profiles(agg: Aggregate, protocol: str, path: Path) -> Path:
+    """Performance profiles (the fraction of runs × tasks scoring above τ, with bootstrap CIs:
+    rliable's create_performance_profile) of the aggregate's methods."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+
+    taus = profile_taus(agg.matrices)
+    np.random.seed(BOOTSTRAP_SEED)
+    profiles, cis = rly.create_performance_profile(
+        agg.matrices, taus, reps=BOOTSTRAP_REPS, confidence_interval_size=CONFIDENCE,
+        custom_profile_func=lambda scores, tau: (scores.reshape(-1)[:, None] > np.asarray(tau)[None]).mean(0))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, m in enumerate(agg.methods):
+        ax.plot(taus, profiles[m], label=METHODS[m].label, color=f"C{i}")
+        if agg.n > 1:
+            ax.fill_between(taus, cis[m][0], cis[m][1], alpha=0.15, color=f"C{i}")
+    ax.set_xlabel("normalized score τ (0: untrained student, 1: demonstrations)")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_title(f"protocol={protocol}: performance profiles, {agg.n} seed(s) x {len(agg.tasks)} tasks")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_iqm(agg: Aggregate, protocol: str, path: Path) -> Path:
+    """Each method's IQM of normalized scores with its 95 % stratified-bootstrap CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 0.5 * len(agg.methods) + 1.5))
+    for i, m in enumerate(reversed(agg.methods)):  # top to bottom in the tables' order, the profiles' colours
+        point, ci = agg.iqm[m]
+        err = None if ci is None else [[point - ci.low], [ci.high - point]]
+        ax.errorbar(point, i, xerr=err, fmt="o", capsize=4, color=f"C{len(agg.methods) - 1 - i}")
+    ax.set_yticks(range(len(agg.methods)), [METHODS[m].label for m in reversed(agg.methods)])
+    ax.axvline(0, color="grey", lw=0.8, ls=":")
+    ax.axvline(1, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("IQM of normalized scores (95 % stratified-bootstrap CI)")
+    ax.set_title(f"protocol={protocol}: {agg.n} seed(s) x {len(agg.tasks)} tasks")
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------- markdown
+def task_label(task: str) -> str:
+    return PAPER_TASK_LABELS.get(task, task)
+
+
+def ci_text(ci: Interval | None, f: Callable[[float], str]) -> str:
+    return "no CI (n=1)" if ci is None else f"[{f(ci.low)}, {f(ci.high)}]"
+
+
+def formatter(metric: str) -> Callable[[float], str]:
+    """A score of ``metric`` as the learning table prints it (success: 3 decimals, return: 1)."""
+    return lambda value: fmt(value, metric)
+
+
+def norm_fmt(value: float) -> str:
+    return f"{value:.3f}"
+
+
+def task_table(stats: list[TaskStats]) -> list[str]:
+    """The per-task table rows: n, seeds, mean and CI, normalized mean and CI."""
+    lines = [H_TASKS, "|" + "---|" * 8]
+    for s in stats:
+        e, f = s.entry, formatter(s.entry.metric)
+        lines.append(f"| {task_label(e.task)} | {METHODS[e.method].label} | {len(e.seeds)} | "
+                     f"{', '.join(map(str, e.seeds))} | {f(s.mean)} | {ci_text(s.ci, f)} | "
+                     f"{'—' if s.normalized_mean is None else norm_fmt(s.normalized_mean)} | "
+                     f"{'—' if s.normalized is None else ci_text(s.normalized_ci, norm_fmt)} |")
+    return lines
+
+
+def protocol_section(protocol: str, entries: list[Entry], img_dir: Path, img_rel: str) -> list[str]:
+    """The section of one protocol: anchors, per-task table, separation, across-task statistics,
+    the plots (written to ``img_dir``) and the ablations' table."""
+    lines = [f"### Protocol `{protocol}`: {PROTOCOLS.get(protocol, protocol)}", ""]
+    if not entries:
+        return lines + [f"No rows yet: results.json holds no current final row with `protocol={protocol}`.", ""]
+    tasks = task_order({e.task for e in entries})
+    anchors = {t: task_anchor([e for e in entries if e.task == t]) for t in tasks}
+    stats = {(e.task, e.method): task_stats(e, anchors[e.task]) for e in entries}
+    ordered = [stats[(t, m)] for t in tasks for m in method_order({m for tt, m in stats if tt == t})
+               if (t, m) in stats]
+    standard = [s for s in ordered if s.entry.method in STANDARD]
+    ablations = [s for s in ordered if s.entry.method not in STANDARD]
+
+    lines += ["Normalization anchors (mean over the task's RL runs; BC runs use this one too):", "",
+              H_ANCHORS, "|" + "---|" * 6]
+    for t in tasks:
+        a, metric = anchors[t], entries[[e.task for e in entries].index(t)].metric
+        runs = (f"{a.runs} runs: {a.recorded} recorded, {a.runs - a.recorded} from the eval curve's start"
+                if a.runs else "none")
+        lines.append(f"| {task_label(t)} | {metric} | {'—' if a.untrained is None else fmt(a.untrained, metric)} | "
+                     f"{runs} | {'—' if a.demo is None else fmt(a.demo, metric)} | {a.demo_from} |")
+    lines += ["", "Per task, the standard methods (mean and 95 % CI over seeds; normalized: 0 untrained, 1 "
+              "demonstrations):", ""] + (task_table(standard) if standard else ["(none)"])
+
+    lines += ["", "FM-IRL against the best other standard method of each task (by mean):", "",
+              H_SEPARATION, "|" + "---|" * 5]
+    for t in tasks:
+        own = stats.get((t, FMIRL))
+        others = [s for s in standard if s.entry.task == t and s.entry.method != FMIRL]
+        if own is None or not others:
+            continue
+        best = max(others, key=lambda s: s.mean)
+        f = formatter(own.entry.metric)
+        lines.append(f"| {task_label(t)} | {ci_text(own.ci, f)} | {METHODS[best.entry.method].label} | "
+                     f"{ci_text(best.ci, f)} | {separation_verdict(own.ci, best.ci)} |")
+
+    agg = aggregate(stats)
+    lines += ["", "#### Across tasks", ""]
+    if agg is None:
+        lines += ["No standard method has a normalized score on every task: no across-task statistics.", ""]
+    else:
+        lines += across_tasks_text(agg, protocol, img_dir, img_rel)
+    if ablations:
+        lines += ["#### Ablations and controls (per task only)", "",
+                  "Not in the across-task statistics (not on every task; they answer other questions than the "
+                  "paper's comparison); same statistics and anchors as above:", ""] + task_table(ablations) + [""]
+    return lines
+
+
+def across_tasks_text(agg: Aggregate, protocol: str, img_dir: Path, img_rel: str) -> list[str]:
+    """The across-task part of a protocol's section (and its two plots)."""
+    seeds = ("every entry's seeds" if not agg.dropped else
+             f"the first {agg.n} seed(s) of each entry; left out: " + "; ".join(
+                 f"{task_label(t)} {METHODS[m].label} seed(s) {', '.join(map(str, s))}"
+                 for (t, m), s in sorted(agg.dropped.items())))
+    lines = [f"Tasks: {', '.join(task_label(t) for t in agg.tasks)}; methods: "
+             f"{', '.join(METHODS[m].label for m in agg.methods)}; {agg.n} run(s) per task and method ({seeds})."]
+    for m, ts in agg.left_out.items():
+        lines.append(f"Left out: {METHODS[m].label} (only on {', '.join(task_label(t) for t in ts) or 'no task'}).")
+    if agg.tasks_without_norm:
+        lines.append(f"Without a normalized score (no untrained or demonstration anchor): "
+                     f"{', '.join(task_label(t) for t in agg.tasks_without_norm)}.")
+    lines += ["", H_IQM, "|" + "---|" * 4]
+    for m in agg.methods:
+        point, ci = agg.iqm[m]
+        lines.append(f"| {METHODS[m].label} | {agg.n} × {len(agg.tasks)} | {norm_fmt(point)} | "
+                     f"{ci_text(ci, norm_fmt)} |")
+    if agg.poi:
+        lines += ["", "P(FM-IRL > baseline): the probability that a run of FM-IRL scores above a run of the "
+                  "baseline on a task drawn at random (ties count half); separated where its CI excludes 0.5, "
+                  "and where the IQM difference's CI excludes 0:", "", H_POI, "|" + "---|" * 7]
+        for b, (p, p_ci) in agg.poi.items():
+            d, d_ci = agg.iqm_diff[b]
+            lines.append(f"| {METHODS[b].label} | {norm_fmt(p)} | {ci_text(p_ci, norm_fmt)} | "
+                         f"{null_verdict(p_ci, 0.5)} | {norm_fmt(d)} | {ci_text(d_ci, norm_fmt)} | "
+                         f"{null_verdict(d_ci, 0.0)} |")
+    elif FMIRL not in agg.methods:
+        lines += ["", "FM-IRL is not on every task: no probability of improvement."]
+    iqm_png, profile_png = plot_iqm(agg, protocol, img_dir / f"report_iqm_{protocol}.png"), plot_profiles(
+        agg, protocol, img_dir / f"report_profile_{protocol}.png")
+    return lines + ["", f"![IQM, protocol={protocol}]({img_rel}/{iqm_png.name})",
+                    f"![performance profiles, protocol={protocol}]({img_rel}/{profile_png.name})", ""]
+
+
+def display_path(path: Path) -> str:
+    """``path`` relative to the repository where it lies inside it (no machine paths in docs)."""
+    path = Path(os.path.abspath(path))
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def report_section(rows: list[dict], img_dir: Path, img_rel: str, command: str) -> str:
+    """The whole section, computed from ``rows`` (results.json's) alone."""
+    used = report_rows(rows)
+    entries = entries_of(rows)
+    others = sorted({e.method for e in entries if e.method not in STANDARD})
+    lines = [START, "## Statistics over seeds and tasks (`benchmarks/report.py`)", "",
+             "Produced by (from results.json alone; `learning.py aggregate` reruns it):", "", "```", command, "```", "",
+             f"From the {len(used)} current final rows of `docs/results.json` (sha1 `{rows_digest(used)}` of those "
+             f"rows): per protocol, task and method the entry of the learning table, the standard methods "
+             f"({', '.join(METHODS[m].label for m in STANDARD)}) in the tables and the across-task statistics; "
+             + (f"the others ({', '.join(f'`{m}`' for m in others)}) in a per-task table of their own. "
+                if others else "no other method has current rows. ")
+             + "Protocols are never pooled.", "",
+             "- 95 % CI over seeds: Student t, mean ± t(0.975, n−1)·s/√n (s: sample std); one seed: no CI. Not "
+             "clipped to the metric's range: a success rate's interval may pass 0 or 1.",
+             "- Normalized score: (score − U) / (D − U) per task and protocol, U the mean untrained-student "
+             "evaluation of the task's RL runs (recorded `untrained_score`; rows recorded before it: the eval "
+             "curve at frame 0; FP and DP have no untrained student and use the task's U), D the demonstrations' "
+             "score (the runs' `demo_score`; before it: the demonstration set's metadata.json).",
+             "- Across tasks: tasks with a normalized score and the standard methods present on all of them; "
+             "each entry's first n seeds in seed order, n the fewest seeds of any entry (rliable needs equal "
+             f"runs per task), listed where seeds are left out; IQM and P(improvement) with stratified-bootstrap "
+             f"95 % CIs (rliable, percentile, {BOOTSTRAP_REPS} replicates, `np.random.seed({BOOTSTRAP_SEED})` "
+             "before each estimate).",
+             "- Separated: per task, FM-IRL's CI does not overlap that of the best other standard method; across "
+             "tasks, the CI of P(FM-IRL > baseline) excludes 0.5, that of the IQM difference excludes 0.", ""]
+    for protocol in PROTOCOLS:
+        lines += protocol_section(protocol, [e for e in entries if e.protocol == protocol], img_dir, img_rel)
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def write_report(json_path: Path, md_path: Path, img_dir: Path, command: str = "python benchmarks/report.py") -> str:
+    """Compute the section from ``json_path``, write it into ``md_path``; return it."""
+    rows = json.loads(json_path.read_text()) if json_path.exists() else []
+    img_rel = Path(os.path.relpath(img_dir, md_path.parent)).as_posix()
+    section = report_section(rows, img_dir, img_rel, command)
+    write_section(md_path, section, START, END)
+    return section
+
+
+# ---------------------------------------------------------------------------------- traceability
+NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?")
+
+
+def section_of(md_text: str) -> str | None:
+    """The report section of a results.md text (``None`` when it has none)."""
+    if START not in md_text or END not in md_text:
+        return None
+    return START + md_text.split(START, 1)[1].split(END, 1)[0] + END
+
+
+def _derivable(token: str, candidates: Sequence[float]) -> bool:
+    """Whether a printed number is one of ``candidates`` at its printed precision."""
+    decimals = len(token.split(".")[1]) if "." in token else 0
+    tol = 0.5 * 10.0 ** -decimals + 1e-9
+    return any(abs(float(token) - c) <= tol for c in candidates if c is not None and math.isfinite(c))
+
+
+def _expected(rows: list[dict]) -> dict[tuple, tuple[list[float], str | None]]:
+    """Every table row the section should hold, recomputed from ``rows`` with scipy and rliable
+    directly (deliberately none of the functions above: a check that shared them would pass a wrong
+    statistic): key -> (the numbers its cells may hold, its verdict or None)."""
+    from rliable import library as rly
+    from rliable import metrics
+    from scipy import stats
+
+    from torchrl_fmirl.data import load_metadata
+
+    def ci(values):
+        if len(values) < 2:
+            return []
+        if stats.sem(values) == 0:  # scipy's interval of a zero scale is nan
+            return [float(np.mean(values))] * 2
+        return list(stats.t.interval(CONFIDENCE, len(values) - 1, loc=np.mean(values), scale=stats.sem(values)))
+
+    def boot(data, func):
+        np.random.seed(BOOTSTRAP_SEED)
+        _, cis = rly.get_interval_estimates({"k": data}, lambda *m: np.array([func(*m)]), reps=BOOTSTRAP_REPS)
+        return [float(cis["k"][0, 0]), float(cis["k"][1, 0])]
+
+    def verdict(lo_hi, null):
+        if not lo_hi:
+            return "no CI (one seed)"
+        return "FM-IRL better" if lo_hi[0] > null else "FM-IRL worse" if lo_hi[1] < null else "not separated"
+
+    used = [r for r in rows if r.get("kind", "final") in (None, "final") and r.get("current") is True
+            and r.get("runs") and r.get("method") in METHODS]
+    out: dict[tuple, tuple[list[float], str | None]] = {}
+    for protocol in PROTOCOLS:
+        mine = [r for r in used if (r.get("protocol") or ("paper" if any(
+            "protocol=paper" in (c or "") for c in r.get("command") or []) else "ours")) == protocol]
+        norm: dict[tuple[str, str], list[float] | None] = {}
+        cis: dict[tuple[str, str], list[float]] = {}
+        means: dict[tuple[str, str], float] = {}
+        for task in {r["task"] for r in mine}:
+            rows_t = [r for r in mine if r["task"] == task]
+            u_vals, recorded = [], 0
+            for r in rows_t:
+                if METHODS[r["method"]].budget == "frames":
+                    for run in r["runs"]:
+                        if run.get("untrained_score") is not None:
+                            u_vals.append(run["untrained_score"])
+                            recorded += 1
+                        elif any(p[0] == 0 for p in run.get("curve") or []):
+                            u_vals.append(next(p[1] for p in run["curve"] if p[0] == 0))
+            d_vals = [run["demo_score"] for r in rows_t for run in r["runs"] if run.get("demo_score") is not None]
+            u = float(np.mean(u_vals)) if u_vals else None
+            d = float(np.mean(d_vals)) if d_vals else load_metadata(task).get(f"{rows_t[0]['metric']}_mean")
+            out[("anchor", protocol, task)] = ([u, d, len(u_vals), recorded, len(u_vals) - recorded], None)
+            for r in rows_t:
+                runs = sorted(r["runs"], key=lambda x: x["seed"])
+                scores = [x["score"] for x in runs]
+                key = (task, r["method"])
+                means[key], cis[key] = float(np.mean(scores)), ci(scores)
+                ok = u is not None and d is not None and d != u
+                norm[key] = [(s - u) / (d - u) for s in scores] if ok else None
+                n_scores = norm[key] or []
+                out[("task", protocol, task, r["method"])] = (
+                    [len(scores), *[x["seed"] for x in runs], means[key], *cis[key],
+                     *([np.mean(n_scores), *ci(n_scores)] if n_scores else [])], None)
+        for task in {t for t, _ in means}:
+            base = [(means[k], k) for k in means if k[0] == task and k[1] in STANDARD and k[1] != FMIRL]
+            if (task, FMIRL) in means and base:  # the best mean; a tie: the first in STANDARD's order
+                b = min((k for mean, k in base if mean == max(base)[0]), key=lambda k: STANDARD.index(k[1]))
+                f, g = cis[(task, FMIRL)], cis[b]
+                v = ("no CI (one seed)" if not f or not g else "not separated (CIs overlap)"
+                     if f[0] <= g[1] and g[0] <= f[1] else "FM-IRL above" if f[0] > g[1] else "FM-IRL below")
+                out[("separation", protocol, task)] = ([*f, *g], f"{METHODS[b[1]].label}|{v}")
+        std = {k: v for k, v in norm.items() if k[1] in STANDARD}
+        tasks = [t for t in task_order({t for t, _ in std}) if all(v is not None for k, v in std.items() if k[0] == t)]
+        methods = [m for m in STANDARD if tasks and all((t, m) in std for t in tasks)]
+        if not methods:
+            continue
+        n = min(len(std[(t, m)]) for t in tasks for m in methods)
+        mats = {m: np.array([[std[(t, m)][i] for t in tasks] for i in range(n)]) for m in methods}
+        for m in methods:
+            lo_hi = boot(mats[m], metrics.aggregate_iqm) if n > 1 else []
+            out[("iqm", protocol, m)] = ([n, len(tasks), float(metrics.aggregate_iqm(mats[m])), *lo_hi], None)
+        if FMIRL in methods:
+            def pairwise(x, y):
+                return float(np.mean((np.sign(x[:, None, :] - y[None, :, :]) + 1) / 2, axis=(0, 1)).mean())
+
+            def diff(x, y):
+                return float(stats.trim_mean(x, 0.25, axis=None) - stats.trim_mean(y, 0.25, axis=None))
+
+            for b in methods:
+                if b == FMIRL:
+                    continue
+                x, y = mats[FMIRL], mats[b]
+                p_ci = boot([x, y], pairwise) if n > 1 else []
+                d_ci = boot([x, y], diff) if n > 1 else []
+                out[("poi", protocol, b)] = ([float(metrics.probability_of_improvement(x, y)), *p_ci, diff(x, y),
+                                              *d_ci], f"{verdict(p_ci, 0.5)}|{verdict(d_ci, 0.0)}")
+    return out
+
+
+def trace_check(section: str, rows: list[dict]) -> list[str]:
+    """Every problem (empty: none) with ``section`` (the report's markdown) as a record of
+    ``rows`` (results.json's): a table number that no statistic of its row's entry recomputed from
+    the rows yields at its printed precision, a verdict that does not follow from them, a table
+    row of no current entry, an expected row missing, a stale digest."""
+    expected = _expected(rows)
+    tasks = {task_label(t): t for t in {r.get("task") for r in rows if r.get("task")}}
+    methods = {m.label: key for key, m in METHODS.items()}
+    problems, seen = [], set()
+    digest = re.search(r"sha1 `([0-9a-f]+)`", section)
+    if not digest or digest.group(1) != rows_digest(report_rows(rows)):
+        problems.append("the section's rows digest is not that of results.json's current final rows (stale section)")
+    protocol, header, lines = None, None, section.splitlines()
+    for i, line in enumerate(lines):
+        m = re.match(r"### Protocol `(\w+)`", line)
+        if m:
+            protocol, header = m.group(1), None
+            continue
+        if not line.startswith("|"):
+            header = None
+            continue
+        if i + 1 < len(lines) and lines[i + 1].startswith("|---"):
+            header = line
+            continue
+        if line.startswith("|---") or header is None:
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        try:
+            key, numeric, verdict = _row_key(header, cells, protocol, tasks, methods)
+        except KeyError as err:
+            problems.append(f"{line!r}: names no current entry ({err})")
+            continue
+        if key is None:
+            continue
+        seen.add(key)
+        if key not in expected:
+            problems.append(f"{line!r}: no current row of results.json gives this entry {key}")
+            continue
+        numbers, want = expected[key]
+        for cell in numeric:
+            for token in NUMBER.findall(cell):
+                if not _derivable(token, numbers):
+                    problems.append(f"{line!r}: {token} is no statistic of {key} recomputed from results.json")
+        if want is not None and verdict != want:
+            problems.append(f"{line!r}: verdict {verdict!r}, the rows give {want!r}")
+    problems += [f"missing from the section: {key}" for key in expected if key not in seen]
+    return problems
+
+
+def _row_key(header: str, cells: list[str], protocol: str | None, tasks: dict[str, str],
+             methods: dict[str, str]) -> tuple[tuple | None, list[str], str | None]:
+    """(the expected-row key, the cells holding numbers, the verdict) of one table row."""
+    if header == H_ANCHORS:
+        return ("anchor", protocol, tasks[cells[0]]), [cells[2], cells[3], cells[4]], None
+    if header == H_TASKS:
+        return ("task", protocol, tasks[cells[0]], methods[cells[1]]), cells[2:], None
+    if header == H_SEPARATION:
+        return ("separation", protocol, tasks[cells[0]]), [cells[1], cells[3]], f"{cells[2]}|{cells[4]}"
+    if header == H_IQM:
+        return ("iqm", protocol, methods[cells[0]]), cells[1:], None
+    if header == H_POI:
+        return ("poi", protocol, methods[cells[0]]), [cells[1], cells[2], cells[4], cells[5]], f"{cells[3]}|{cells[6]}"
+    return None, [], None
+
+
+# ---------------------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))
+    p.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
+    p.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
+    p.add_argument("--check", action="store_true",
+                   help="write nothing: exit 1 unless the section of --results-md traces to --results-json")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    json_path, md_path, img_dir = Path(args.results_json), Path(args.results_md), Path(args.img_dir)
+    if args.check:
+        section = section_of(md_path.read_text()) if md_path.exists() else None
+        rows = json.loads(json_path.read_text()) if json_path.exists() else []
+        problems = ["no report section"] if section is None else trace_check(section, rows)
+        print("\n".join(problems) or f"{display_path(md_path)}: every number of the report traces to "
+              f"{display_path(json_path)}")
+        return 1 if problems else 0
+    defaults = build_parser().parse_args([])
+    command = " ".join(["python benchmarks/report.py"] + [
+        f"--{name.replace('_', '-')} {display_path(Path(getattr(args, name)))}"
+        for name in ("results_json", "results_md", "img_dir")
+        if Path(getattr(args, name)).resolve() != Path(getattr(defaults, name)).resolve()])
+    section = write_report(json_path, md_path, img_dir, command)
+    for line in section.splitlines():
+        if line.startswith(("Tasks:", "Left out:", "Without a normalized")) or line.startswith("### "):
+            print(line)
+    print(f"statistics: {display_path(md_path)} (section {START} ... {END}), plots in {display_path(img_dir)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

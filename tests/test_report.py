@@ -1,0 +1,365 @@
+"""benchmarks/report.py: the statistics section of docs/results.md, computed from results.json alone.
+
+A synthetic results.json (3 tasks x 4 standard methods x 3 seeds, an extra seed, a method on one
+task only, ablations, a protocol=paper pair, non-current, legacy and at_frames rows, runs recorded
+with and without their normalization anchors) is reported into tmp_path, and every printed
+statistic is recomputed here by hand; :func:`report.trace_check` is run on it, on a report with
+a planted wrong statistic, and on the committed docs/results.md + docs/results.json."""
+import importlib.util
+import json
+import re
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+pytest.importorskip("rliable")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = sys.modules.setdefault(name, importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(module)
+    return module
+
+
+report = _load("report_benchmark", ROOT / "benchmarks" / "report.py")
+learning = _load("learning_benchmark", ROOT / "benchmarks" / "learning.py")
+
+# the anchors of the synthetic rows, by construction (not by the report's rules):
+# hopper: every RL run records untrained_score 100 and demo_score 3100; pointmaze: rows from before
+# those fields, so U = the mean of the RL curves' frame-0 points (0, .1, .2 per method: 0.1) and
+# D = the shipped set's success_mean (1.0); antgoal: recorded 0 and 1
+ANCHORS = {"hopper": (100.0, 3100.0), "pointmaze": (0.1, 1.0), "antgoal": (0.0, 1.0)}
+SCORES = {  # task -> method -> per-seed scores (seeds 0, 1, ...)
+    "hopper": {"fmirl": [3000, 2900, 3050, 2000], "drail": [2500, 1500, 2800], "gail": [1200, 2200, 1800],
+               "fp": [2950, 3010, 2990], "wail": [500, 700, 600], "fmirl_beta0": [3000]},
+    "pointmaze": {"fmirl": [0.75, 0.65, 0.85], "drail": [0.85, 1.0, 0.85], "gail": [0.15, 0.35, 0.05],
+                  "fp": [0.4, 0.48, 0.38]},
+    "antgoal": {"fmirl": [0.45, 0.25, 0.25], "drail": [0.25, 0.1, 0.15], "gail": [0.0, 0.0, 0.05],
+                "fp": [0.3, 0.45, 0.55], "survival": [0.0, 0.05, 0.0]},
+}
+PAPER_SCORES = {"fmirl": [1000.0, 1100.0], "gail": [900.0, 950.0]}  # hopper, protocol=paper
+METRIC = {"hopper": "return", "pointmaze": "success", "antgoal": "success"}
+AGGREGATE_METHODS = ["fmirl", "drail", "gail", "fp"]  # wail is on hopper only
+TASK_ORDER = ["antgoal", "pointmaze", "hopper"]  # the paper's column order
+
+
+def _run(task: str, method: str, seed: int, score: float, *, paper: bool = False) -> dict:
+    bc = learning.METHODS[method].budget == "steps"
+    command = (f"python {learning.METHODS[method].recipe} task={task} seed={seed}"
+               + (" protocol=paper" if paper else ""))
+    run = {"seed": seed, "score": score, "frames": None if bc else 1000, "train_steps": 100 if bc else None,
+           "command": command, "curve": [], "run_commit": "abc1234", "run_date": "2026-12-20", "env": None,
+           "grid_commands": []}
+    if task == "pointmaze":  # recorded before untrained_score / demo_score: no such keys
+        if not bc:
+            run["curve"] = [[0, [0.0, 0.1, 0.2][seed]], [1000, score]]
+        return run
+    if not bc:
+        run["curve"] = [[0, 7.0], [1000, score]]  # the recorded untrained_score is what counts, not this
+        run["untrained_score"] = 50.0 if paper else ANCHORS[task][0]
+    else:
+        run["untrained_score"] = None  # BC: no untrained student
+    run["demo_score"] = 3000.0 if paper else ANCHORS[task][1]
+    return run
+
+
+def _row(task: str, method: str, runs: list[dict], *, current=True, protocol: str | None = "ours",
+         settings: str = "s") -> dict:
+    scores = [r["score"] for r in runs]
+    row = {"task": task, "method": method, "seeds": [r["seed"] for r in runs], "frames": 1000,
+           "budget_name": "frames1000", "settings": f"{settings}{task}{method}", "current": current,
+           "metric": METRIC[task], "mean": statistics.fmean(scores), "std": statistics.pstdev(scores),
+           "commit": "abc1234", "command": [r["command"] for r in runs], "date": "2026-12-20", "runs": runs}
+    if protocol is not None:
+        row["protocol"] = protocol
+    return row
+
+
+def synthetic_rows() -> list[dict]:
+    rows = []
+    for task, methods in SCORES.items():
+        for method, scores in methods.items():
+            runs = [_run(task, method, s, float(v)) for s, v in enumerate(scores)]
+            rows.append(_row(task, method, runs, protocol=None if task == "pointmaze" else "ours"))
+    for method, scores in PAPER_SCORES.items():  # gail's row: protocol only in its commands (an older row)
+        runs = [_run("hopper", method, s, v, paper=True) for s, v in enumerate(scores)]
+        rows.append(_row("hopper", method, runs, protocol="paper" if method == "fmirl" else None, settings="p"))
+    # rows the report must not read: a non-current entry, a legacy row, an equal-frames row
+    rows.append(_row("hopper", "fmirl", [_run("hopper", "fmirl", 0, 10.0)], current=False, settings="old"))
+    rows.append({"task": "hopper", "method": "gail", "frames": 301056, "metric": "return", "mean": 5.0, "std": 1.0,
+                 "seeds": [0, 1, 2], "commit": "0b001ec", "date": "2026-12-15"})
+    rows.append({**_row("hopper", "drail", [_run("hopper", "drail", 0, 20.0)]), "kind": "at_frames"})
+    return rows
+
+
+@pytest.fixture
+def fast_bootstrap(monkeypatch):
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 300)  # the statistics are the same functions; fewer draws
+
+
+def write_report(tmp_path: Path, rows: list[dict], name: str = "docs") -> str:
+    docs = tmp_path / name
+    docs.mkdir(exist_ok=True)
+    (docs / "results.json").write_text(json.dumps(rows))
+    (docs / "results.md").write_text("# Measured results\n\nkeep me\n")
+    assert report.main(["--results-json", str(docs / "results.json"), "--results-md", str(docs / "results.md"),
+                        "--img-dir", str(docs / "img")]) == 0
+    md = (docs / "results.md").read_text()
+    assert md.startswith("# Measured results\n\nkeep me\n")
+    return report.section_of(md)
+
+
+def protocol_part(section: str, protocol: str) -> str:
+    return section.split(f"### Protocol `{protocol}`")[1].split("### Protocol")[0]
+
+
+def table(text: str, header: str) -> list[list[str]]:
+    """The rows (cells) of every table under ``header`` in ``text``."""
+    rows, inside = [], False
+    for line in text.splitlines():
+        if line == header:
+            inside = True
+        elif inside and line.startswith("|---"):
+            continue
+        elif inside and line.startswith("|"):
+            rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+        else:
+            inside = False
+    return rows
+
+
+def interval_tokens(cell: str) -> tuple[str, str]:
+    return re.fullmatch(r"\[(-?[\d.]+), (-?[\d.]+)\]", cell).groups()
+
+
+def interval(cell: str) -> tuple[float, float]:
+    lo, hi = interval_tokens(cell)
+    return float(lo), float(hi)
+
+
+def t_ci(values) -> tuple[float, float]:
+    return stats.t.interval(0.95, len(values) - 1, loc=np.mean(values), scale=stats.sem(values))
+
+
+def normalized(task: str, scores) -> list[float]:
+    u, d = ANCHORS[task]
+    return [(s - u) / (d - u) for s in scores]
+
+
+def close(cell: str, value: float) -> bool:
+    decimals = len(cell.split(".")[1]) if "." in cell else 0
+    return abs(float(cell) - value) <= 0.5 * 10.0 ** -decimals + 1e-9
+
+
+LABEL_TASK = {learning.PAPER_TASK_LABELS[t]: t for t in SCORES}
+LABEL_METHOD = {m.label: k for k, m in learning.METHODS.items()}
+
+
+def test_per_task_means_cis_and_normalized_scores_are_those_of_the_seeds(tmp_path, fast_bootstrap):
+    """(a) Catches a spread that is not the Student-t 95 % CI of the mean (the std, a z interval,
+    ddof 0), a normalization with another anchor than the untrained student's and the
+    demonstrations' scores (each run's own, BC's missing one, a curve point where
+    untrained_score was recorded), and rows of other kinds, entries or protocols read as current."""
+    section = write_report(tmp_path, synthetic_rows())
+    ours = protocol_part(section, "ours")
+    cells = table(ours, report.H_TASKS)
+    expected = {(t, m) for t, ms in SCORES.items() for m in ms}
+    assert {(LABEL_TASK[c[0]], LABEL_METHOD[c[1]]) for c in cells} == expected  # standard + ablation tables
+    for task_l, method_l, n, seeds, mean, ci, norm_mean, norm_ci in cells:
+        task, method = LABEL_TASK[task_l], LABEL_METHOD[method_l]
+        scores = SCORES[task][method]
+        assert int(n) == len(scores) and seeds == ", ".join(map(str, range(len(scores))))
+        assert close(mean, np.mean(scores)), (task, method, mean)
+        assert close(norm_mean, np.mean(normalized(task, scores))), (task, method, norm_mean)
+        if len(scores) == 1:
+            assert ci == norm_ci == "no CI (n=1)"
+            continue
+        for got, want in zip(interval_tokens(ci), t_ci(scores)):
+            assert close(got, want), (task, method, ci)
+        for got, want in zip(interval_tokens(norm_ci), t_ci(normalized(task, scores))):
+            assert close(got, want), (task, method, norm_ci)
+    anchors = {LABEL_TASK[c[0]]: (float(c[2]), float(c[4])) for c in table(ours, report.H_ANCHORS)}
+    assert set(anchors) == set(ANCHORS)
+    assert all(anchors[t] == pytest.approx(ANCHORS[t], abs=1e-3) for t in ANCHORS)
+    # the protocol=paper runs: their own table and anchors, never in ours
+    paper = table(protocol_part(section, "paper"), report.H_TASKS)
+    assert [(c[1], c[4]) for c in paper] == [("FM-IRL", "1050.0"), ("GAIL", "925.0")]
+    assert close(paper[0][6], np.mean([(s - 50) / (3000 - 50) for s in PAPER_SCORES["fmirl"]]))
+
+
+def matrix(method: str) -> np.ndarray:
+    """The report's rule: every entry's first n seeds, n the fewest of any aggregate entry (3)."""
+    return np.array([[normalized(t, SCORES[t][method])[i] for t in TASK_ORDER] for i in range(3)])
+
+
+def test_iqms_lie_within_the_normalized_scores_and_repeat_exactly(tmp_path, fast_bootstrap):
+    """(b) Catches an IQM of raw instead of normalized scores (Hopper's thousands), of another
+    statistic than the 25 %-trimmed mean, over other seeds than the stated rule's (hopper FM-IRL's
+    seed 3 must be left out), and bootstrap intervals that change from one run to the next."""
+    rows = synthetic_rows()
+    first, second = write_report(tmp_path, rows), write_report(tmp_path, rows)
+    assert first == second  # the same command on the same rows: the same section, to the last digit
+    ours = protocol_part(first, "ours")
+    assert "3 run(s) per task and method (the first 3 seed(s) of each entry; left out: Hopper FM-IRL seed(s) 3)" in ours
+    assert "Left out: WAIL (only on Hopper)." in ours
+    iqm_rows = {LABEL_METHOD[c[0]]: c for c in table(ours, report.H_IQM)}
+    assert list(iqm_rows) == AGGREGATE_METHODS
+    for method, (_, shape, point, ci) in iqm_rows.items():
+        scores = matrix(method)
+        assert shape == "3 × 3"
+        assert scores.min() - 5e-4 <= float(point) <= scores.max() + 5e-4
+        assert close(point, stats.trim_mean(scores, 0.25, axis=None))
+        lo, hi = interval(ci)
+        assert scores.min() - 5e-4 <= lo <= float(point) <= hi <= scores.max() + 5e-4
+    poi = {LABEL_METHOD[c[0]]: c for c in table(ours, report.H_POI)}
+    assert list(poi) == ["drail", "gail", "fp"]
+    for b, cells in poi.items():
+        x, y = matrix("fmirl"), matrix(b)
+        want = np.mean([np.mean([(xi > yi) + 0.5 * (xi == yi) for xi in x[:, j] for yi in y[:, j]])
+                        for j in range(x.shape[1])])
+        assert close(cells[1], want)
+        lo, hi = interval(cells[2])
+        assert cells[3] == ("FM-IRL better" if lo > 0.5 else "FM-IRL worse" if hi < 0.5 else "not separated")
+    assert poi["gail"][3] == "FM-IRL better"  # every FM-IRL run above every GAIL run of its task
+    # the paper protocol (2 seeds, one task, FM-IRL and GAIL only) is aggregated on its own
+    paper_iqm = {LABEL_METHOD[c[0]]: c for c in table(protocol_part(first, "paper"), report.H_IQM)}
+    assert paper_iqm["fmirl"][1] == "2 × 1"
+    img = tmp_path / "docs" / "img"
+    for name in ("report_iqm_ours.png", "report_profile_ours.png", "report_profile_paper.png"):
+        assert (img / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"(img/{name})" in first  # linked relative to the markdown file
+
+
+def test_each_protocol_rule_and_fallback_is_stated(tmp_path, fast_bootstrap, monkeypatch):
+    """Catches a protocol without rows printed as empty tables (or left out), ablations pooled
+    into the paper methods' statistics, one seed given a zero-width interval, and the learning
+    benchmark's ``report`` subcommand not being the same report."""
+    rows = [r for r in synthetic_rows() if "paper" not in json.dumps(r)]
+    section = write_report(tmp_path, rows)
+    assert "No rows yet: results.json holds no current final row with `protocol=paper`." in section
+    ours = protocol_part(section, "ours")
+    ablations = ours.split("#### Ablations and controls (per task only)")[1]
+    assert {c[1] for c in table(ablations, report.H_TASKS)} == {"FM-IRL β=0", "Survival bonus (control)"}
+    assert "| Hopper | FM-IRL β=0 | 1 | 0 | 3000.0 | no CI (n=1) |" in ablations
+    assert "Survival" not in ours.split("#### Across tasks")[1].split("#### Ablations")[0]
+    assert "9 runs: 0 recorded, 9 from the eval curve's start | 1.000 | metadata.json `success_mean`" in ours
+    assert "| Hopper | return | 100.0 | 14 runs: 14 recorded, 0 from the eval curve's start | 3100.0 |" in ours
+    docs = tmp_path / "docs"
+    monkeypatch.setitem(sys.modules, "report", report)  # learning.py imports it by name: this copy, its reps
+    assert learning.main(["report", "--results-json", str(docs / "results.json"), "--results-md",
+                          str(docs / "results.md"), "--img-dir", str(docs / "img")]) == 0
+    assert report.section_of((docs / "results.md").read_text()) == section
+
+
+def test_probability_of_improvement_is_rliables():
+    """The vectorized P(X > Y) the bootstrap calls must be rliable's (Mann-Whitney U / n_x n_y, ties ½)."""
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x, y = rng.integers(0, 3, (3, 4)).astype(float), rng.integers(0, 3, (2, 4)).astype(float)
+        assert report.probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+    assert report.probability_of_improvement(x, x) == 0.5
+
+
+def _wrong_ci(values):
+    if len(values) < 2:
+        return None
+    m, s = statistics.fmean(values), statistics.stdev(values)
+    return report.Interval(m - s, m + s)  # mean ± std
+
+
+def _best_score_as_demonstrations(anchor_of):
+    def wrong(entries):
+        a = anchor_of(entries)
+        return report.Anchor(a.untrained, a.runs, a.recorded, max(s for e in entries for s in e.scores), a.demo_from)
+    return wrong
+
+
+@pytest.mark.parametrize("planted", ["none", "std for CI", "anchor", "IQM as mean", "P reversed", "edited cell",
+                                     "stale rows"])
+def test_trace_check_derives_every_number_and_flags_a_wrong_one(tmp_path, fast_bootstrap, monkeypatch, planted):
+    """(c) Every number of the section's tables is recomputed from the rows by
+    :func:`report.trace_check` (which shares no statistic with the report); a report computing a
+    wrong statistic, a hand-edited cell, or a section left behind by new rows fails it."""
+    rows = synthetic_rows()
+    if planted == "std for CI":
+        monkeypatch.setattr(report, "t_interval", _wrong_ci)
+    if planted == "anchor":
+        monkeypatch.setattr(report, "task_anchor", _best_score_as_demonstrations(report.task_anchor))
+    if planted == "IQM as mean":
+        monkeypatch.setattr(report, "iqm", lambda scores: float(np.mean(scores)))
+    if planted == "P reversed":
+        monkeypatch.setattr(report, "probability_of_improvement", lambda x, y: 1 - float(np.mean(
+            [(a > b) + 0.5 * (a == b) for j in range(x.shape[1]) for a in x[:, j] for b in y[:, j]])))
+    section = write_report(tmp_path, rows)
+    monkeypatch.undo()
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 300)
+    if planted == "edited cell":
+        section = section.replace("| FM-IRL | 3 × 3 |", "| FM-IRL | 3 × 4 |")
+    if planted == "stale rows":
+        rows[0]["runs"][0]["score"] += 1.0
+    problems = report.trace_check(section, rows)
+    if planted == "none":
+        assert problems == []
+    else:
+        assert problems, f"a report with {planted} passed the trace check"
+
+
+def test_the_committed_section_traces_to_the_committed_rows():
+    """(c) on the repository's files: docs/results.md's report section must be what
+    ``python benchmarks/report.py`` computes from docs/results.json as committed (rerun it after
+    changing the rows; ``learning.py aggregate`` does), with repository-relative paths only."""
+    md = (ROOT / "docs" / "results.md").read_text()
+    section = report.section_of(md)
+    assert section is not None, "docs/results.md has no report section: run python benchmarks/report.py"
+    assert "/work/" not in section and str(ROOT) not in section
+    assert "```\npython benchmarks/report.py\n```" in section
+    for image in re.findall(r"\]\((img/report_[\w.]+\.png)\)", section):
+        assert (ROOT / "docs" / image).is_file(), image
+    problems = report.trace_check(section, json.loads((ROOT / "docs" / "results.json").read_text()))
+    assert problems == [], "\n".join(problems[:20])
+
+
+def test_aggregate_records_each_runs_anchors_and_protocol(tmp_path):
+    """learning.py's side: each run keeps its untrained and demonstrations' scores (BC: no
+    untrained one), each row its protocol (from the composed config, or the command), and the
+    current entry is picked within each protocol, so that protocol=paper rows reach the report."""
+    out = tmp_path / "grid"
+
+    def cell(method: str, budget: str, seed: int, summary: dict, config: str) -> None:
+        run_dir = out / "hopper" / method / budget / f"seed{seed}"
+        (run_dir / "hydra").mkdir(parents=True)
+        (run_dir / "hydra" / "config.yaml").write_text(f"seed: {seed}\n{config}")
+        history = [{"frames": 0, "eval/return_mean": 5.0}, {"frames": 1000, "eval/return_mean": 2000.0}]
+        (run_dir / "metrics.json").write_text(json.dumps({"summary": {
+            "metric": "return", "seed": seed, "frames": 1000, "final": {"eval/return_mean": 2000.0}, **summary},
+            "history": history}))
+        (run_dir / "cell.json").write_text(json.dumps({"attempts": [{"date": "2026-12-24", "commit": "abc1234"}]}))
+
+    rl = {"untrained_score": 12.5, "demo_score": 3126.5}
+    cell("fmirl", "frames1000", 0, {**rl, "command": "python recipes/fmirl_ppo.py seed=0"}, "")
+    cell("fmirl", "frames1000", 1, {**rl, "command": "python recipes/fmirl_ppo.py seed=1 protocol=paper"},
+         "protocol: paper\n")
+    cell("gail", "frames1000", 0, {**rl, "command": "python recipes/fmirl_ppo.py seed=0 protocol=paper"}, "")
+    cell("fp", "default", 0, {"demo_score": 3126.5, "steps": 100, "command": "python recipes/bc.py seed=0"}, "")
+    runs = learning.load_runs(out)
+    assert {(r["method"], r["seed"]): r["protocol"] for r in runs} == {
+        ("fmirl", 0): "ours", ("fmirl", 1): "paper", ("gail", 0): "paper", ("fp", 0): "ours"}
+    rows = learning.make_rows(learning.group_runs(runs), "abc1234", "2026-12-24")
+    fmirl = {r["protocol"]: r for r in rows if r["method"] == "fmirl"}
+    assert set(fmirl) == {"ours", "paper"} and fmirl["ours"]["current"] and fmirl["paper"]["current"]
+    assert fmirl["paper"]["runs"][0]["untrained_score"] == 12.5 and fmirl["paper"]["runs"][0]["demo_score"] == 3126.5
+    fp = next(r for r in rows if r["method"] == "fp")
+    assert fp["protocol"] == "ours" and fp["runs"][0]["untrained_score"] is None
+    assert fp["runs"][0]["demo_score"] == 3126.5
+    stored = learning.stored_runs(rows)  # persisted: a later aggregate keeps them
+    assert {(r["method"], r["seed"], r["protocol"], r["untrained_score"]) for r in stored} == {
+        ("fmirl", 0, "ours", 12.5), ("fmirl", 1, "paper", 12.5), ("gail", 0, "paper", 12.5), ("fp", 0, "ours", None)}
