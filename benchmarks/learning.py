@@ -838,6 +838,19 @@ def provenance(runs: list[dict]) -> str:
             + (f"; their env: {changes_text(changes)}" if changes else ""))
 
 
+TABLE5_METHODS = ("fm_a2c", "fm_ppo", "fpo")
+
+
+def shown_path(path: Path | str) -> str:
+    """``path`` as the docs show it: relative to this repository, or for a grid folder elsewhere (a
+    worktree's, another checkout's) from its ``runs/`` component on, so no machine path is written."""
+    p = Path(path).resolve()
+    if p.is_relative_to(ROOT):
+        return str(p.relative_to(ROOT))
+    parts = p.parts
+    return str(Path(*parts[len(parts) - 1 - parts[::-1].index("runs"):])) if "runs" in parts else p.name
+
+
 def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: str,
                      legacy: list[dict] = ()) -> str:
     """The learning table of the entries :func:`pick_for_table` picks, their budgets and
@@ -850,8 +863,9 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
     lines = [START, "## Learning benchmark (`benchmarks/learning.py`)", "",
              "Final score (success rate or return of the deterministic policy, the recipe's last evaluation) "
              "as mean ± std over seeds (population std; n = number of seeds), beside the paper's Table 3 "
-             "(4 seeds, each method's full budget of millions of frames) and Table 5 for the FM policies. "
-             "Our budgets are much smaller: see the budget lines below the table.", "",
+             "(4 seeds, each method's full budget of millions of frames)"
+             + (" and Table 5 for the FM policies" if any(m in TABLE5_METHODS for m in methods) else "")
+             + ". Our budgets are much smaller: see the budget lines below the table.", "",
              f"Produced by (runs at commit(s) {', '.join(f'`{c}`' for c in run_commits) or 'unknown'}; "
              f"aggregated at `{commit}` on {date}):", "", "```"]
     # the grid commands of the entries in the table, recorded with each run (stored runs keep theirs)
@@ -863,7 +877,8 @@ def markdown_section(groups, outs: list[Path], commit: str, date: str, img_rel: 
         lines.append(f"# and {unrecorded} run(s) without a grid command on record (recorded before the runner kept "
                      "it, or their record named another cell's): each task's section names it, results.json each "
                      "run's recipe command")
-    lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(str(o)) for o in outs)}", "```", ""]
+    lines += [f"python benchmarks/learning.py aggregate --out {' '.join(shlex.quote(shown_path(o)) for o in outs)}",
+              "```", ""]
     header = ["method"] + [f"{PAPER_TASK_LABELS.get(t, t)} (ours) | {PAPER_TASK_LABELS.get(t, t)} (paper)"
                            for t in tasks]
     lines.append("| " + " | ".join(header) + " |")
@@ -1089,7 +1104,7 @@ def at_frames_section(rows: list[dict], outs: list[Path], commit: str, date: str
     lines = [AT_START, "## At equal frames (`benchmarks/learning.py aggregate --at-frames`)", "",
              f"Each run's evaluation at F frames (the one within ±{AT_TOLERANCE:.0%} of F: a PPO batch "
              "overshoots F by up to one batch), mean ± std over seeds (n); each method's longest run. "
-             f"Aggregated at `{commit}` on {date} from {', '.join(f'`{o}`' for o in outs)}.", ""]
+             f"Aggregated at `{commit}` on {date} from {', '.join(f'`{shown_path(o)}`' for o in outs)}.", ""]
     for task in sorted({r["task"] for r in rows}):
         task_rows = [r for r in rows if r["task"] == task]
         methods = [m for m in METHODS if any(r["method"] == m for r in task_rows)]

@@ -481,3 +481,10 @@ def test_reach_thresholds_are_per_task():
     assert "0.9" not in hopper.split("**Hopper**")[1] and "2814" not in maze
     with pytest.raises(SystemExit):
         learning.main(["aggregate", "--out", "runs/x", "--reach", "no_task=1"])
+
+
+def test_grid_folders_are_shown_without_machine_paths(tmp_path):
+    # the docs' aggregate command and "Aggregated ... from" line printed /work/... folders
+    assert learning.shown_path(tmp_path / "wt" / "runs" / "grid_paper_maze") == "runs/grid_paper_maze"
+    assert learning.shown_path(learning.ROOT / "runs" / "grid") == "runs/grid"
+    assert learning.shown_path(tmp_path / "elsewhere") == "elsewhere"
