@@ -42,3 +42,21 @@ def test_offline_run_has_group_tags_and_the_student_artifact(no_login, monkeypat
     disabled = make_logger("wandb", no_login / "off", "exp", mode="disabled")
     disabled.log_scalar("x", 1.0, step=1)  # a no-op run: nothing written, nothing raised
     assert not list((no_login / "off").glob("wandb/offline-run-*"))
+
+
+def test_each_job_of_a_sweep_gets_its_own_finished_wandb_run(no_login, monkeypatch):
+    # `-m seed=0,1` runs the jobs in one process: without finish() job 1 logged into job 0's run and
+    # job 1's offline folder had no .wandb file
+    from torchrl_fmirl.training.loggers import close_logger, make_logger
+
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    ids = []
+    for job in ("job0", "job1"):
+        logger = make_logger("wandb", no_login / job, "exp", mode="offline")
+        logger.log_scalar("eval/return_mean", 1.0, step=1)
+        ids.append(logger.experiment.id)
+        close_logger(logger)
+        folders = list((no_login / job / "wandb").glob("offline-run-*"))
+        assert len(folders) == 1 and list(folders[0].glob("*.wandb")), job
+    assert ids[0] != ids[1]
+    close_logger(None)  # no logger: nothing to do

@@ -94,6 +94,16 @@ def log_run_artifacts(logger: Logger | None, name: str, files: list[Path]) -> No
     run.log_artifact(artifact)
 
 
+def close_logger(logger: Logger | None) -> None:
+    """End the logger's run: for wandb, ``finish()`` the run, so that the next job of a sweep in the
+    same process (``-m seed=0,1``) starts a run of its own instead of logging into this one and the
+    offline run folder is complete (its ``.wandb`` file written). Nothing for the other loggers."""
+    from torchrl.record.loggers.wandb import WandbLogger
+
+    if isinstance(logger, WandbLogger) and logger.experiment is not None:
+        logger.experiment.finish()
+
+
 def wandb_run_id(run_dir: str | os.PathLike) -> str:
     """The wandb run id of ``run_dir`` (``run_dir/wandb_run_id``), created on first use
     (atomically: a kill leaves either no file or a complete one)."""

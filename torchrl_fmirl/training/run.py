@@ -46,6 +46,7 @@ from torchrl_fmirl.training.env_state import collector_state, env_state, set_col
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.loggers import (
     SentLedger,
+    close_logger,
     log_run_artifacts,
     logger_options,
     make_logger,
@@ -813,6 +814,7 @@ class TrainingRun:
         log_run_artifacts(self.logger, f"{self.cfg.logger.exp_name}-student",
                           [self.run_dir / "student.pt2", self.run_dir / "student.safetensors",
                            self.run_dir / "metrics.json"])
+        close_logger(self.logger)
         log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
         log.info(f"run directory: {self.run_dir}")
         return summary

@@ -192,8 +192,15 @@ class FMRewardTransform(Transform):
         if not abs(float(offset)) < float("inf"):
             raise ValueError(f"offset must be finite, got {offset}.")
         unknown = set(distance_kwargs) - {"time_sampling", "noise_scale", "common_random_numbers"}
+        if unknown & {"in_keys", "out_keys"}:  # torchrl's usual Transform keywords: say what this one takes
+            raise ValueError(
+                "FMRewardTransform reads (observation_key, action_key) and writes reward_key; pass those instead of "
+                f"in_keys/out_keys, e.g. FMRewardTransform(disc, observation_key='obs', action_key='action', "
+                f"reward_key='reward') (got {', '.join(f'{k}={distance_kwargs[k]!r}' for k in sorted(unknown))}).")
         if unknown:
-            raise ValueError(f"Unknown FMRewardTransform arguments: {sorted(unknown)}.")
+            raise ValueError(f"Unknown FMRewardTransform arguments: {sorted(unknown)}; it takes observation_key, "
+                             "action_key, reward_key and the distance options time_sampling, noise_scale, "
+                             "common_random_numbers.")
         super().__init__(in_keys=[observation_key, action_key], out_keys=[reward_key])
         self.discriminator = discriminator
         self.reward_type = reward_type
