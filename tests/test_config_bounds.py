@@ -157,39 +157,48 @@ def test_every_numeric_key_has_an_upper_bound():
 
 
 # ---------------------------------------------------------------- no shipped setting is refused
-@pytest.mark.parametrize("recipe", ["fmirl_ppo", "fmirl_sac"])
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("profile", ["fast", "paper", "reference_code"])
-@pytest.mark.parametrize("scale", ["laptop", "paper"])
+def _covering(**axes: list) -> list:
+    """Every combination of ``axes``; those off a covering set (each value of every axis at least
+    once, the i-th combination taking the i-th value of each axis, cycled) are marked ``slow``:
+    the default suite composes a handful, ``-m slow`` the whole product."""
+    import itertools
+
+    values = list(axes.values())
+    width = max(len(v) for v in values)
+    cover = {tuple(v[i % len(v)] for v in values) for i in range(width)}
+    return [pytest.param(*combo, marks=() if combo in cover else pytest.mark.slow)
+            for combo in itertools.product(*values)]
+
+
+@pytest.mark.parametrize("recipe, task, profile, scale", _covering(
+    recipe=["fmirl_ppo", "fmirl_sac"], task=TASKS, profile=["fast", "paper", "reference_code"],
+    scale=["laptop", "paper"]))
 def test_every_shipped_imitation_config_passes(recipe, task, profile, scale):
     # catches a bound (or a cross-key rule) that refuses a preset the project ships
     check_config(_compose(recipe, f"task={task}", f"profile={profile}", f"scale={scale}"), recipe)
 
 
-@pytest.mark.parametrize("recipe", ["fmirl_ppo", "fmirl_sac"])
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("scale", ["laptop", "paper"])
+@pytest.mark.parametrize("recipe, task, scale", _covering(recipe=["fmirl_ppo", "fmirl_sac"], task=TASKS,
+                                                          scale=["laptop", "paper"]))
 def test_every_task_passes_under_the_paper_protocol(recipe, task, scale):
     # the authors' demonstration amounts (demos.* from the preset's paper_protocol, fraction_seed = seed)
     check_config(_compose(recipe, f"task={task}", "protocol=paper", f"scale={scale}"), recipe)
 
 
-@pytest.mark.parametrize("recipe", ["fmirl_ppo", "fmirl_sac"])
-@pytest.mark.parametrize("method", ["fmirl", "survival", "gail", "drail", "airl", "wail", "vail"])
-@pytest.mark.parametrize("scale", ["laptop", "paper"])
+@pytest.mark.parametrize("recipe, method, scale", _covering(
+    recipe=["fmirl_ppo", "fmirl_sac"], method=["fmirl", "survival", "gail", "drail", "airl", "wail", "vail"],
+    scale=["laptop", "paper"]))
 def test_every_method_passes_at_both_scales(recipe, method, scale):
     check_config(_compose(recipe, f"method={method}", f"scale={scale}", "task=hopper"), recipe)
 
 
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("protocol", ["ours", "paper"])
+@pytest.mark.parametrize("task, protocol", _covering(task=TASKS, protocol=["ours", "paper"]))
 def test_every_shipped_bc_config_passes(task, protocol):
     check_config(_compose("bc", f"task={task}", f"protocol={protocol}"), "bc")
 
 
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("algo", ["fm_ppo", "fm_a2c", "fpo"])
-@pytest.mark.parametrize("reward", ["true", "learned"])
+@pytest.mark.parametrize("task, algo, reward", _covering(task=TASKS, algo=["fm_ppo", "fm_a2c", "fpo"],
+                                                         reward=["true", "learned"]))
 def test_every_shipped_fm_policy_config_passes(task, algo, reward):
     check_config(_compose("fm_policy_rl", f"task={task}", f"algo={algo}", f"reward={reward}"), "fm_policy_rl")
 
