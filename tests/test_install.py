@@ -150,12 +150,17 @@ def test_installed_commands_train_the_default_and_a_user_task(installed):
     assert cfg["collector"]["total_frames"] == 256 and cfg["reward"]["type"] == "airl"
     assert json.loads((user_run / "metrics.json").read_text())["summary"]["frames"] == 256
 
-    # 3. --resume of that run finds its task again: the recorded --config-dir is re-applied (the run
-    # is complete, so it goes straight to the final artefacts)
+    # 3. --resume of that run finds its task again when the command names its --config-dir (a recorded
+    # one is never taken on its own: presets can set hydra.* keys); the run is complete, so it goes
+    # straight to the final artefacts
     (user_run / "metrics.json").unlink()
-    proc = _command(venv, work, "fmirl-ppo", "--resume", str(user_run))
-    assert f"--config-dir {tasks}" in proc.stderr
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    unnamed = subprocess.run([str(venv / "bin" / "fmirl-ppo"), "--resume", str(user_run)], capture_output=True,
+                             text=True, timeout=600, cwd=work, env=env)  # noqa: PLW1510
+    assert unnamed.returncode != 0 and f"--resume {user_run} --config-dir {tasks}" in unnamed.stderr
+    _command(venv, work, "fmirl-ppo", "--resume", str(user_run), "--config-dir", str(tasks))
     assert json.loads((user_run / "metrics.json").read_text())["summary"]["frames"] == 256
+    assert (user_run / "student.safetensors").is_file()
 
 
 @pytest.mark.slow
