@@ -740,7 +740,7 @@ def trace_check(section: str, rows: list[dict]) -> list[str]:
             continue
         numbers, want = expected[key]
         for cell in numeric:
-            for token in NUMBER.findall(cell):
+            for token in NUMBER.findall(re.sub(r"no CI \(n=\d+\)", "", cell)):  # "n=1" is a label, not a statistic
                 if not _derivable(token, numbers):
                     problems.append(f"{line!r}: {token} is no statistic of {key} recomputed from results.json")
         if want is not None and verdict != want:
