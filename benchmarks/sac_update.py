@@ -53,10 +53,11 @@ def make_step(obs_dim: int, act_dim: int, batch: int, fast: bool, compile: bool 
     return step
 
 
-def time_per_call(fn, steps: int) -> tuple[float, float]:
-    """``(wall, cpu)`` seconds per call: wall clock and this thread's CPU time (``time.thread_time``,
-    which leaves out the time the scheduler gives to other processes, so it is steadier on a busy machine)."""
-    for _ in range(20):
+def time_per_call(fn, steps: int, warmup: int = 20) -> tuple[float, float]:
+    """``(wall, cpu)`` seconds per call after ``warmup`` calls: wall clock and this thread's CPU time
+    (``time.thread_time``, which leaves out the time the scheduler gives to other processes, so it is
+    steadier on a busy machine)."""
+    for _ in range(warmup):
         fn()
     start, cpu = time.perf_counter(), time.thread_time()
     for _ in range(steps):

@@ -31,7 +31,11 @@
      ``minutes_per_million_frames_idle_estimate``, that × the share of a core the recipe process got
      (its CPU time ÷ wall time, one torch thread), i.e. about what an idle machine would show.
 3. ``sac_update_ms``: one SAC update (batch 256, 256×256 networks, 1 thread), from
-   ``benchmarks/sac_update.py`` (its last JSON line).
+   ``benchmarks/sac_update.py`` (its last JSON line); ``sac_update_vs_floor``: that ÷ 16 of the
+   ``256 × 256 × 256`` matmuls it times in the same run (the update's dense work).
+   ``fp_step_vs_floor`` (section ``bc``): one FP training step as ``recipes/bc.py`` runs it (batch 256,
+   the 4 × 256 field, compiled) ÷ the matmuls of that field's forward and backward at the same
+   shapes, timed in the same run (``benchmarks/bc_step.py``; DP's beside it).
 4. ``reward_speedup_at_equal_std``: S = 100 on a 4096 batch of 14-dim transitions, a trained field
    with agent ≈ expert (the regime of adversarial training once the student imitates):
    throughput and logit std of the common-random-numbers estimator vs the naive independent
@@ -39,6 +43,11 @@
    match the CRN std, by std ∝ 1/√S).
 5. ``student_vs_fp_latency_ratio``: batch-1 CPU latency of the deployed student (2×256 MLP) ÷ the
    FP baseline actor (torchrl_fmirl.baselines.FlowMatchingBCPolicy, 100 Euler steps).
+
+6. ``--grid-costs`` (alone): the protocol grid's cost table, minutes per 1M frames of each task's
+   FM-IRL, DRAIL and GAIL cell (``protocol=paper``, the task preset; a few timed batches after a
+   first left out, no evaluation) and FP minutes per 15,000 steps, one cell after another in one
+   run; ``details.grid_costs`` holds the rows.
 
 ``--plain`` runs this project's side with every ``speed`` switch off; ``--recipe-root DIR`` runs the
 recipes of another checkout (e.g. a worktree of an older commit, without ``speed`` keys: pass
@@ -60,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("peer", "authors", "sac", "reward", "latency")
+SECTIONS = ("peer", "authors", "sac", "bc", "reward", "latency")
 DEFAULT_PEER_VENV = Path.home() / ".cache" / "torchrl_fmirl" / "peer_venv"
 
 #: imitation's benchmarking/example_gail_seals_hopper_best_hp_eval.json (imitation 1.0.x)
@@ -183,12 +192,12 @@ def hopper_demos(tmp: Path) -> str:
     return str(path)
 
 
-def run_recipe(overrides: list[str], run_dir: Path, recipe_root: Path) -> list[dict]:
-    """recipes/fmirl_ppo.py of ``recipe_root`` (its own package first on the path) on Hopper, no
+def run_recipe(overrides: list[str], run_dir: Path, recipe_root: Path, task: str = "hopper") -> list[dict]:
+    """recipes/fmirl_ppo.py of ``recipe_root`` (its own package first on the path) on ``task``, no
     evaluation inside the timed loop; returns the history rows of the training iterations."""
     fm_teacher = not any(o.startswith("method=") and o not in ("method=fmirl", "method=survival") for o in overrides)
     no_pretraining = ["discriminator.pretrain_steps=0"] if fm_teacher else []  # the other kinds have no such key
-    cmd = [sys.executable, str(recipe_root / "recipes" / "fmirl_ppo.py"), "task=hopper", "eval.episodes=1",
+    cmd = [sys.executable, str(recipe_root / "recipes" / "fmirl_ppo.py"), f"task={task}", "eval.episodes=1",
            "eval.final_episodes=1", "task.max_episode_steps=50", *no_pretraining, "logger.backend=",
            "checkpoint.interval_batches=1000", *overrides, f"hydra.run.dir={run_dir}"]
     env = {**os.environ, "WANDB_MODE": "offline", "PYTHONPATH": os.pathsep.join(
@@ -283,15 +292,35 @@ def imitation_fps(python: Path, demos_npz: Path, frames: int, out: Path) -> dict
     return json.loads(out.read_text())
 
 
-def sac_update_ms(repeats: int) -> dict:
-    """benchmarks/sac_update.py's last JSON line (1 thread)."""
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "sac_update.py"), "--threads", "1", "--repeats", str(repeats)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+#: dense 256 x 256 layers' worth of matmuls in one SAC update (batch 256): its floor in units of one
+#: ``batch x 256 x 256`` matmul, timed by benchmarks/sac_update.py in the same run
+SAC_UPDATE_MATMULS = 16
+
+
+def benchmark_json(script: str, *args: str) -> dict:
+    """The last JSON line of ``benchmarks/<script>`` run with ``args``."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
+                          cwd=ROOT)
     if proc.returncode:
-        raise RuntimeError(f"sac_update.py failed:\n{proc.stderr[-3000:]}")
-    last = json.loads(proc.stdout.strip().splitlines()[-1])
+        raise RuntimeError(f"{script} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def sac_update_ms(repeats: int) -> dict:
+    """benchmarks/sac_update.py (1 thread): the update's milliseconds and ÷ its matmul floor
+    (:data:`SAC_UPDATE_MATMULS` of the dense matmul it times beside the update)."""
+    last = benchmark_json("sac_update.py", "--threads", "1", "--repeats", str(repeats))
     ms = last.get("sac_update_ms", last.get("threads1", {}).get("sac_step_ms"))
-    return {"sac_update_ms": ms, "sac_update": last}
+    floor_ms = SAC_UPDATE_MATMULS * last["threads1"]["dense256_us"] / 1e3
+    return {"sac_update_ms": ms, "sac_floor_ms": floor_ms, "sac_update_vs_floor": ms / floor_ms, "sac_update": last}
+
+
+def bc_step(repeats: int) -> dict:
+    """benchmarks/bc_step.py: the FP (and DP) training step as the recipe runs it ÷ its matmul floor."""
+    last = benchmark_json("bc_step.py", "--repeats", str(repeats))
+    return {"fp_step_ms": last["fp_step_ms"], "fp_step_vs_floor": last["fp_step_vs_floor"],
+            "dp_step_vs_floor": last["dp_step_vs_floor"], "fp_action_speedup": last["fp_action_speedup"],
+            "bc_step": last}
 
 
 def trained_close_regime_discriminator(steps: int):
@@ -371,6 +400,74 @@ def student_vs_fp(calls: int) -> dict:
     return {"student_s": s, "fp_s": f, "ratio": s / f}
 
 
+GRID_TASKS = ("pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal")
+GRID_METHODS = ("fmirl", "drail", "gail")
+#: FP's gradient steps in a grid cell (benchmarks/learning.py's default BC budget)
+GRID_BC_STEPS = 15_000
+
+
+def task_frames_per_batch(recipe_root: Path, task: str) -> int:
+    import yaml
+
+    return int(yaml.safe_load((recipe_root / "recipes" / "config" / "task" / f"{task}.yaml").read_text())[
+        "frames_per_batch"])
+
+
+def grid_costs(recipe_root: Path, batches: int, bc_steps: int, speed: list[str], tmp: Path,
+               tasks: tuple[str, ...] = GRID_TASKS) -> dict:
+    """Minutes per 1M frames of each protocol=paper grid cell's recipe (task preset, fast profile),
+    from ``batches`` timed batches after a first one left out (the warm-up; the compile of a 1M-frame
+    run's PPO loss with it), without evaluation; and FP's minutes per :data:`GRID_BC_STEPS` steps
+    from ``bc_steps`` timed steps (without evaluation or the compile, which a 15,000-step run does
+    once: ``fp_compile_s``). One cell after another in one process, so every cell sees the same
+    machine."""
+    rows = {}
+    for task in tasks:
+        fpb = task_frames_per_batch(recipe_root, task)
+        for method in GRID_METHODS:
+            frames = fpb * (batches + 1)
+            overrides = [f"method={method}", f"task={task}", "protocol=paper", f"collector.total_frames={frames}",
+                         f"eval.interval_frames={100 * frames}", *speed]
+            if speed == [] and "\nspeed:" in (recipe_root / "recipes" / "config" / "fmirl_ppo.yaml").read_text():
+                overrides.append("speed.compile_ppo=true")  # what a 1M-frame cell compiles (auto)
+            hist = run_recipe(overrides, tmp / f"cost_{task}_{method}", recipe_root, task=task)
+            st = steady(hist, skip_first=True)
+            rows[f"{task}/{method}"] = {"minutes_per_million_frames": 1e6 / st["fps"] / 60,
+                                        "cpu_share": st.get("cpu_share"), "frames_per_batch": fpb}
+            print(f"  {task} {method}: {rows[f'{task}/{method}']['minutes_per_million_frames']:.1f} min per 1M frames "
+                  f"(core share {st.get('cpu_share', float('nan')):.2f})", flush=True)
+        rows[f"{task}/fp"] = bc_cost(recipe_root, task, bc_steps, tmp / f"cost_{task}_fp", plain=bool(speed))
+        print(f"  {task} fp: {rows[f'{task}/fp']['minutes_per_cell']:.1f} min per {GRID_BC_STEPS} steps", flush=True)
+    return rows
+
+
+BC_SPEED_OFF = ["speed.fused_bc=false", "speed.fused_adam=false", "speed.compile_bc=false",
+                "speed.inference_kernels=false"]
+
+
+def bc_cost(recipe_root: Path, task: str, steps: int, run_dir: Path, plain: bool) -> dict:
+    """recipes/bc.py policy=fp protocol=paper on ``task``: the training time of ``steps`` steps after
+    a first ``steps // 5`` (warm-up, the compile with it) from the run's metrics (``time/train_s``),
+    scaled to :data:`GRID_BC_STEPS`; ``plain``: bc.py's speed switches off (where it has them),
+    otherwise compiled as a 15,000-step run is."""
+    warm = max(1, steps // 5)
+    has_speed = "\nspeed:" in (recipe_root / "recipes" / "config" / "bc.yaml").read_text()
+    speed = (BC_SPEED_OFF if plain else ["speed.compile_bc=true"]) if has_speed else []
+    cmd = [sys.executable, str(recipe_root / "recipes" / "bc.py"), "policy=fp", f"task={task}", "protocol=paper",
+           f"train.steps={warm + steps}", f"eval.interval_steps={warm}", "eval.episodes=1", "eval.final_episodes=1",
+           "eval.num_envs=1", "task.max_episode_steps=5", "export=false", "logger.backend=", *speed,
+           f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "WANDB_MODE": "offline", "PYTHONPATH": os.pathsep.join(
+        [str(recipe_root), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=recipe_root, env=env)
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+    history = json.loads((run_dir / "metrics.json").read_text())["history"]
+    at = {r["step"]: r["time/train_s"] for r in history}
+    per_step = (at[warm + steps] - at[warm]) / steps
+    return {"minutes_per_cell": per_step * GRID_BC_STEPS / 60, "step_ms": 1e3 * per_step}
+
+
 def median_dict(runs: list[dict]) -> dict:
     return {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], (int, float))}
 
@@ -382,7 +479,15 @@ def main(argv=None) -> dict:
     p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
     p.add_argument("--peer-venv", type=Path, default=DEFAULT_PEER_VENV)
     p.add_argument("--plain", action="store_true", help="this project's side with every speed switch off")
-    p.add_argument("--recipe-root", type=Path, default=ROOT, help="checkout whose recipes are timed")
+    p.add_argument("--recipe-root", type=lambda v: Path(v).resolve(), default=ROOT,
+                   help="checkout whose recipes are timed")
+    p.add_argument("--grid-costs", action="store_true",
+                   help="only the cost table: minutes per 1M frames of each protocol=paper grid cell (task x "
+                        f"{'/'.join(GRID_METHODS)}) and FP minutes per {GRID_BC_STEPS} steps (~30 min)")
+    p.add_argument("--cost-batches", type=int, default=None, help="timed batches per cost-table cell (default 3, "
+                   "quick 2)")
+    p.add_argument("--cost-tasks", nargs="+", default=list(GRID_TASKS), choices=GRID_TASKS,
+                   help="the cost table's tasks (default: all six)")
     p.add_argument("--peer-imitation-gail", metavar="DEMOS_NPZ", help=argparse.SUPPRESS)  # inside the peer venv
     p.add_argument("--frames", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
@@ -396,8 +501,8 @@ def main(argv=None) -> dict:
 
     quick, plain = args.quick, args.plain
     reps = args.repeats or (1 if quick else 3)
-    sections = [s for s in args.sections.split(",") if s]
-    unknown = set(sections) - set(SECTIONS)
+    sections = ["costs"] if args.grid_costs else [s for s in args.sections.split(",") if s]
+    unknown = set(sections) - set(SECTIONS) - {"costs"}
     if unknown:
         raise SystemExit(f"--sections: unknown {sorted(unknown)}; choose from {SECTIONS}")
     torch.manual_seed(0)
@@ -410,6 +515,14 @@ def main(argv=None) -> dict:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         demos = hopper_demos(tmp)
+
+        if "costs" in sections:  # the grid's cost table (--grid-costs)
+            batches = args.cost_batches or (2 if quick else 3)
+            print(f"grid costs: protocol=paper, fast profile, {batches} timed batches per cell after one left out",
+                  flush=True)
+            res["grid_costs"] = grid_costs(args.recipe_root, batches, 200 if quick else 500, speed, tmp,
+                                           tuple(args.cost_tasks))
+            res["grid_costs_batches"] = batches
 
         if "peer" in sections:  # 1. imitation's GAIL vs our GAIL and FM-IRL at imitation's settings
             frames = 16384 if quick else 49152
@@ -480,7 +593,13 @@ def main(argv=None) -> dict:
 
     if "sac" in sections:  # 3. one SAC update
         res.update(sac_update_ms(3 if quick else 5))
-        print(f"SAC update (batch 256, 256x256, 1 thread): {res['sac_update_ms']:.2f} ms", flush=True)
+        print(f"SAC update (batch 256, 256x256, 1 thread): {res['sac_update_ms']:.2f} ms "
+              f"({res['sac_update_vs_floor']:.2f}x its floor of {res['sac_floor_ms']:.2f} ms)", flush=True)
+
+    if "bc" in sections:  # 3b. one FP / DP training step
+        res.update(bc_step(3 if quick else 5))
+        print(f"FP training step (batch 256, 4 x 256 field, 1 thread): {res['fp_step_ms']:.2f} ms, "
+              f"{res['fp_step_vs_floor']:.2f}x its matmul floor (DP {res['dp_step_vs_floor']:.2f}x)", flush=True)
 
     if "reward" in sections:  # 4. the CRN reward estimator
         disc, expert = trained_close_regime_discriminator(200 if quick else 1000)
@@ -505,7 +624,8 @@ def main(argv=None) -> dict:
               f"-> ratio {lat['ratio']:.4f}", flush=True)
 
     keys = ("gail_vs_imitation_ratio", "fmirl_vs_imitation_ratio", "overhead_ratio", "collection_efficiency",
-            "sac_update_ms", "minutes_per_million_frames", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio")
+            "sac_update_ms", "sac_update_vs_floor", "fp_step_vs_floor",
+            "minutes_per_million_frames", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio")
     print(json.dumps({**{k: res.get(k) for k in keys}, "details": {k: v for k, v in res.items() if k not in keys}}))
     return res
 

@@ -141,7 +141,8 @@ def study_rows(runs: list[dict], commit: str, date: str) -> list[dict]:
             "demo_return_mean": demo.get("demo_return_mean"), "demo_return_std": demo.get("demo_return_std"),
             "frames": first["frames"], "budget_name": first["budget"], "settings": first["settings"],
             "metric": first["metric"], "seeds": [r["seed"] for r in seeds], "mean": mean, "std": std,
-            "commit": commit, "date": date, "run_commits": sorted({str(r["run_commit"]) for r in seeds}),
+            "commit": commit, "command": [r.get("command") for r in seeds], "date": date,
+            "run_commits": sorted({str(r["run_commit"]) for r in seeds}),
             "runs": [{f: r.get(f) for f in grid.RUN_FIELDS} for r in seeds],
         })
     return rows

@@ -6,7 +6,8 @@
     fmirl-bc policy=fp                                 # installed: the same, as a command
 
 Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DiffusionBCLoss
-(`loss_bc`) → Adam step; every `eval.interval_steps` (and at the end) evaluate the policy with
+(`loss_bc`) → Adam step (`BCUpdate`: plain or, per the `speed` section, on plain tensors and
+compiled); every `eval.interval_steps` (and at the end) evaluate the policy with
 `evaluate_policy` on `make_env(task, **env.knobs)`. Observations are normalized inside the policy with the
 expert statistics; actions are clipped to the env bounds. No env interaction is used for
 training (the paper's curves for DP/FP are horizontal lines).
@@ -41,6 +42,7 @@ from torchrl_fmirl.training import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
@@ -81,6 +83,7 @@ def train(cfg: DictConfig) -> dict:
 
     policy = build_policy(cfg, obs_dim, act_dim, low, high)
     policy.module.fit_normalization(demos["observation"])  # expert statistics
+    policy.module.fast_inference = bool(OmegaConf.select(cfg, "speed.inference_kernels", default=False))
     loss_fn = make_bc_loss(policy)
     opt = torch.optim.Adam(loss_fn.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     total = int(cfg.train.steps)
@@ -145,26 +148,23 @@ def train(cfg: DictConfig) -> dict:
         eval_s += time.time() - t0
         return {f"eval/{k}": v for k, v in res.items()}
 
-    n = demos.shape[0]
+    # the plain path (loss module on TensorDict minibatches) or, per cfg.speed, the fast one: the same
+    # rows, draws and loss on plain tensors (torchrl_fmirl/training/bc_update.py)
+    update = make_bc_update(cfg, loss_fn, opt, demos)
     bar = tqdm(total=total, initial=step, unit="steps", dynamic_ncols=True, disable=None)
     log_every = max(1, min(200, cfg.eval.interval_steps))
     loss_sum, loss_count, last_eval = 0.0, 0, float("nan")
     t_start = time.time()
     while step < total:
-        batch = demos[torch.randint(n, (cfg.train.batch_size,))]
         for g in opt.param_groups:
             g["lr"] = lr_at(step)
-        loss = loss_fn(batch)["loss_bc"]
+        loss = update.loss()
         if not torch.isfinite(loss):  # the last good checkpoint is kept as it is
             where = ((f"the last good checkpoint {ckpt_path} was not written over; rerun the same hydra.run.dir "
                       "to resume from it after fixing the cause") if ckpt_path.exists()
                      else "no checkpoint was written yet")
             raise FloatingPointError(f"loss_bc = {float(loss.detach())} at step {step}; {where}")
-        opt.zero_grad()
-        loss.backward()
-        if cfg.train.max_grad_norm:
-            torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.train.max_grad_norm)
-        opt.step()
+        update.apply(loss)
         step += 1
         loss_sum, loss_count = loss_sum + float(loss.detach()), loss_count + 1
         bar.update(1)

@@ -265,3 +265,53 @@ def test_rerun_refuses_a_checkpoint_whose_env_the_code_now_builds_differently(tm
     assert second.returncode != 0
     assert "builds the run's env differently (horizon: 500 -> 400)" in second.stdout + second.stderr
     assert load_checkpoint(run_dir / "checkpoint.pt")["step"] == 20  # nothing trained on, nothing written over
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("mode", [ExplorationType.DETERMINISTIC, ExplorationType.RANDOM])
+def test_fast_inference_acts_as_the_full_field(kind, mode):
+    """Acting without autograd conditions the field once per call (the state's share of the input
+    projection, the time grid's embeddings): the same actions as one full field pass per step, up to
+    float rounding, for the deterministic and the sampled chains (the same draws in the same order)."""
+    torch.manual_seed(3)
+    policy = small_policy(kind, ds=4, da=3, steps=25)
+    with torch.no_grad():  # a field far from its init: weights and biases of order 1
+        for p in policy.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    policy.module.fit_normalization(torch.randn(100, 4) * 2 + 1)
+    obs = TensorDict({"observation": torch.randn(16, 4) * 2 + 1}, [16])
+    acted = {}
+    for fast in (True, False):
+        policy.module.fast_inference = fast
+        torch.manual_seed(7)
+        with torch.no_grad(), set_exploration_type(mode):
+            acted[fast] = policy(obs.clone())["action"]
+    torch.testing.assert_close(acted[True], acted[False], atol=1e-5, rtol=1e-5)
+    assert acted[True].std() > 0.05  # not a degenerate (clipped or constant) action set
+    with torch.no_grad(), set_exploration_type(mode):  # another draw: the comparison can fail
+        torch.manual_seed(8)
+        other = policy(obs.clone())["action"]
+    if mode == ExplorationType.RANDOM:
+        assert not torch.allclose(other, acted[True], atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_fast_inference_check_catches_a_wrong_time_grid(kind, monkeypatch):
+    """The comparison above fails for a kernel conditioned on the time grid shifted by one step."""
+    from torchrl_fmirl.baselines.bc import StateConditionedField
+
+    torch.manual_seed(3)
+    policy = small_policy(kind, ds=4, da=3, steps=25)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    obs = TensorDict({"observation": torch.randn(16, 4)}, [16])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        policy.module.fast_inference = False
+        full = policy(obs.clone())["action"]
+        right = StateConditionedField.conditioned
+        monkeypatch.setattr(StateConditionedField, "conditioned",
+                            lambda self, o, times: right(self, o, times + 1.0 / 25))
+        policy.module.fast_inference = True
+        shifted = policy(obs.clone())["action"]
+    assert not torch.allclose(shifted, full, atol=1e-5, rtol=1e-5)

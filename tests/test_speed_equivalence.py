@@ -114,15 +114,9 @@ def test_compiled_ppo_matches_plain():
     _assert_same(_run(False), _run(True, fused_adam=True, compile=True), atol=1e-4)
 
 
-def test_compile_failure_falls_back_to_eager(monkeypatch):
+def test_compile_failure_falls_back_to_eager(broken_compile):
     """speed.compile_ppo where inductor cannot compile (e.g. no C++ compiler): a warning, then the
     same updates eagerly."""
-    def broken_compile(fn, **kwargs):
-        def run(*args, **kw):
-            raise RuntimeError("no C++ compiler")
-        return run
-
-    monkeypatch.setattr(torch, "compile", broken_compile)
     with pytest.warns(RuntimeWarning, match="runs eagerly"):
         fast = _run(True, fused_adam=False, compile=True)
     _assert_same(_run(False), fast, atol=1e-5)

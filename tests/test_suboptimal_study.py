@@ -92,6 +92,9 @@ def test_aggregate_tables_each_id_and_stays_out_of_the_learning_table(tmp_path):
     rows = json.loads(js.read_text())
     assert {(r["expert_id"], r["method"]) for r in rows} == {(1, "fmirl"), (1, "gail"), (3, "fmirl"), (3, "gail")}
     assert all(r["kind"] == "suboptimal" and len(r["runs"]) == len(r["seeds"]) for r in rows)
+    # each row names the command of each of its runs, in seed order (a number in the docs traces to it)
+    fm1 = next(r for r in rows if (r["expert_id"], r["method"]) == (1, "fmirl"))
+    assert fm1["command"] == ["python recipes/fmirl_ppo.py seed=0", "python recipes/fmirl_ppo.py seed=1"]
     # a later learning-grid aggregate must not pool the study's runs into the Walker2d row
     grid = tmp_path / "grid"
     fake_cell(grid, "fmirl", 0, 4000.0, "walker2d")

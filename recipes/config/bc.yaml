@@ -47,6 +47,17 @@ eval:
                              # about the same for 10 states as for 1)
   deterministic: true        # true: initial noise fixed to zeros (FP ODE from 0; DP DDIM from 0); false: sample
 
+speed:                       # throughput switches (benchmarks/speed.py --sections bc); each computes what its plain
+                             # path does (tests/test_bc_update.py)
+  fused_bc: true             # the demonstrations normalized once into plain tensors, minibatch rows gathered by index,
+                             # the same draws and loss (training/bc_update.py); false: the loss module on TensorDict rows
+  fused_adam: true           # torch's fused Adam kernel (one kernel for all tensors); false: per tensor
+  compile_bc: auto           # torch.compile the fast path's loss and its backward: true | false | auto (on from
+                             # 10,000 train.steps: the compile takes 20-40 s on one core, each step gains ~1 ms)
+  inference_kernels: true    # acting (evaluation, the exported policy): the field conditioned once per action on the
+                             # states and the time grid (the state's share of the input projection, the K time
+                             # embeddings), the same actions up to float rounding; FP ~1.45x, DP ~1.25x per action
+
 export: true                 # write policy.pt2 (torch.export of the deterministic policy)
 
 logger:                      # the rest: common/logger.yaml

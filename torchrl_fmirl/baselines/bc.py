@@ -40,6 +40,7 @@ type, e.g. ``evaluate_policy(deterministic=...)``):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -89,6 +90,27 @@ class StateConditionedField(nn.Module):
         h = self.input_proj(torch.cat((action, observation), dim=-1)) + self.time_embedding(t)
         return self.head(self.blocks(h))
 
+    @torch.no_grad()
+    def conditioned(self, observation: torch.Tensor,
+                    times: torch.Tensor) -> Callable[[torch.Tensor, int], torch.Tensor]:
+        """``(a, k) -> f(a, times[k], s)`` for a fixed state batch ``(*B, ds)`` and time grid ``(K,)``,
+        inference only: the state's share of the input projection (with its bias) and the K time
+        embeddings are computed once, so each of an ODE's or a reverse chain's K steps runs the
+        action's share of the input projection, the blocks and the head. The same function as
+        :meth:`forward` up to float rounding (the projection's sum is split in two)."""
+        da = self.action_dim
+        weight, bias = self.input_proj.weight, self.input_proj.bias
+        w_action, w_state = weight[:, :da], weight[:, da:]
+        base = torch.nn.functional.linear(observation, w_state, bias)  # (*B, H)
+        embedded = self.time_embedding(times)  # (K, H)
+        w_action_t = w_action.t()
+
+        def field(action: torch.Tensor, k: int) -> torch.Tensor:
+            h = base + embedded[k] + action @ w_action_t
+            return self.head(self.blocks(h))
+
+        return field
+
 
 class _ConcatVelocity(nn.Module):
     """Adapter to torchrl's ``FlowMatchingModel`` interface: ``cat(s, a, t) -> v``."""
@@ -115,6 +137,10 @@ class _ActionModel(nn.Module):
         high = torch.as_tensor(high, dtype=torch.float32).reshape(-1).expand(da).clone()
         if not (low < high).all():
             raise ValueError(f"action bounds need low < high, got {low.tolist()} and {high.tolist()}.")
+        #: acting without autograd runs the field conditioned once per call on the states and the
+        #: time grid (StateConditionedField.conditioned): the same actions up to float rounding;
+        #: False: one full field pass per step (with autograd always)
+        self.fast_inference = True
         self.register_buffer("obs_loc", torch.zeros(ds))
         self.register_buffer("obs_scale", torch.ones(ds))
         self.register_buffer("action_low", low)
@@ -182,7 +208,20 @@ class FlowMatchingActionModel(_ActionModel):
         return self.sampler.integrate(self.normalize(observation), noise.float())
 
     def forward(self, observation: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        if self.fast_inference and not torch.is_grad_enabled():
+            return self.clip(self.euler_no_grad(self.normalize(observation), self.initial_noise(observation, noise)))
         return self.sampler(self.normalize(observation), self.initial_noise(observation, noise))
+
+    @torch.no_grad()
+    def euler_no_grad(self, observation_norm: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The sampler's Euler solution (unclipped) ``a ← a + v(a, k/K, s)/K``, ``k = 0..K−1``, with
+        the field conditioned once on the states and the time grid (:meth:`StateConditionedField.conditioned`)."""
+        k_steps = self.steps
+        times = torch.tensor([k / k_steps for k in range(k_steps)], dtype=torch.float32, device=action.device)
+        field = self.field.conditioned(observation_norm, times)
+        for k in range(k_steps):
+            action = action + field(action, k) / k_steps
+        return action
 
 
 def make_beta_schedule(num_steps: int, schedule: Schedule = "cosine", *, beta_start: float | None = None,
@@ -261,9 +300,16 @@ class DiffusionActionModel(_ActionModel):
         deterministic = noise is None and acting_deterministically()
         x = self.initial_noise(observation, noise)
         batch = x.shape[:-1]
+        fast = self.fast_inference and not torch.is_grad_enabled()
+        if fast:  # the ε-network conditioned once on the states and the T network times
+            steps = torch.arange(self.num_steps, device=x.device)
+            field = self.field.conditioned(obs, self.network_time(steps))
         for k in range(self.num_steps - 1, -1, -1):
-            kk = torch.full(batch, k, dtype=torch.long, device=x.device)
-            eps = self.predict_noise(x, obs, kk)
+            if fast:
+                eps = field(x, k)
+            else:
+                kk = torch.full(batch, k, dtype=torch.long, device=x.device)
+                eps = self.predict_noise(x, obs, kk)
             abar = self.alphas_cumprod[k]
             x0 = (x - (1 - abar).sqrt() * eps) / abar.sqrt()
             if self.clip_sample:
@@ -324,6 +370,24 @@ def read_observation_action(tensordict: TensorDictBase, observation_key: NestedK
     if act.shape[:-1].numel() == 0:
         raise ValueError(f"{what}: empty batch.")
     return obs, act
+
+
+def flow_matching_bc_error(model: FlowMatchingActionModel, observation_norm: torch.Tensor, action: torch.Tensor,
+                           noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Eq. 38 per sample ``(*B,)``: ``‖v_θ(a_t, t, s) − (a_1 − a_0)‖²`` summed over action dimensions,
+    ``a_t = (1 − t) a_0 + t a_1``, for the expert action ``a_1`` ``(*B, da)``, the noise ``a_0``
+    ``(*B, da)``, the time ``t`` ``(*B,)`` and the normalized state ``(*B, ds)``."""
+    v = model.velocity(interpolate(noise, action, t), observation_norm, t)
+    return (v - target_velocity(noise, action)).pow(2).sum(-1)
+
+
+def diffusion_bc_error(model: DiffusionActionModel, observation_norm: torch.Tensor, action: torch.Tensor,
+                       k: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """Eq. 36 per sample ``(*B,)``: ``‖ε_θ(√ᾱ_k a_0 + √(1−ᾱ_k) ε, k, s) − ε‖²`` summed over action
+    dimensions, for the expert action ``a_0`` ``(*B, da)``, the step ``k`` ``(*B,)`` (long), the noise
+    ``ε`` ``(*B, da)`` and the normalized state ``(*B, ds)``."""
+    pred = model.predict_noise(model.add_noise(action, k, noise), observation_norm, k)
+    return (pred - noise).pow(2).sum(-1)
 
 
 def _reduce(per_sample: torch.Tensor, reduction: str) -> torch.Tensor:
@@ -397,12 +461,20 @@ class FlowMatchingBCLoss(_BCLossBase):
 
     _model_type = FlowMatchingActionModel
 
+    def draw(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss's random draws for expert actions ``(*B, da)``: ``a_0 ~ N(0, I)`` ``(*B, da)``
+        and ``t ~ U[0, 1]`` ``(*B,)``, in this order from torch's global generator."""
+        return torch.randn_like(action), torch.rand(action.shape[:-1], device=action.device)
+
+    def per_sample(self, observation_norm: torch.Tensor, action: torch.Tensor, noise: torch.Tensor,
+                   t: torch.Tensor) -> torch.Tensor:
+        """Eq. 38's error per sample ``(*B,)`` at given draws (:meth:`draw`); ``observation_norm``
+        is the normalized state (``model.normalize``)."""
+        return flow_matching_bc_error(self.model, observation_norm, action, noise, t)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, a1 = self._inputs(tensordict)
-        a0 = torch.randn_like(a1)
-        t = torch.rand(a1.shape[:-1], device=a1.device)
-        v = self.model.velocity(interpolate(a0, a1, t), obs, t)
-        per_sample = (v - target_velocity(a0, a1)).pow(2).sum(-1)
+        per_sample = self.per_sample(obs, a1, *self.draw(a1))
         return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
 
 
@@ -412,13 +484,20 @@ class DiffusionBCLoss(_BCLossBase):
 
     _model_type = DiffusionActionModel
 
+    def draw(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss's random draws for expert actions ``(*B, da)``: the step ``k ~ U{0..T−1}``
+        ``(*B,)`` and ``ε ~ N(0, I)`` ``(*B, da)``, in this order from torch's global generator."""
+        k = torch.randint(self.model.num_steps, action.shape[:-1], device=action.device)
+        return k, torch.randn_like(action)
+
+    def per_sample(self, observation_norm: torch.Tensor, action: torch.Tensor, k: torch.Tensor,
+                   noise: torch.Tensor) -> torch.Tensor:
+        """Eq. 36's error per sample ``(*B,)`` at given draws (:meth:`draw`)."""
+        return diffusion_bc_error(self.model, observation_norm, action, k, noise)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, a0 = self._inputs(tensordict)
-        model = self.model
-        k = torch.randint(model.num_steps, a0.shape[:-1], device=a0.device)
-        eps = torch.randn_like(a0)
-        pred = model.predict_noise(model.add_noise(a0, k, eps), obs, k)
-        per_sample = (pred - eps).pow(2).sum(-1)
+        per_sample = self.per_sample(obs, a0, *self.draw(a0))
         return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
 
 

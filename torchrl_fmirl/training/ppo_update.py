@@ -114,6 +114,28 @@ def use_fused_adam(optimizer: torch.optim.Optimizer, on: bool = True) -> bool:
     return bool(on)
 
 
+class CompiledOrEager:
+    """``fn`` through ``torch.compile`` (``compile=True``, ``compile_kwargs`` passed on) with a
+    fallback: if a compiled call raises (e.g. inductor without a C++ compiler) it warns once, naming
+    the config ``switch``, and ``fn`` runs eagerly from then on. ``compiled`` says which is in use."""
+
+    def __init__(self, fn: Callable, compile: bool, switch: str, what: str, **compile_kwargs):
+        self.fn, self.switch, self.what = fn, switch, what
+        self.compiled = bool(compile)
+        self._call = torch.compile(fn, **compile_kwargs) if compile else fn
+
+    def __call__(self, *args):
+        try:
+            return self._call(*args)
+        except Exception as err:  # noqa: BLE001 - whatever the compiler raised: run eagerly from now on
+            if not self.compiled:
+                raise
+            warnings.warn(f"{self.switch}: torch.compile of {self.what} failed ({type(err).__name__}: {err}); "
+                          f"{self.what} runs eagerly", RuntimeWarning, stacklevel=2)
+            self.compiled, self._call = False, self.fn
+            return self.fn(*args)
+
+
 class FusedPPOUpdate:
     """The ClipPPO + FM-regularizer update on plain tensors (see the module docstring).
 
@@ -147,8 +169,7 @@ class FusedPPOUpdate:
         self.critic_coeff = float(ppo_loss.critic_coeff) if ppo_loss.critic_coeff is not None else 1.0
         self.entropy_coeff = float(ppo_loss.entropy_coeff)
         self.normalize_advantage = bool(ppo_loss.normalize_advantage)
-        self.compiled = bool(compile)
-        self._loss_fn = torch.compile(self._losses, dynamic=False) if compile else self._losses
+        self._loss_fn = CompiledOrEager(self._losses, compile, "speed.compile_ppo", "the PPO loss", dynamic=False)
 
     # ------------------------------------------------------------------ pieces
     @property
@@ -238,6 +259,11 @@ class FusedPPOUpdate:
             raise ValueError(f"fm_action must be 'mean' or 'sample', got {self.loss.fm_action!r}")
         return obs, act, noise
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the loss runs compiled (false after a failed compile)."""
+        return self._loss_fn.compiled
+
     def check_pool(self) -> None:
         """After a pool refresh: its pairs must be finite (the plain path checks each draw)."""
         gen = self.loss.generator
@@ -250,15 +276,7 @@ class FusedPPOUpdate:
         gen_obs, gen_act, noise = self.generated(self.loss.num_generated)
         args = (data["observation"][idx], data["action"][idx], data["log_prob"][idx], data["advantage"][idx],
                 data["value_target"][idx], gen_obs, gen_act, noise, self.loss.fm_coeff)
-        try:
-            total, losses, logged = self._loss_fn(*args)
-        except Exception as err:  # noqa: BLE001 - e.g. no C++ compiler for inductor: run eagerly from now on
-            if not self.compiled:
-                raise
-            warnings.warn(f"speed.compile_ppo: torch.compile of the PPO loss failed ({type(err).__name__}: {err}); "
-                          "the PPO loss runs eagerly", RuntimeWarning, stacklevel=2)
-            self.compiled, self._loss_fn = False, self._losses
-            total, losses, logged = self._losses(*args)
+        total, losses, logged = self._loss_fn(*args)
         if not torch.isfinite(total):
             if self.total_loss is None:
                 raise FloatingPointError(f"PPO loss is not finite: {float(total)}")
