@@ -41,3 +41,74 @@ def test_metrics_record_the_command_the_run_was_started_with(monkeypatch):
     assert reproducing_command("recipes/fmirl_ppo.py") == "fmirl-ppo task=hopper seed=1"
     monkeypatch.setattr("sys.argv", ["recipes/fmirl_ppo.py", "task=hopper"])
     assert reproducing_command("recipes/fmirl_ppo.py") == "python recipes/fmirl_ppo.py task=hopper"
+
+
+def test_a_line_logged_while_the_bar_shows_goes_above_it(monkeypatch, capsys):
+    """On a terminal the evaluation line goes through tqdm's write (above the bar), not onto the bar's
+    line; with the bar off (no terminal) it is an ordinary log record."""
+    import io
+    import sys
+
+    from tqdm import tqdm
+    from tqdm.std import tqdm as std_tqdm
+
+    from torchrl_fmirl.training.run import log_beside_bar
+
+    written = []
+    monkeypatch.setattr(std_tqdm, "write", classmethod(lambda cls, s, file=None, end="\n", nolock=False:
+                                                        written.append(s)))
+    monkeypatch.setattr(logging.getLogger(), "handlers", [])
+    monkeypatch.setattr(log, "handlers", [logging.StreamHandler(sys.stdout)])
+    monkeypatch.setattr(log, "level", logging.INFO)
+    bar = tqdm(total=10, disable=False, file=io.StringIO())
+    log_beside_bar(bar, "frames 10/100 | eval return 5.0")
+    assert written == ["frames 10/100 | eval return 5.0"]
+    bar.close()
+    log_beside_bar(tqdm(total=10, disable=True), "frames 20/100")
+    assert written == ["frames 10/100 | eval return 5.0"] and "frames 20/100" in capsys.readouterr().out
+
+
+def test_teacher_pretraining_logs_its_progress_off_a_terminal(caplog):
+    """Off a terminal (tqdm's bar disabled) pre-training says it started and reports each fifth."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_fmirl import FlowMatchingDiscriminator
+    from torchrl_fmirl.training.steps import pretrain_teacher
+
+    disc = FlowMatchingDiscriminator(3, 2, hidden_dim=16, num_layers=1)
+    demos = TensorDict({"observation": torch.randn(40, 3), "action": torch.rand(40, 2) * 2 - 1}, [40])
+    disc.fit_normalization(demos["observation"], demos["action"])
+    with caplog.at_level(logging.INFO, logger="torchrl_fmirl"):
+        pretrain_teacher(disc, torch.optim.Adam(disc.parameters()), demos, steps=10, batch_size=8)
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("teacher pre-training")]
+    assert lines[0] == "teacher pre-training: 10 steps of batch 8 on the demonstrations"
+    steps = [line.split(",")[0] for line in lines[1:]]
+    assert steps == [f"teacher pre-training: step {k}/10" for k in (2, 4, 6, 8, 10)]
+
+
+def test_help_names_the_flags_hydra_does_not_know(monkeypatch, capsys):
+    """`fmirl-ppo --help` prints --resume and --config-dir before Hydra's help (the main it then runs)."""
+    from torchrl_fmirl.training.run import recipe_cli, resume_help
+
+    assert resume_help("fm_policy_rl").startswith("fmirl-fm-policy (python recipes/fm_policy_rl.py) [--resume RUN_DIR]")
+    ran = []
+    # recipe_cli marks the process as a command (config errors end it in one line): restored after the test
+    monkeypatch.setattr("torchrl_fmirl.training.run._FROM_CLI", False)
+    monkeypatch.setattr("sys.argv", ["fmirl-ppo", "--help"])
+    recipe_cli(lambda: ran.append(True), "fmirl_ppo")
+    out = capsys.readouterr().out
+    assert ran and out.startswith("fmirl-ppo (python recipes/fmirl_ppo.py) [--resume RUN_DIR]")
+    assert "--config-dir" in out
+    monkeypatch.setattr("sys.argv", ["fmirl-ppo", "seed=1"])
+    recipe_cli(lambda: None, "fmirl_ppo")
+    assert "--resume" not in capsys.readouterr().out
+
+
+def test_a_resume_without_env_state_says_why_for_its_backend():
+    """A direct-backend run lacks env state only in an old checkpoint; it is not told to use the direct backend."""
+    from torchrl_fmirl.training.run import resume_env_line
+
+    direct = resume_env_line("direct", 7)
+    assert "older version" in direct and "collector.backend=direct" not in direct and "(seed 7)" in direct
+    assert "only collector.backend=direct resumes exactly" in resume_env_line("process", 7)

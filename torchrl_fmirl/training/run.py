@@ -88,6 +88,18 @@ def format_value(value: float | None, metric: str = "") -> str:
     return f"{value:.3f}" if metric == "success" or abs(value) < 10 else f"{value:,.1f}"
 
 
+def log_beside_bar(bar, message: str, logger: logging.Logger = log) -> None:
+    """``logger.info(message)``; while ``bar`` (a tqdm bar) shows on a terminal, through tqdm's
+    logging redirect, so the line prints above the bar instead of onto it."""
+    if bar is None or bar.disable:
+        logger.info(message)
+        return
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    with logging_redirect_tqdm(loggers=[logging.getLogger(), logger]):
+        logger.info(message)
+
+
 def progress_line(row: dict, total_frames: int, metric: str) -> str:
     """One line per evaluation: frames, speed, the eval score and the discriminator's D on expert
     and agent data (where the run has one), elapsed time."""
@@ -156,9 +168,30 @@ def recipe_cli(main: Callable[[], Any], recipe: str) -> None:
     run's saved overrides (and its ``--config-dir``), then the recipe's Hydra ``main``."""
     global _FROM_CLI
     os.environ.setdefault("WANDB_SILENT", "true")
+    if any(a in ("--help", "-h") for a in sys.argv[1:]):  # Hydra's help, which follows, knows no --resume
+        print(resume_help(recipe))
     sys.argv = rewrite_resume_flag(sys.argv, recipe=recipe)
     _FROM_CLI = True
     main()
+
+
+def resume_env_line(backend: str, seed: int) -> str:
+    """What a resume without saved env state says: process/Ray workers never save it; a direct-backend
+    run lacks it only in a checkpoint written before env state was saved."""
+    why = ("the checkpoint holds no env state (written by an older version)" if backend == "direct"
+           else f"the {backend} backend's workers do not save their env state; only collector.backend=direct "
+                "resumes exactly")
+    return f"resume: the training envs restart from new episodes (seed {seed}): {why}"
+
+
+def resume_help(recipe: str) -> str:
+    """The lines ``--help`` prints before Hydra's own: the flags the command adds to Hydra's."""
+    command = f"fmirl-{recipe.replace('fmirl_', '').replace('_rl', '').replace('_', '-')}"
+    return (f"{command} (python recipes/{recipe}.py) [--resume RUN_DIR] [--config-dir DIR] [KEY=VALUE ...]\n\n"
+            "  --resume RUN_DIR   continue a killed run from its last good checkpoint, with the overrides it\n"
+            "                     was started with (further KEY=VALUE overrides may change e.g. the logger)\n"
+            "  --config-dir DIR   a folder of task presets of your own (task=<name>); a run started with one\n"
+            "                     names it again on --resume\n")
 
 
 _FROM_CLI = False  # set by recipe_cli: a config error ends the command with one line, not a traceback
@@ -671,8 +704,7 @@ class TrainingRun:
             # no saved env state (process/ray workers, or a checkpoint from an older version):
             # fresh envs, seeded apart from the ones of the run's start; the resume is not exact
             create_env_fn.seed = int(self.cfg.seed) + self.iteration
-            log.info(f"resume: the {c.backend} backend's envs restart from new episodes (seed {create_env_fn.seed}); "
-                  "only collector.backend=direct resumes exactly")
+            log.info(resume_env_line(c.backend, create_env_fn.seed))
         collector = make_collector(create_env_fn, policy, frames_per_batch=c.frames_per_batch,
                                    total_frames=c.total_frames - self.frames, backend=c.backend,
                                    num_workers=c.num_workers, device=device, **kwargs)
@@ -743,7 +775,7 @@ class TrainingRun:
             self.next_eval = (self.frames // interval + 1) * interval
         self.history.append(row)
         if evaluated:  # a progress bar needs a terminal; this line reaches logs and batch jobs too
-            log.info(progress_line(row, self.cfg.collector.total_frames, self.metric))
+            log_beside_bar(self._bar, progress_line(row, self.cfg.collector.total_frames, self.metric))
         self._log(row, self.frames)
         if self.iteration % self.cfg.checkpoint.interval_batches == 0 or self.done:
             self.checkpoint()

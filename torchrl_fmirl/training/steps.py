@@ -2,6 +2,8 @@
 teacher pre-training, discriminator updates, and the env's own episode metrics of a batch."""
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Callable
 
 import torch
@@ -9,6 +11,8 @@ from tensordict import TensorDictBase
 from tqdm import tqdm
 
 from torchrl_fmirl.training.components import discriminator_input
+
+log = logging.getLogger("torchrl_fmirl")  # the run log and the console
 
 
 def sample_rows(data: TensorDictBase, n: int) -> TensorDictBase:
@@ -24,12 +28,21 @@ def pretrain_teacher(disc, optimizer: torch.optim.Optimizer, demos: TensorDictBa
     generator of the regularizer produces expert-like pairs from the start; returns the last
     FM loss."""
     loss = torch.zeros(())
-    for _ in tqdm(range(steps), desc="teacher pre-training", disable=None):
+    bar = tqdm(range(steps), desc="teacher pre-training", disable=None)  # on a terminal only
+    # elsewhere (logs, batch jobs) a line at the start and at each fifth of the steps
+    every = None if not bar.disable else max(1, steps // 5)
+    if every is not None:
+        log.info(f"teacher pre-training: {steps} steps of batch {batch_size} on the demonstrations")
+    start = time.time()
+    for step in bar:
         expert = sample_rows(demos, batch_size)
         loss = disc.fm_loss(expert["observation"], expert["action"], 1)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        if every is not None and ((step + 1) % every == 0 or step + 1 == steps):
+            log.info(f"teacher pre-training: step {step + 1}/{steps}, FM loss {float(loss.detach()):.4g} "
+                     f"({time.time() - start:.0f} s)")
     return float(loss.detach())
 
 
