@@ -31,8 +31,9 @@
      ``minutes_per_million_frames_idle_estimate``, that × the share of a core the recipe process got
      (its CPU time ÷ wall time, one torch thread), i.e. about what an idle machine would show.
 3. ``sac_update_ms``: one SAC update (batch 256, 256×256 networks, 1 thread), from
-   ``benchmarks/sac_update.py`` (its last JSON line); ``sac_update_vs_floor``: that ÷ 16 of the
-   ``256 × 256 × 256`` matmuls it times in the same run (the update's dense work).
+   ``benchmarks/sac_update.py --compile`` (its last JSON line); ``sac_update_vs_floor``: the compiled
+   update (``train_expert.py``'s default) ÷ 16 of the ``256 × 256 × 256`` matmuls it times in the
+   same run (the update's dense work).
    ``fp_step_vs_floor`` (section ``bc``): one FP training step as ``recipes/bc.py`` runs it (batch 256,
    the 4 × 256 field, compiled) ÷ the matmuls of that field's forward and backward at the same
    shapes, timed in the same run (``benchmarks/bc_step.py``; DP's beside it).
@@ -307,12 +308,15 @@ def benchmark_json(script: str, *args: str) -> dict:
 
 
 def sac_update_ms(repeats: int) -> dict:
-    """benchmarks/sac_update.py (1 thread): the update's milliseconds and ÷ its matmul floor
-    (:data:`SAC_UPDATE_MATMULS` of the dense matmul it times beside the update)."""
-    last = benchmark_json("sac_update.py", "--threads", "1", "--repeats", str(repeats))
+    """benchmarks/sac_update.py --compile (1 thread): the fused update's milliseconds, eager
+    (``sac_update_ms``, comparable with earlier runs) and compiled (the trainer's default), and the
+    compiled one ÷ its matmul floor (:data:`SAC_UPDATE_MATMULS` of the dense matmul it times beside)."""
+    last = benchmark_json("sac_update.py", "--threads", "1", "--repeats", str(repeats), "--compile")
     ms = last.get("sac_update_ms", last.get("threads1", {}).get("sac_step_ms"))
+    compiled = last["sac_update_ms_compiled"]
     floor_ms = SAC_UPDATE_MATMULS * last["threads1"]["dense256_us"] / 1e3
-    return {"sac_update_ms": ms, "sac_floor_ms": floor_ms, "sac_update_vs_floor": ms / floor_ms, "sac_update": last}
+    return {"sac_update_ms": ms, "sac_update_ms_compiled": compiled, "sac_floor_ms": floor_ms,
+            "sac_update_vs_floor": compiled / floor_ms, "sac_update": last}
 
 
 def bc_step(repeats: int) -> dict:
@@ -593,8 +597,9 @@ def main(argv=None) -> dict:
 
     if "sac" in sections:  # 3. one SAC update
         res.update(sac_update_ms(3 if quick else 5))
-        print(f"SAC update (batch 256, 256x256, 1 thread): {res['sac_update_ms']:.2f} ms "
-              f"({res['sac_update_vs_floor']:.2f}x its floor of {res['sac_floor_ms']:.2f} ms)", flush=True)
+        print(f"SAC update (batch 256, 256x256, 1 thread): {res['sac_update_ms']:.2f} ms eager, "
+              f"{res['sac_update_ms_compiled']:.2f} ms compiled ({res['sac_update_vs_floor']:.2f}x its floor of "
+              f"{res['sac_floor_ms']:.2f} ms)", flush=True)
 
     if "bc" in sections:  # 3b. one FP / DP training step
         res.update(bc_step(3 if quick else 5))

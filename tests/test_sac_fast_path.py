@@ -127,6 +127,19 @@ def test_compiled_fast_path_matches_torchrl():
     assert_same(plain, fast, run(plain, batches, fast=False), run(fast, batches, fast=None), rtol=1e-9, atol=1e-9)
 
 
+def test_a_failed_compile_runs_the_update_eagerly(broken_compile):
+    """--compile-update (the trainer's default) where inductor cannot compile: a warning, then the
+    eager fast update, the same steps as torchrl's."""
+    obs_dim, act_dim, hidden, batch, low, high = CASES["scaled_bounds_3_layers"]
+    _, plain = build(obs_dim, act_dim, hidden, fast=False, low=low, high=high)
+    _, fast = build(obs_dim, act_dim, hidden, fast=True, low=low, high=high, compile=True)
+    batches = [make_batch(obs_dim, act_dim, batch, seed=s) for s in (1, 2, 3)]
+    with pytest.warns(RuntimeWarning, match="--compile-update: .* runs eagerly"):
+        out = run(fast, batches, fast=None)
+    assert not fast[0].__dict__["_fmirl_fast_update"].compiled
+    assert_same(plain, fast, run(plain, batches, fast=False), out, rtol=1e-9, atol=1e-9)
+
+
 def test_shipped_walker2d_checkpoint_resumes_on_fast_path():
     """The shipped resumable Walker2d state (trained weights, Adam moments) loads into the fast path,
     whose first step matches the torchrl path's from the same state (float32)."""

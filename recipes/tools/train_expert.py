@@ -12,7 +12,8 @@ random actions for the first ``--init-random-frames``), ``TensorDictReplayBuffer
 (``--utd``), a ``TanhNormal`` actor from :func:`torchrl_fmirl.experts.rl.make_sac_actor`.
 The update runs hand-fused by default (``--fast-update``: :class:`~torchrl_fmirl.experts.rl.FastSACUpdate`,
 the same losses, Adam step and target update as ``SACLoss`` + autograd at about half the cost;
-``--no-fast-update`` for the torchrl path, ``--compile-update`` to also ``torch.compile`` it); the
+``--no-fast-update`` for the torchrl path; ``--compile-update``, the default, ``torch.compile``s it, eager
+where it cannot compile); the
 switch changes neither the checkpoints nor the exported actors, so ``--resume`` works across it.
 
 Outputs in ``--output``: ``train.log`` (progress), ``checkpoint.pt`` (full state, atomic,
@@ -129,9 +130,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--fast-update", action=argparse.BooleanOptionalAction, default=True,
                    help="hand-fused SAC update (same losses and update as torchrl's SACLoss path, about half "
                         "the cost; benchmarks/sac_update.py); --no-fast-update: SACLoss forward + autograd")
-    p.add_argument("--compile-update", action=argparse.BooleanOptionalAction, default=False,
-                   help="torch.compile the fast update's gradient computation (~20%% faster on CPU, 5-30 s "
-                        "of compilation at the first update); needs --fast-update")
+    p.add_argument("--compile-update", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the fast update's gradient computation (~10%% faster on CPU, 5-30 s "
+                        "of compilation at the first update; where it cannot compile, a warning and the eager "
+                        "update); needs --fast-update; --no-compile-update: eager")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUTPUT/checkpoint.pt (or checkpoint.prev.pt) "
                         "and the replay buffer saved with it")

@@ -26,6 +26,8 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
+from torchrl_fmirl._compile import CompiledOrEager
+
 __all__ = ["CHECKPOINT_DIR", "FastSACUpdate", "SACExpert", "TanhMeanNetwork", "list_snapshots", "load_sac_expert",
            "make_expert_sac", "make_sac_actor", "make_sac_qvalue", "sac_step"]
 
@@ -423,8 +425,13 @@ class FastSACUpdate:
                        "affine": self.affine, "log_act_scale": self.log_act_scale}
         # compile: torch.compile (inductor, static shapes) of the gradient computation, ~5-30 s at the
         # first step (and at each new batch size); the random draws stay eager (same stream)
-        self.compiled = bool(compile)
-        self._core = torch.compile(_sac_core, dynamic=False, fullgraph=True) if compile else _sac_core
+        self._core = CompiledOrEager(_sac_core, compile, "--compile-update", "the SAC update", dynamic=False,
+                                     fullgraph=True)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the gradient computation runs compiled (false after a failed compile)."""
+        return self._core.compiled
 
     def supports(self, batch: TensorDictBase) -> bool:
         """Whether ``batch`` carries nothing that the fused update does not implement."""

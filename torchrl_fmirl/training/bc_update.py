@@ -22,7 +22,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
-from torchrl_fmirl.training.ppo_update import CompiledOrEager, use_fused_adam
+from torchrl_fmirl._compile import CompiledOrEager
+from torchrl_fmirl.training.ppo_update import use_fused_adam
 
 #: ``speed.compile_bc: auto`` compiles from this many gradient steps on (the compile takes 20-40 s
 #: on one core; each compiled step of the 4 x 256 field at batch 256 gains about 1 ms)

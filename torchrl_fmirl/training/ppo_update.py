@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from collections.abc import Callable
 
 import torch
@@ -37,6 +36,7 @@ from tensordict.nn import AddStateIndependentNormalScale
 from torchrl.modules import IndependentNormal
 from torchrl.objectives import AUTO_LOSS_MASK_KEYS
 
+from torchrl_fmirl._compile import CompiledOrEager
 from torchrl_fmirl._validation import check_finite
 from torchrl_fmirl.objectives.regularization import GeneratedPairPool, fm_regularization
 
@@ -112,28 +112,6 @@ def use_fused_adam(optimizer: torch.optim.Optimizer, on: bool = True) -> bool:
         if on:
             group["foreach"] = None
     return bool(on)
-
-
-class CompiledOrEager:
-    """``fn`` through ``torch.compile`` (``compile=True``, ``compile_kwargs`` passed on) with a
-    fallback: if a compiled call raises (e.g. inductor without a C++ compiler) it warns once, naming
-    the config ``switch``, and ``fn`` runs eagerly from then on. ``compiled`` says which is in use."""
-
-    def __init__(self, fn: Callable, compile: bool, switch: str, what: str, **compile_kwargs):
-        self.fn, self.switch, self.what = fn, switch, what
-        self.compiled = bool(compile)
-        self._call = torch.compile(fn, **compile_kwargs) if compile else fn
-
-    def __call__(self, *args):
-        try:
-            return self._call(*args)
-        except Exception as err:  # noqa: BLE001 - whatever the compiler raised: run eagerly from now on
-            if not self.compiled:
-                raise
-            warnings.warn(f"{self.switch}: torch.compile of {self.what} failed ({type(err).__name__}: {err}); "
-                          f"{self.what} runs eagerly", RuntimeWarning, stacklevel=2)
-            self.compiled, self._call = False, self.fn
-            return self.fn(*args)
 
 
 class FusedPPOUpdate:
