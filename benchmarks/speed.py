@@ -45,6 +45,10 @@
 5. ``student_vs_fp_latency_ratio``: batch-1 CPU latency of the deployed student (2×256 MLP) ÷ the
    FP baseline actor (torchrl_fmirl.baselines.FlowMatchingBCPolicy, 100 Euler steps).
 
+3c. ``robotics_collection_efficiency`` (section ``robotics``): for Fetch-pick, Hand-rotate and
+   Ant-goal, the recipe's collector frames/s (8 lean envs, the student's Gaussian) ÷ raw MuJoCo env
+   steps/s of the same envs in the same run (the time inside their ``mujoco.mj_step`` calls alone),
+   i.e. the share of collection that is physics; the smallest of the three.
 6. ``--grid-costs`` (alone): the protocol grid's cost table, minutes per 1M frames of each task's
    FM-IRL, DRAIL and GAIL cell (``protocol=paper``, the task preset; a few timed batches after a
    first left out, no evaluation) and FP minutes per 15,000 steps, one cell after another in one
@@ -70,7 +74,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("peer", "authors", "sac", "bc", "reward", "latency")
+SECTIONS = ("peer", "authors", "sac", "bc", "robotics", "reward", "latency")
 DEFAULT_PEER_VENV = Path.home() / ".cache" / "torchrl_fmirl" / "peer_venv"
 
 #: imitation's benchmarking/example_gail_seals_hopper_best_hp_eval.json (imitation 1.0.x)
@@ -404,6 +408,55 @@ def student_vs_fp(calls: int) -> dict:
     return {"student_s": s, "fp_s": f, "ratio": s / f}
 
 
+ROBOTICS_TASKS = ("fetch_pick", "hand_rotate", "antgoal")
+
+
+def robotics_collection(task: str, frames: int) -> dict:
+    """The recipe's collector on ``task`` (8 lean envs, ObservationNorm and the action clip inline,
+    the student's Gaussian on tensors; the first batch left out) against raw MuJoCo stepping of the
+    same envs in the same run: every ``mujoco.mj_step`` call the envs make (gymnasium's
+    ``frame_skip``, gymnasium-robotics' ``n_substeps`` per env step) is timed, so the raw rate is the
+    env steps over the time spent inside ``mj_step`` alone, on the states the episodes visit, and
+    collection ÷ raw is the share of the collection time that is physics."""
+    import mujoco
+    import torch
+
+    from torchrl_fmirl import make_student
+    from torchrl_fmirl.envs import make_env
+    from torchrl_fmirl.training.collection import LeanGaussianPolicy
+    from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector
+
+    probe = make_env(task)
+    obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]
+    probe.close()
+    factory = TaskEnvFactory(task, {}, 8, 0, torch.zeros(obs_dim), torch.ones(obs_dim), "lean")
+    actor, _ = make_student(obs_dim, act_dim, observation_key=NORM_KEY)
+    fpb = 1000
+    collector = make_collector(factory, LeanGaussianPolicy(actor), frames_per_batch=fpb, total_frames=frames + fpb)
+    physics = [0.0]
+    step = mujoco.mj_step
+
+    def timed_step(*args, **kwargs):
+        t = time.perf_counter()
+        step(*args, **kwargs)
+        physics[0] += time.perf_counter() - t
+
+    n, t0 = 0, None
+    try:
+        with torch.no_grad():
+            for batch in collector:
+                if t0 is None:  # the first batch (env creation, warm-up) left out
+                    mujoco.mj_step = timed_step  # the envs call it through the module: gymnasium and -robotics
+                    t0 = time.perf_counter()
+                    continue
+                n += batch.numel()
+        total = time.perf_counter() - t0
+    finally:
+        mujoco.mj_step = step
+        collector.shutdown()
+    return {"collect_fps": n / total, "raw_mujoco_steps_per_s": n / physics[0], "efficiency": physics[0] / total}
+
+
 GRID_TASKS = ("pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal")
 GRID_METHODS = ("fmirl", "drail", "gail")
 #: FP's gradient steps in a grid cell (benchmarks/learning.py's default BC budget)
@@ -606,6 +659,13 @@ def main(argv=None) -> dict:
         print(f"FP training step (batch 256, 4 x 256 field, 1 thread): {res['fp_step_ms']:.2f} ms, "
               f"{res['fp_step_vs_floor']:.2f}x its matmul floor (DP {res['dp_step_vs_floor']:.2f}x)", flush=True)
 
+    if "robotics" in sections:  # 3c. the env-bound tasks' collection vs raw MuJoCo stepping
+        rob = {t: robotics_collection(t, 4000 if quick else 16000) for t in ROBOTICS_TASKS}
+        res.update(robotics=rob, robotics_collection_efficiency=min(r["efficiency"] for r in rob.values()))
+        print("robotics collection ÷ raw mj_step: " + ", ".join(
+            f"{t} {r['collect_fps']:.0f} / {r['raw_mujoco_steps_per_s']:.0f} = {r['efficiency']:.2f}"
+            for t, r in rob.items()) + f" (min {res['robotics_collection_efficiency']:.2f})", flush=True)
+
     if "reward" in sections:  # 4. the CRN reward estimator
         disc, expert = trained_close_regime_discriminator(200 if quick else 1000)
         data = expert(4096)
@@ -629,7 +689,7 @@ def main(argv=None) -> dict:
               f"-> ratio {lat['ratio']:.4f}", flush=True)
 
     keys = ("gail_vs_imitation_ratio", "fmirl_vs_imitation_ratio", "overhead_ratio", "collection_efficiency",
-            "sac_update_ms", "sac_update_vs_floor", "fp_step_vs_floor",
+            "sac_update_ms", "sac_update_vs_floor", "fp_step_vs_floor", "robotics_collection_efficiency",
             "minutes_per_million_frames", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio")
     print(json.dumps({**{k: res.get(k) for k in keys}, "details": {k: v for k, v in res.items() if k not in keys}}))
     return res
