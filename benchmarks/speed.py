@@ -25,6 +25,9 @@
    compiled PPO loss a 1M-frame run has), in steady state (the first batch, with the compile and
    warm-up, left out of both):
    - ``overhead_ratio``: FM-IRL frames/s ÷ plain PPO frames/s;
+   - ``fm_work_vs_ppo_update``: (FM-IRL's training time per batch − plain PPO's) ÷ plain PPO's, i.e.
+     FM-IRL's own work per batch (teacher updates, reward, generator pool, the regularizer's share
+     of the PPO epochs) in units of the PPO update it rides on;
    - ``collection_efficiency``: the recipe's collector frames/s (8 envs, the real student) ÷ raw
      gymnasium Hopper-v5 steps/s (one env, random actions, no torch);
    - ``minutes_per_million_frames``: 1e6 ÷ the recipe's frames/s, in minutes; the details add
@@ -638,7 +641,13 @@ def main(argv=None) -> dict:
                        raw_gym_steps_per_s=raw, recipe_collect_fps=fm["collect_fps"],
                        collection_efficiency=fm["collect_fps"] / raw,
                        plain_ppo_train_s_per_batch=pl["train_s_per_batch"],
-                       fmirl_train_s_per_batch=fm["train_s_per_batch"], minutes_per_million_frames=1e6 / fm["fps"] / 60,
+                       fmirl_train_s_per_batch=fm["train_s_per_batch"],
+                       # FM-IRL's own work per batch (teacher updates, reward, generator pool, the regularizer's
+                       # share of the PPO epochs) over plain PPO's update of the same batch, per repetition
+                       fm_work_vs_ppo_update=statistics.median(
+                           (f["train_s_per_batch"] - q["train_s_per_batch"]) / q["train_s_per_batch"]
+                           for f, q in zip(fm_runs, plain_runs)),
+                       minutes_per_million_frames=1e6 / fm["fps"] / 60,
                        fmirl_cpu_share=fm.get("cpu_share"),
                        minutes_per_million_frames_idle_estimate=1e6 / fm["fps"] / 60 * fm.get("cpu_share", 1.0))
             print(f"authors' PPO settings: plain PPO {pl['fps']:.0f} fps, FM-IRL recipe {fm['fps']:.0f} fps "
@@ -688,7 +697,8 @@ def main(argv=None) -> dict:
         print(f"latency batch 1: student {lat['student_s'] * 1e6:.0f} us, FP (100 Euler) {lat['fp_s'] * 1e6:.0f} us "
               f"-> ratio {lat['ratio']:.4f}", flush=True)
 
-    keys = ("gail_vs_imitation_ratio", "fmirl_vs_imitation_ratio", "overhead_ratio", "collection_efficiency",
+    keys = ("gail_vs_imitation_ratio", "fmirl_vs_imitation_ratio", "overhead_ratio", "fm_work_vs_ppo_update",
+            "collection_efficiency",
             "sac_update_ms", "sac_update_vs_floor", "fp_step_vs_floor", "robotics_collection_efficiency",
             "minutes_per_million_frames", "reward_speedup_at_equal_std", "student_vs_fp_latency_ratio")
     print(json.dumps({**{k: res.get(k) for k in keys}, "details": {k: v for k, v in res.items() if k not in keys}}))

@@ -144,7 +144,10 @@ class FMRewardTransform(Transform):
         logit_clip, logit_momentum: the ``"rms"`` bound and the running mean's update weight.
         observation_key, action_key: input keys (at time ``t``).
         reward_key: output key, written under ``"next"`` in batches (default ``"reward"``:
-            the env reward is overwritten, so value estimators need no key change).
+            the env reward is overwritten, so value estimators need no key change). Appended to an
+            env (``TransformedEnv``) the default replaces the env's reward in every step too; to
+            keep both, pass another key (e.g. ``"fm_reward"``) and point the value estimator's
+            ``reward`` key at it (``gae.set_keys(reward="fm_reward")``).
         next_observation_key, done_key, log_prob_key: AIRL's extra inputs (defaults
             ``("next", "observation")``, ``("next", "terminated")`` and ``"action_log_prob"``,
             torchrl's ``ProbabilisticActor`` default); read only when needed.
