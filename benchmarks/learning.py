@@ -53,8 +53,10 @@ table shows the entry of the current default settings (the cell's config compose
 counts and intervals not counted; then the newest: ``pick_for_table``), and every other entry (studies,
 older profiles, other budgets, rows recorded before per-run records) is listed under it, labelled.
 ``--only-out`` ignores the record.
-Each run also keeps ``untrained_score`` and ``demo_score`` (its ``metrics.json`` summary's; BC runs
-have no untrained student: null; null too for runs recorded before the fields, for which
+Each run also keeps ``untrained_score`` and ``demo_score`` with its ``demo_anchor`` (its
+``metrics.json`` summary's; ``demo_score`` is the level of the episodes the run trained on,
+recomputed from its ``hydra/config.yaml`` for runs that recorded the whole set's mean:
+``run_demo_anchor``; BC runs have no untrained student: null; null too for runs recorded before the fields, for which
 benchmarks/report.py falls back on the eval curve's frame-0 point and the demonstrations'
 metadata), each row its ``protocol`` (``paper`` where the run's composed config, or for older
 records its command, sets ``protocol=paper``; else ``ours``); ``current`` is picked per protocol.
@@ -655,7 +657,8 @@ def load_runs(out: Path) -> list[dict]:
             "task": task, "method": method, "budget": budget, "settings": run_settings(run_dir),
             "env": summary.get("env"), "protocol": run_protocol(run_dir, summary.get("command")),
             # the normalization anchors of benchmarks/report.py (BC runs have no untrained student: None)
-            "untrained_score": summary.get("untrained_score"), "demo_score": summary.get("demo_score"),
+            "untrained_score": summary.get("untrained_score"),
+            **dict(zip(("demo_score", "demo_anchor"), run_demo_anchor(run_dir, summary))),
             "seed": summary.get("seed"), "metric": metric,
             "score": float(summary["final"][key]), "frames": frames, "train_steps": summary.get("steps"),
             "command": summary.get("command"), "curve": curve, "run_dir": str(run_dir),
@@ -666,7 +669,7 @@ def load_runs(out: Path) -> list[dict]:
 
 
 RUN_FIELDS = ("seed", "score", "frames", "train_steps", "command", "curve", "run_commit", "run_date", "env",
-              "grid_commands", "untrained_score", "demo_score")
+              "grid_commands", "untrained_score", "demo_score", "demo_anchor")
 
 
 def command_protocol(commands) -> str:
@@ -680,6 +683,34 @@ def command_protocol(commands) -> str:
         if any(t.lstrip("+") == "protocol=paper" for t in tokens):
             return "paper"
     return "ours"
+
+
+def run_demo_anchor(run_dir: Path, summary: dict) -> tuple[float | None, str | None]:
+    """The run's ``(demo_score, demo_anchor)``: as recorded when its summary says the score covers
+    the episodes it trained on (``demo_anchor``, ``torchrl_fmirl.training.run.DEMO_ANCHOR``);
+    for a run recorded before that, recomputed from its composed config (``hydra/config.yaml``:
+    ``demos`` and ``task.metric``, :func:`torchrl_fmirl.data.demonstration_score`), so that a run
+    on one episode is normalized by that episode; otherwise the recorded whole-set mean and
+    ``None`` (benchmarks/report.py does not mix the two within a task)."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.data import demonstration_score, subset_options
+    from torchrl_fmirl.training.run import DEMO_ANCHOR
+
+    if summary.get("demo_anchor") == DEMO_ANCHOR:
+        return summary.get("demo_score"), DEMO_ANCHOR
+    path = run_dir / "hydra" / "config.yaml"
+    raw = (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+    if not (isinstance(raw, dict) and isinstance(raw.get("demos"), dict) and isinstance(raw.get("task"), dict)):
+        return summary.get("demo_score"), None
+    cfg = OmegaConf.create(raw)
+    try:
+        demos = OmegaConf.to_container(cfg.demos, resolve=True)
+        score = demonstration_score(demos["name"], str(cfg.task.metric), **subset_options(demos))
+    except (OSError, ValueError, KeyError) as err:
+        raise ValueError(f"{path}: the demonstrations it names cannot be scored ({err})") from None
+    return score, DEMO_ANCHOR
 
 
 def run_protocol(run_dir: Path, command: str | None) -> str:

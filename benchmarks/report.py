@@ -29,8 +29,12 @@ Rules, and why:
   current rows) of the untrained student's evaluation: the run's recorded ``untrained_score``
   (``metrics.json`` summary), for runs recorded before it the eval curve's point at frame 0;
   BC runs (FP, DP) have no untrained student and are normalized with this task mean. D: the mean
-  of the runs' recorded ``demo_score``, for runs recorded before it the demonstration set's
-  ``metadata.json`` ``<metric>_mean`` (``torchrl_fmirl.data.load_metadata(task)``). A task
+  of the runs' recorded ``demo_score``: the level of the episodes each run trained on
+  (``demo_anchor`` ``subset``, ``torchrl_fmirl.data.demonstration_score``: a run on one
+  episode is measured against that episode), else, for runs recorded before that, the whole
+  set's mean; a task with runs of both kinds uses the first kind only, never a mix. Runs
+  recorded before ``demo_score`` fall back to the set's ``metadata.json`` ``<metric>_mean``
+  (``torchrl_fmirl.data.load_metadata(task)``). A task
   without U or with D = U has no normalized score and is left out of the across-task statistics.
 - **Across tasks**: over the tasks with a normalized score and the standard methods present on
   every one of them (a method missing on a task is named and left out rather than scored on
@@ -225,9 +229,15 @@ def task_anchor(entries: list[Entry]) -> Anchor:
             if value is not None:
                 untrained.append(value)
                 recorded += was_recorded
-    demos = [float(r["demo_score"]) for e in entries for r in e.row["runs"] if r.get("demo_score") is not None]
-    if demos:
-        demo, demo_from = statistics.fmean(demos), "the runs' `demo_score`"
+    from torchrl_fmirl.training.run import DEMO_ANCHOR
+
+    runs = [r for e in entries for r in e.row["runs"] if r.get("demo_score") is not None]
+    trained_on = [float(r["demo_score"]) for r in runs if r.get("demo_anchor") == DEMO_ANCHOR]
+    demos = [float(r["demo_score"]) for r in runs]
+    if trained_on:  # never mixed with whole-set means: one kind of anchor per task
+        demo, demo_from = statistics.fmean(trained_on), "the runs' `demo_score` (the episodes each trained on)"
+    elif demos:
+        demo, demo_from = statistics.fmean(demos), "the runs' `demo_score` (the whole set's mean)"
     else:
         demo = demo_fallback(entries[0].task, entries[0].metric)
         demo_from = f"metadata.json `{entries[0].metric}_mean` (rows before `demo_score`)" if demo is not None else "—"
@@ -561,7 +571,8 @@ def report_section(rows: list[dict], img_dir: Path, img_rel: str, command: str) 
              "- Normalized score: (score − U) / (D − U) per task and protocol, U the mean untrained-student "
              "evaluation of the task's RL runs (recorded `untrained_score`; rows recorded before it: the eval "
              "curve at frame 0; FP and DP have no untrained student and use the task's U), D the demonstrations' "
-             "score (the runs' `demo_score`; before it: the demonstration set's metadata.json).",
+             "score (the runs' `demo_score`: the mean of the episodes each run trained on; where no run of the task "
+             "records that, the whole set's mean; before `demo_score`: the set's metadata.json).",
              "- Across tasks: tasks with a normalized score and the standard methods present on all of them; "
              "each entry's first n seeds in seed order, n the fewest seeds of any entry (rliable needs equal "
              f"runs per task), listed where seeds are left out; IQM and P(improvement) with stratified-bootstrap "
@@ -649,7 +660,9 @@ def _expected(rows: list[dict]) -> dict[tuple, tuple[list[float], str | None]]:
                             recorded += 1
                         elif any(p[0] == 0 for p in run.get("curve") or []):
                             u_vals.append(next(p[1] for p in run["curve"] if p[0] == 0))
-            d_vals = [run["demo_score"] for r in rows_t for run in r["runs"] if run.get("demo_score") is not None]
+            d_runs = [run for r in rows_t for run in r["runs"] if run.get("demo_score") is not None]
+            d_vals = ([run["demo_score"] for run in d_runs if run.get("demo_anchor") == "subset"]
+                      or [run["demo_score"] for run in d_runs])
             u = float(np.mean(u_vals)) if u_vals else None
             d = float(np.mean(d_vals)) if d_vals else load_metadata(task).get(f"{rows_t[0]['metric']}_mean")
             out[("anchor", protocol, task)] = ([u, d, len(u_vals), recorded, len(u_vals) - recorded], None)

@@ -32,7 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from torchrl_fmirl.baselines import make_bc_loss, make_bc_policy
-from torchrl_fmirl.data import load_demonstrations, load_metadata, subset_options
+from torchrl_fmirl.data import load_demonstrations, subset_options
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training import (
     evaluate_policy,
@@ -46,12 +46,14 @@ from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
+    DEMO_ANCHOR,
     acquire_run_lock,
     env_change_refusal,
     non_finite_entries,
     reproducing_command,
     run_env_settings,
     start_recipe,
+    task_demonstration_score,
     task_knobs,
 )
 
@@ -77,7 +79,6 @@ def train(cfg: DictConfig) -> dict:
     space = probe.action_spec.space
     probe.close()
     eval_env = make_env(cfg.task.name, num_envs=cfg.eval.num_envs, seed=cfg.seed + 10_000, **knobs)
-    demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
 
@@ -138,7 +139,7 @@ def train(cfg: DictConfig) -> dict:
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
                          OmegaConf.to_container(cfg, resolve=True), **logger_options(cfg))
     metric = cfg.task.metric
-    demo_score = demo_meta.get(f"{metric}_mean")
+    demo_score = task_demonstration_score(cfg)
 
     def run_eval(episodes: int) -> dict:
         nonlocal eval_s
@@ -196,6 +197,7 @@ def train(cfg: DictConfig) -> dict:
     summary = {
         "policy": cfg.policy, "task": cfg.task.name, "seed": cfg.seed, "steps": step, "metric": metric,
         "deterministic_eval": bool(cfg.eval.deterministic), "final": final, "demo_score": demo_score,
+        "demo_anchor": DEMO_ANCHOR,
         "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
         "command": reproducing_command("recipes/bc.py"), "env": env_record,
     }

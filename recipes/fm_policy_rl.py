@@ -35,7 +35,6 @@ from torchrl.objectives.value import GAE
 
 from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
-from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.run import (
     NORM_KEY,
@@ -44,6 +43,7 @@ from torchrl_fmirl.training.run import (
     load_task_demonstrations,
     recipe_cli,
     start_recipe,
+    task_demonstration_score,
     task_knobs,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
@@ -94,7 +94,7 @@ def train(cfg: DictConfig) -> dict:
     if learned or cfg.normalization == "demos":
         # checked against the task's env (dims, action bounds) before any model is built from them
         demos = load_task_demonstrations(cfg).select("observation", "action").to(device)
-        demo_score = load_metadata(cfg.demos.name).get(f"{cfg.task.metric}_mean")
+        demo_score = task_demonstration_score(cfg)
         obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     else:
         probe = make_env(cfg.task.name, **task_knobs(cfg))

@@ -32,7 +32,7 @@ from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.objectives.value import GAE
 
 from torchrl_fmirl import DiscountedReturnNormalization, FMRegularizedPPOLoss, components_from_config, make_student
-from torchrl_fmirl.data import load_metadata, subset_options
+from torchrl_fmirl.data import subset_options
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
@@ -46,6 +46,7 @@ from torchrl_fmirl.training.run import (
     load_task_demonstrations,
     recipe_cli,
     start_recipe,
+    task_demonstration_score,
 )
 from torchrl_fmirl.training.steps import (
     episode_metrics,
@@ -74,7 +75,6 @@ def train(cfg: DictConfig) -> dict:
 
     # ---------------------------------------------------------------- data and models
     demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env
-    demo_meta = load_metadata(cfg.demos.name)
     log.info(f"demonstrations {cfg.demos.name}: {demos.shape[0]} transitions, "
           f"{torch.unique(demos['episode']).numel()} episodes ({subset_options(cfg.demos) or 'all'})")
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
@@ -125,7 +125,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- run directory, resume
     run = TrainingRun(
         cfg, run_dir, script="recipes/fmirl_ppo.py", eval_env=eval_env, policy=actor,
-        demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
+        demo_score=task_demonstration_score(cfg),
         state={"discriminator": disc, "ppo_loss": ppo_loss, "disc_opt": disc_opt, "ppo_opt": ppo_opt,
                "reward_norm": reward_norm, "reward_stats": reward_transform.logit_stats},
     )

@@ -37,7 +37,6 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
 from torchrl_fmirl import components_from_config
-from torchrl_fmirl.data import load_metadata
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import FMRegularizedSACLoss, GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
@@ -48,6 +47,7 @@ from torchrl_fmirl.training.run import (
     load_task_demonstrations,
     recipe_cli,
     start_recipe,
+    task_demonstration_score,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 
@@ -62,7 +62,6 @@ def train(cfg: DictConfig) -> dict:
 
     # ---------------------------------------------------------------- data and models
     demos = load_task_demonstrations(cfg).to(device)  # checked against the task's env: dims, action bounds
-    demo_meta = load_metadata(cfg.demos.name)
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     parts = components_from_config(cfg, obs_dim, act_dim, gamma=s.gamma)  # AIRL discounts with the student's γ
     disc, disc_loss, reward_transform = parts.discriminator.to(device), parts.loss, parts.reward_transform
@@ -99,7 +98,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- run directory, resume
     run = TrainingRun(
         cfg, run_dir, script="recipes/fmirl_sac.py", eval_env=eval_env, policy=actor,
-        demo_score=demo_meta.get(f"{cfg.task.metric}_mean"),
+        demo_score=task_demonstration_score(cfg),
         state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt,
                "reward_stats": parts.reward_transform.logit_stats},
         replay_buffer=buffer,  # saved with each checkpoint as its pair (pickle-free memmap)

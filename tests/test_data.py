@@ -286,3 +286,24 @@ def test_fraction_keeps_a_seeded_random_share_of_the_transitions_in_order():
             subset_demonstrations(td, fraction=bad)
     with pytest.raises(ValueError, match="keeps none"):
         subset_demonstrations(td, fraction=0.01)
+
+
+def test_demonstration_score_is_the_level_of_the_whole_episodes_a_subset_touches(tmp_path):
+    """Catches the anchor of a normalized score taken from the whole set (a run on one episode
+    measured against episodes it never saw) or from the kept transitions only (a cut episode's
+    partial return)."""
+    from torchrl_fmirl.data import demonstration_score
+
+    td = _demos()  # episodes of 3, 2 and 4 transitions
+    td["next", "reward"] = (td["episode"].float() + 1).unsqueeze(-1)  # returns 3, 4, 12
+    td["next", "success"][4] = False  # episode 1 ends unsuccessful
+    path = save_demonstrations(td, tmp_path / "set", {"task": "pointmaze"})
+    assert demonstration_score(path, "return") == pytest.approx(19 / 3) == load_metadata(path)["return_mean"]
+    assert demonstration_score(path, "return", num_episodes=1) == pytest.approx(3.0)
+    assert demonstration_score(path, "return", num_transitions=4) == pytest.approx(3.5)  # not (3 + 2) / 2
+    assert demonstration_score(path, "success", num_episodes=2) == pytest.approx(0.5)
+    kept = load_demonstrations(path, fraction=0.3, fraction_seed=0)["episode"].unique()
+    want = torch.tensor([3.0, 4.0, 12.0])[kept].mean()
+    assert demonstration_score(path, "return", fraction=0.3, fraction_seed=0) == pytest.approx(float(want))
+    with pytest.raises(ValueError, match="metric must be one of"):
+        demonstration_score(path, "reward")

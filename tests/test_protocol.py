@@ -65,3 +65,15 @@ def test_protocol_paper_refuses_a_task_without_its_section(tmp_path):
     del cfg["task"]["paper_protocol"]
     with pytest.raises(ValueError, match="protocol=paper reads the task preset's `paper_protocol:`"):
         check_config(OmegaConf.create(cfg), "fmirl_ppo")
+
+
+def test_protocol_paper_runs_are_measured_against_the_episode_they_train_on():
+    """Catches the "1" of Walker2d's normalized score taken from the sampled set's whole mean
+    (4,823) when protocol=paper trains on its first episode only (4,915)."""
+    from torchrl_fmirl.data import episode_returns
+    from torchrl_fmirl.training.run import task_demonstration_score
+
+    cfg = _compose("task=walker2d", "protocol=paper")
+    one = load_demonstrations(cfg.demos.name, num_episodes=1)
+    assert task_demonstration_score(cfg) == pytest.approx(float(episode_returns(one)[0]))
+    assert abs(task_demonstration_score(cfg) - load_metadata(cfg.demos.name)["return_mean"]) > 50

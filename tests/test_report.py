@@ -7,6 +7,7 @@ statistic is recomputed here by hand; :func:`report.trace_check` is run on it, o
 a planted wrong statistic, and on the committed docs/results.md + docs/results.json."""
 import importlib.util
 import json
+import math
 import re
 import statistics
 import sys
@@ -363,3 +364,55 @@ def test_aggregate_records_each_runs_anchors_and_protocol(tmp_path):
     stored = learning.stored_runs(rows)  # persisted: a later aggregate keeps them
     assert {(r["method"], r["seed"], r["protocol"], r["untrained_score"]) for r in stored} == {
         ("fmirl", 0, "ours", 12.5), ("fmirl", 1, "paper", 12.5), ("gail", 0, "paper", 12.5), ("fp", 0, "ours", None)}
+
+
+def test_a_task_anchored_on_the_episodes_its_runs_trained_on_ignores_whole_set_means(tmp_path, fast_bootstrap):
+    """Catches D averaged over both kinds of ``demo_score``: where some runs of a task record the
+    level of the episodes they trained on (``demo_anchor`` ``subset``), the others' whole-set
+    means are left out, in the report and in the check that recomputes it."""
+    rows = synthetic_rows()
+    for row in rows:
+        if row.get("task") == "hopper" and row.get("method") in ("fmirl", "fp") and row.get("current"):
+            for run in row["runs"]:
+                run.update(demo_score=3300.0 if run["command"].endswith("protocol=paper") else 3200.0,
+                           demo_anchor="subset")
+    section = write_report(tmp_path, rows)
+    for protocol, demo in (("ours", 3200.0), ("paper", 3300.0)):
+        cells = {LABEL_TASK[c[0]]: c for c in table(protocol_part(section, protocol), report.H_ANCHORS)}
+        assert float(cells["hopper"][4]) == pytest.approx(demo), protocol
+        assert "trained on" in cells["hopper"][5]
+    assert report.trace_check(section, rows) == []
+
+
+def test_aggregate_recomputes_the_anchor_of_a_run_from_its_demonstrations(tmp_path):
+    """Catches a run on one episode normalized by the whole set's mean: a run whose summary
+    predates ``demo_anchor`` gets the level of the episodes its composed config loads (here the
+    shipped Hopper set's first episode), one that records it keeps its value, and a config
+    without ``demos`` keeps the recorded mean, unlabelled."""
+    import torch
+
+    from torchrl_fmirl.data import episode_returns, load_demonstrations, load_metadata
+
+    out = tmp_path / "grid"
+
+    def cell(seed: int, summary: dict, config: str) -> None:
+        run_dir = out / "hopper" / "fmirl" / "frames1000" / f"seed{seed}"
+        (run_dir / "hydra").mkdir(parents=True)
+        (run_dir / "hydra" / "config.yaml").write_text(config)
+        (run_dir / "metrics.json").write_text(json.dumps({"summary": {
+            "metric": "return", "seed": seed, "frames": 1000, "final": {"eval/return_mean": 2000.0},
+            "untrained_score": 5.0, "command": f"python recipes/fmirl_ppo.py seed={seed}", **summary},
+            "history": []}))
+
+    whole = load_metadata("hopper")["return_mean"]
+    one_episode = "seed: {s}\ntask:\n  metric: return\ndemos:\n  name: hopper\n  num_episodes: ${{oc.select:n,1}}\n"
+    cell(0, {"demo_score": whole}, one_episode.format(s=0))
+    cell(1, {"demo_score": 1234.0, "demo_anchor": "subset"}, one_episode.format(s=1))
+    cell(2, {"demo_score": whole}, "seed: 2\n")
+    runs = {r["seed"]: r for r in learning.load_runs(out)}
+    first = float(episode_returns(load_demonstrations("hopper", num_episodes=1))[0])
+    assert runs[0]["demo_score"] == pytest.approx(first) and runs[0]["demo_anchor"] == "subset"
+    assert not math.isclose(first, whole, rel_tol=1e-3)
+    assert (runs[1]["demo_score"], runs[1]["demo_anchor"]) == (1234.0, "subset")
+    assert (runs[2]["demo_score"], runs[2]["demo_anchor"]) == (whole, None)
+    assert torch.isfinite(torch.tensor(runs[0]["demo_score"]))

@@ -617,3 +617,41 @@ def load_demonstrations(name_or_path, *, env=None, num_transitions: int | None =
     return subset_demonstrations(td, num_transitions=num_transitions, num_episodes=num_episodes,
                                  subsample=subsample, subsample_seed=subsample_seed,
                                  fraction=fraction, fraction_seed=fraction_seed)
+
+
+
+DEMONSTRATION_METRICS = ("return", "success")
+
+
+def demonstration_score(name_or_path, metric: str, **subset) -> float:
+    """The level of the demonstrations a run learns from: the mean, over the episodes that keep
+    at least one transition in the subset ``subset`` selects (the :func:`load_demonstrations`
+    options, e.g. ``**subset_options(cfg.demos)``), of each whole episode's ``metric``:
+    ``"return"`` (:func:`episode_returns`) or ``"success"`` (:func:`episode_final_success`).
+
+    The values come from the full episodes, so a cut that keeps parts of an episode
+    (``fraction``, ``subsample``, ``num_transitions``) does not shorten its return. Without
+    subset options this is the set's ``metadata.json`` ``<metric>_mean``. It is the "1" of a
+    normalized score: a run trained on one episode is measured against that episode, not
+    against the mean of a set it never saw.
+
+    Examples:
+        >>> from torchrl_fmirl.data import demonstration_score, load_metadata
+        >>> whole = demonstration_score("hopper", "return")
+        >>> abs(whole - load_metadata("hopper")["return_mean"]) < 1e-3
+        True
+        >>> one = demonstration_score("hopper", "return", num_episodes=1)
+        >>> bool(one > 0)
+        True
+    """
+    if metric not in DEMONSTRATION_METRICS:
+        raise ValueError(f"metric must be one of {DEMONSTRATION_METRICS}, got {metric!r}.")
+    full = load_demonstrations(name_or_path)
+    key = ("next", "reward") if metric == "return" else ("next", "success")
+    if key not in full.keys(True):
+        raise ValueError(f"demonstrations {name_or_path!s} have no {key!r}, so their {metric} is unknown.")
+    per_episode = (episode_returns(full) if metric == "return" else episode_final_success(full)).double()
+    ids = torch.unique_consecutive(full["episode"])
+    kept = load_demonstrations(name_or_path, **subset)["episode"] if subset else ids
+    present = torch.isin(ids, kept)
+    return float(per_episode[present].mean())

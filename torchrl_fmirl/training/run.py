@@ -307,6 +307,26 @@ def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
         probe.close()
 
 
+# the summary's ``demo_anchor``: its ``demo_score`` covers the episodes the run trained on
+# (task_demonstration_score); summaries without it hold the whole set's metadata mean
+DEMO_ANCHOR = "subset"
+
+
+def task_demonstration_score(cfg: DictConfig) -> float | None:
+    """The level of the demonstrations this run learns from (``cfg.task.metric`` over the episodes
+    of ``cfg.demos``' subset, :func:`torchrl_fmirl.data.demonstration_score`): the run's
+    ``demo_score``, the "1" of its normalized score; ``None`` for a set that does not record the
+    metric (no rewards or no success flags)."""
+    from torchrl_fmirl.data import demonstration_score, subset_options
+
+    try:
+        return demonstration_score(cfg.demos.name, cfg.task.metric, **subset_options(cfg.demos))
+    except ValueError as err:
+        if "is unknown" in str(err):
+            return None
+        raise
+
+
 def make_collector(
     create_env_fn: Callable,
     policy,
@@ -836,6 +856,7 @@ class TrainingRun:
         summary = {
             "algorithm": self.cfg.algorithm, "task": self.cfg.task.name, "seed": self.cfg.seed,
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
+            "demo_anchor": DEMO_ANCHOR,
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
             "command": reproducing_command(self.script), "env": self.env_record,
