@@ -179,10 +179,8 @@ def train(cfg: DictConfig) -> dict:
                 last_eval = row[f"eval/{metric}_mean"]
             row.update({"time/train_s": train_s, "time/eval_s": eval_s})
             history.append(row)
-            if logger is not None:
-                for k, v in row.items():
-                    if k != "step":
-                        logger.log_scalar(k, float(v), step=step)
+            if logger is not None:  # one call per row: one wandb history step, not one per key
+                logger.log_metrics({k: float(v) for k, v in row.items() if k != "step"}, step=step)
             bar.set_postfix({"loss_bc": f"{row['train/loss_bc']:.4f}", f"eval_{metric}": f"{last_eval:.3g}"})
             if step % cfg.checkpoint.interval_steps == 0 or step == total:
                 checkpoint()

@@ -1,4 +1,4 @@
-"""ray, wandb and minari are optional extras: the features that need one say which extra to
+"""ray, wandb, tensorboard and minari are optional extras: the features that need one say which extra to
 install (the component library itself never imports them at import time)."""
 import sys
 
@@ -9,6 +9,12 @@ def _logger(tmp_path):
     from torchrl_fmirl.training.loggers import make_logger
 
     make_logger("wandb", tmp_path, "x")
+
+
+def _tensorboard(tmp_path):
+    from torchrl_fmirl.training.loggers import make_logger
+
+    make_logger("tensorboard", tmp_path, "x")
 
 
 def _minari(tmp_path):
@@ -23,7 +29,8 @@ def _ray(tmp_path):
     make_collector(None, None, backend="ray", frames_per_batch=1, total_frames=1)
 
 
-@pytest.mark.parametrize("module, call", [("wandb", _logger), ("minari", _minari), ("ray", _ray)])
+@pytest.mark.parametrize("module, call", [("wandb", _logger), ("tensorboard", _tensorboard), ("minari", _minari),
+                                          ("ray", _ray)])
 def test_a_missing_extra_is_named_with_its_install_command(tmp_path, monkeypatch, module, call):
     monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails as if it were not installed
     with pytest.raises(ImportError, match=rf'pip install "torchrl_fmirl\[{module}\]"'):
@@ -33,7 +40,7 @@ def test_a_missing_extra_is_named_with_its_install_command(tmp_path, monkeypatch
 def test_the_components_import_without_the_extras():
     import subprocess
 
-    code = ("import sys\nfor m in ('wandb', 'minari', 'ray'): sys.modules[m] = None\n"
+    code = ("import sys\nfor m in ('wandb', 'tensorboard', 'minari', 'ray'): sys.modules[m] = None\n"
             "import torchrl_fmirl, torchrl_fmirl.data, torchrl_fmirl.training\nprint('ok')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]

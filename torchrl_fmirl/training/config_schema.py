@@ -70,6 +70,7 @@ from torchrl_fmirl.training.config_specs import (
     fail,
 )
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
+from torchrl_fmirl.training.loggers import LOGGER_BACKENDS
 
 __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SECTIONS", "GROUPS"]
 
@@ -79,7 +80,7 @@ __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SEC
 COMMON = {
     "seed": SEED,
     "threads": Nullable(THREADS),
-    "logger.backend": Nullable(Choice(("csv", "wandb", ""))),
+    "logger.backend": Nullable(Choice(LOGGER_BACKENDS)),
     "logger.project": Str(),
     "logger.exp_name": Str(),
     "logger.mode": Choice(("auto", "online", "offline", "disabled")),

@@ -9,6 +9,9 @@ from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_fmirl._validation import require_optional
 
+# logger.backend: torchrl's loggers of that name ("" or null: none)
+LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "")
+
 
 def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, project: str = "torchrl_fmirl",
                 config: dict | None = None, *, mode: str = "auto", group: str | None = None,
@@ -17,7 +20,9 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
     ``CSVLogger`` under ``run_dir/logs``; ``"wandb"`` → ``WandbLogger`` (:func:`wandb_mode`
     picks online, offline or disabled from ``mode``), in ``group`` with ``tags``, its files
     under ``run_dir`` and its run id kept in ``run_dir/wandb_run_id`` so that every process
-    of a resumed run logs to the same wandb run; ``""``/``None`` → no logger."""
+    of a resumed run logs to the same wandb run; ``"tensorboard"`` → ``TensorboardLogger``
+    (event files under ``run_dir/logs``: ``tensorboard --logdir run_dir/logs``); ``""``/``None``
+    → no logger."""
     if not backend:
         return None
     run_dir = Path(run_dir)
@@ -31,11 +36,28 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
         if resolved == "disabled":
             wandb_kwargs["mode"] = "disabled"
         logger = get_logger("wandb", str(run_dir), exp_name, wandb_kwargs=wandb_kwargs)
+    elif backend == "tensorboard":
+        require_optional("tensorboard", "tensorboard", "logger.backend=tensorboard")
+        logger = get_logger("tensorboard", str(run_dir / "logs"), exp_name)
     else:
-        raise ValueError(f"Unknown logger backend {backend!r}; expected 'csv', 'wandb' or ''.")
-    if config is not None:
-        logger.log_hparams(config)
+        raise ValueError(f"Unknown logger backend {backend!r}; expected one of {', '.join(map(repr, LOGGER_BACKENDS))}.")
+    if config is not None:  # wandb keeps the nesting; tensorboard takes flat scalars
+        logger.log_hparams(config if backend == "wandb" else flat_hparams(config))
     return logger
+
+
+def flat_hparams(config: dict, prefix: str = "") -> dict[str, int | float | str | bool]:
+    """``config`` as one level of dotted keys (``ppo.lr``) with scalar values: what
+    tensorboard's ``add_hparams`` accepts; lists and
+    ``None`` become their text."""
+    out: dict[str, int | float | str | bool] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flat_hparams(value, f"{name}."))
+        else:
+            out[name] = value if isinstance(value, (int, float, str, bool)) else str(value)
+    return out
 
 
 def logger_options(cfg) -> dict:
@@ -97,11 +119,16 @@ def log_run_artifacts(logger: Logger | None, name: str, files: list[Path]) -> No
 def close_logger(logger: Logger | None) -> None:
     """End the logger's run: for wandb, ``finish()`` the run, so that the next job of a sweep in the
     same process (``-m seed=0,1``) starts a run of its own instead of logging into this one and the
-    offline run folder is complete (its ``.wandb`` file written). Nothing for the other loggers."""
+    offline run folder is complete (its ``.wandb`` file written); for tensorboard, close the event file."""
     from torchrl.record.loggers.wandb import WandbLogger
 
     if isinstance(logger, WandbLogger) and logger.experiment is not None:
         logger.experiment.finish()
+        return
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    if isinstance(logger, TensorboardLogger) and logger.experiment is not None:
+        logger.experiment.close()  # the event file flushed and closed
 
 
 def wandb_run_id(run_dir: str | os.PathLike) -> str:

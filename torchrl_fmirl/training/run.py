@@ -822,13 +822,17 @@ class TrainingRun:
         """Log a row. CSV rows after the checkpoint are dropped on resume and logged again; wandb
         cannot drop rows, so a (step, key) already sent by an earlier process of this run (the
         iterations a resumed run redoes, with identical values) is not sent again."""
-        if self.logger is not None:
-            for k, v in values.items():
-                if self._sent is not None:
-                    if (step, k) in self._sent:
-                        continue
-                    self._sent.add(step, k)  # before sending: a kill in between loses it, never duplicates it
-                self.logger.log_scalar(k, float(v), step=step)
+        if self.logger is None:
+            return
+        fresh = {}
+        for k, v in values.items():
+            if self._sent is not None:
+                if (step, k) in self._sent:
+                    continue
+                self._sent.add(step, k)  # before sending: a kill in between loses it, never duplicates it
+            fresh[k] = float(v)
+        if fresh:  # one call per row: one wandb history step, not one per key
+            self.logger.log_metrics(fresh, step=step)
 
     # ------------------------------------------------------------------ the end
     def finish(self, title: str, student=None, extra_summary: dict | None = None) -> dict:
