@@ -40,7 +40,8 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
         require_optional("tensorboard", "tensorboard", "logger.backend=tensorboard")
         logger = get_logger("tensorboard", str(run_dir / "logs"), exp_name)
     else:
-        raise ValueError(f"Unknown logger backend {backend!r}; expected one of {', '.join(map(repr, LOGGER_BACKENDS))}.")
+        known = ", ".join(map(repr, LOGGER_BACKENDS))
+        raise ValueError(f"Unknown logger backend {backend!r}; expected one of {known}.")
     if config is not None:  # wandb keeps the nesting; tensorboard takes flat scalars
         logger.log_hparams(config if backend == "wandb" else flat_hparams(config))
     return logger
