@@ -204,6 +204,24 @@ class FlowMatchingDiscriminatorLoss(AdversarialDiscriminatorLoss):
             reward transform and the generator use).
         num_samples: ``S`` for the Dist estimate inside the BCE.
         fm_bc_coeff, fm_agent_coeff, gp_coeff: coefficients (schedulable buffers), >= 0.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import FlowMatchingDiscriminator, FlowMatchingDiscriminatorLoss
+        >>> disc = FlowMatchingDiscriminator(4, 2, hidden_dim=32, num_layers=2)
+        >>> loss_fn = FlowMatchingDiscriminatorLoss(disc, fm_bc_coeff=1.0)
+        >>> batch = TensorDict({
+        ...     "expert": {"observation": torch.randn(8, 4), "action": torch.rand(8, 2)},
+        ...     "agent": {"observation": torch.randn(6, 4), "action": torch.rand(6, 2)},
+        ... }, batch_size=[])
+        >>> out = loss_fn(batch)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_discriminator', 'loss_fm_bc']
+        >>> sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        >>> loss_fn.set_keys(expert_observation=("demo", "obs"))  # read the expert batch elsewhere
+        >>> loss_fn.tensor_keys.expert_observation
+        ('demo', 'obs')
     """
 
     _schedulable_buffers = frozenset({"fm_bc_coeff", "fm_agent_coeff", "gp_coeff"})

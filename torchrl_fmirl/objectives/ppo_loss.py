@@ -44,6 +44,25 @@ class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
         fm_action: the student's action in the regularizer: ``"mean"`` (the authors' code: the
             Gaussian mean ``μ_π(s_G)``) or ``"sample"`` (Eq. 11: ``a_π ~ π(·|s_G)``, reparameterized).
         **kwargs: forwarded to ``ClipPPOLoss``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import FMRegularizedPPOLoss, make_student
+        >>> actor, critic = make_student(4, 2, hidden_sizes=(16,))
+        >>> loss_fn = FMRegularizedPPOLoss(actor, critic, fm_coeff=2.0)
+        >>> batch = TensorDict({
+        ...     "observation": torch.randn(10, 4), "action": torch.rand(10, 2),
+        ...     "action_log_prob": torch.zeros(10), "advantage": torch.randn(10, 1),
+        ...     "value_target": torch.randn(10, 1),
+        ...     # (s_G, a_G), e.g. from discriminator.sample(10): the regularizer's pairs
+        ...     "generated": {"observation": torch.randn(10, 4), "action": torch.rand(10, 2)},
+        ... }, batch_size=[10])
+        >>> out = loss_fn(batch)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_critic', 'loss_entropy', 'loss_fm_regularization', 'loss_objective']
+        >>> bool(out["loss_fm_regularization"] > 0)
+        True
     """
 
     @dataclass

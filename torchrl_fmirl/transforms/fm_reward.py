@@ -153,6 +153,19 @@ class FMRewardTransform(Transform):
             torchrl's ``ProbabilisticActor`` default); read only when needed.
         **distance_kwargs: forwarded to :meth:`FlowMatchingDiscriminator.distance`
             (``time_sampling``, ``noise_scale``, ``common_random_numbers``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import FlowMatchingDiscriminator, FMRewardTransform
+        >>> disc = FlowMatchingDiscriminator(4, 2, hidden_dim=32, num_layers=2)
+        >>> relabel = FMRewardTransform(disc, num_samples=10)
+        >>> rollout = TensorDict({"observation": torch.randn(5, 4), "action": torch.rand(5, 2)}, batch_size=[5])
+        >>> relabel(rollout)["next", "reward"].shape  # on a batch: written under "next"
+        torch.Size([5, 1])
+        >>> beside = FMRewardTransform(disc, num_samples=10, reward_key="fm_reward")  # keep the env's reward
+        >>> "fm_reward" in beside(rollout)["next"].keys()
+        True
     """
 
     def __init__(
