@@ -9,6 +9,7 @@ theme:
   name: readthedocs
 exclude_docs: |
   __pycache__/
+  _ext/
 # the pages link to the repository's files (../recipes/..., ../README.md), which the site does not hold
 validation:
   links:
@@ -47,6 +48,8 @@ plugins:
           paths: [.]
           options:
             docstring_style: google
+            # the docstrings' Sphinx roles (:class:`X`) become links to the rendered objects
+            extensions: [docs/_ext/sphinx_roles.py:SphinxRoles]
             docstring_options:
               # the docstrings document related parameters together (`hidden_dim, num_layers: ...`),
               # which griffe reads as one unknown name; the signature shows the types
