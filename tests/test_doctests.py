@@ -21,12 +21,19 @@ def modules_with_examples() -> list[str]:
     return names
 
 
-def test_the_building_blocks_have_examples():
-    """Catches an example deleted from a component users start from."""
+def test_every_public_name_has_an_example():
+    """Catches a class or function of ``torchrl_fmirl.__all__`` (what users start from) without a
+    runnable example, or one whose example sits in a module the runner below does not visit."""
+    import torchrl_fmirl
+
     have = set(modules_with_examples())
-    for module in ("torchrl_fmirl.objectives.discriminator_loss", "torchrl_fmirl.objectives.ppo_loss",
-                   "torchrl_fmirl.transforms.fm_reward", "torchrl_fmirl.data.demonstrations"):
-        assert module in have, module
+    missing = []
+    for name in torchrl_fmirl.__all__:
+        obj = getattr(torchrl_fmirl, name)
+        doc = obj.__doc__ or ""
+        if "Examples:" not in doc or ">>>" not in doc or obj.__module__ not in have:
+            missing.append(name)
+    assert not missing, f"no doctested Examples: {missing}"
 
 
 @pytest.mark.parametrize("module", modules_with_examples())

@@ -45,6 +45,15 @@ class AIRLDiscriminator(StateActionDiscriminator):
         shaping_hidden_sizes: widths of ``h``'s MLP (``None``: ``hidden_sizes``).
         activation: hidden activation class.
         **kwargs: normalization and action-bound options of :class:`StateActionDiscriminator`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import AIRLDiscriminator
+        >>> disc = AIRLDiscriminator(4, 2, hidden_sizes=(32,), gamma=0.99)
+        >>> obs, act, next_obs = torch.randn(6, 4), torch.rand(6, 2), torch.randn(6, 4)
+        >>> done, log_prob = torch.zeros(6, 1, dtype=torch.bool), torch.zeros(6)
+        >>> disc.logit(obs, act, next_observation=next_obs, done=done, log_prob=log_prob).shape  # f − log π
+        torch.Size([6])
     """
 
     transition_inputs = ("next_observation", "done", "log_prob")

@@ -135,6 +135,20 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
         action_low, action_high: optional action bounds; actions are clipped to them before
             anything else, so an unbounded Gaussian student is scored on the action the env
             executes (torchrl's ``ClipTransform`` clips only the env's copy).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import FlowMatchingDiscriminator
+        >>> disc = FlowMatchingDiscriminator(4, 2, hidden_dim=32, num_layers=2, num_samples=10)
+        >>> obs, act = torch.randn(6, 4), torch.rand(6, 2)
+        >>> disc.distance(obs, act).shape  # Dist(s, a | c) for c = 0 and c = 1
+        torch.Size([6, 2])
+        >>> disc.logit(obs, act).shape  # (Dist₀ − Dist₁) / T; D = sigmoid(logit)
+        torch.Size([6])
+        >>> disc.fm_loss(obs, act, label=1).backward()  # fit the c = 1 field on expert pairs
+        >>> pairs = disc.sample(3, steps=5)  # the generator: (s_G, a_G) from noise, c = 1
+        >>> pairs["observation"].shape, pairs["action"].shape
+        (torch.Size([3, 4]), torch.Size([3, 2]))
     """
 
     # buffers (registered in __init__), declared for the type checker

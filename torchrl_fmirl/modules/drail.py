@@ -26,6 +26,13 @@ class DRAILDiscriminator(FlowMatchingDiscriminator):
     samplers, normalization and the loss/transform interfaces; only the noising path and the
     regression target differ. ``fm_loss`` is the diffusion loss. It has no generator (DRAIL
     regularizes nothing): :meth:`sample` raises.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import DRAILDiscriminator
+        >>> disc = DRAILDiscriminator(4, 2, hidden_dim=32, num_layers=2, num_samples=10)
+        >>> disc.logit(torch.randn(6, 4), torch.rand(6, 2)).shape
+        torch.Size([6])
     """
 
     def noisy_input(self, x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

@@ -21,6 +21,16 @@ class GAILDiscriminator(StateActionDiscriminator):
         hidden_sizes: MLP widths (the authors' baselines: 2 × 100 tanh; default 2 × 256).
         activation: hidden activation class.
         **kwargs: normalization and action-bound options of :class:`StateActionDiscriminator`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import GAILDiscriminator
+        >>> disc = GAILDiscriminator(4, 2, hidden_sizes=(32,))
+        >>> obs, act = torch.randn(6, 4), torch.rand(6, 2)
+        >>> disc.logit(obs, act).shape
+        torch.Size([6])
+        >>> bool(((disc.probability(obs, act) > 0) & (disc.probability(obs, act) < 1)).all())
+        True
     """
 
     def __init__(

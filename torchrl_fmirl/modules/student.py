@@ -35,6 +35,17 @@ def make_student(
 
     Returns:
         ``(actor, critic)``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import make_student
+        >>> actor, critic = make_student(4, 2, hidden_sizes=(16,))
+        >>> td = actor(TensorDict({"observation": torch.randn(6, 4)}, batch_size=[6]))
+        >>> sorted(td.keys())
+        ['action', 'action_log_prob', 'loc', 'observation', 'scale']
+        >>> critic(td)["state_value"].shape
+        torch.Size([6, 1])
     """
     if observation_dim < 1 or action_dim < 1:
         raise ValueError(f"observation_dim and action_dim must be positive, got {observation_dim}, {action_dim}.")

@@ -43,6 +43,13 @@ class VAILDiscriminator(StateActionDiscriminator):
         activation: hidden activation class.
         beta_init: initial ``β`` >= 0 (Peng et al.: 0).
         **kwargs: normalization and action-bound options of :class:`StateActionDiscriminator`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import VAILDiscriminator
+        >>> disc = VAILDiscriminator(4, 2, hidden_sizes=(32,), latent_dim=8)
+        >>> disc.logit(torch.randn(6, 4), torch.rand(6, 2)).shape
+        torch.Size([6])
     """
 
     # buffers (registered in __init__), declared for the type checker

@@ -20,6 +20,15 @@ class WAILDiscriminator(GAILDiscriminator):
 
     Args: as :class:`GAILDiscriminator` (``hidden_sizes``, ``activation``, normalization and
     action-bound options).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_fmirl import WAILDiscriminator
+        >>> critic = WAILDiscriminator(4, 2, hidden_sizes=(32,))
+        >>> critic.logit(torch.randn(6, 4), torch.rand(6, 2)).shape  # the critic value f(s, a)
+        torch.Size([6])
+        >>> critic.logit_is_probability  # so the probability rewards are refused for it
+        False
     """
 
     logit_is_probability = False

@@ -44,6 +44,18 @@ class AIRLDiscriminatorLoss(AdversarialDiscriminatorLoss):
     Args:
         discriminator: the :class:`~torchrl_fmirl.modules.AIRLDiscriminator`.
         gp_coeff: gradient-penalty coefficient, >= 0.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import AIRLDiscriminator, AIRLDiscriminatorLoss
+        >>> def side(n):
+        ...     return {"observation": torch.randn(n, 4), "action": torch.rand(n, 2), "action_log_prob": torch.zeros(n),
+        ...             "next": {"observation": torch.randn(n, 4), "terminated": torch.zeros(n, 1, dtype=torch.bool)}}
+        >>> loss_fn = AIRLDiscriminatorLoss(AIRLDiscriminator(4, 2, hidden_sizes=(32,)))
+        >>> out = loss_fn(TensorDict({"expert": side(8), "agent": side(6)}, batch_size=[]))
+        >>> out["loss_discriminator"].shape
+        torch.Size([])
     """
 
     @dataclass
@@ -147,6 +159,18 @@ class WAILDiscriminatorLoss(AdversarialDiscriminatorLoss):
     Args:
         discriminator: the :class:`~torchrl_fmirl.modules.WAILDiscriminator` critic.
         gp_coeff: ``λ`` (Gulrajani et al.: 10), >= 0.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import WAILDiscriminator, WAILDiscriminatorLoss
+        >>> loss_fn = WAILDiscriminatorLoss(WAILDiscriminator(4, 2, hidden_sizes=(32,)), gp_coeff=10.0)
+        >>> batch = TensorDict({
+        ...     "expert": {"observation": torch.randn(8, 4), "action": torch.rand(8, 2)},
+        ...     "agent": {"observation": torch.randn(6, 4), "action": torch.rand(6, 2)},
+        ... }, batch_size=[])
+        >>> sorted(k for k in loss_fn(batch).keys() if k.startswith("loss_"))
+        ['loss_discriminator', 'loss_gradient_penalty']
     """
 
     def __init__(self, discriminator: WAILDiscriminator, *, gp_coeff: float = 10.0):
@@ -188,6 +212,18 @@ class VAILDiscriminatorLoss(AdversarialDiscriminatorLoss):
         beta_lr: ``α_β`` (Peng et al.: 1e-5), >= 0.
         update_beta: apply the dual step (``False``: β stays fixed).
         gp_coeff: gradient-penalty coefficient, >= 0.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import VAILDiscriminator, VAILDiscriminatorLoss
+        >>> loss_fn = VAILDiscriminatorLoss(VAILDiscriminator(4, 2, hidden_sizes=(32,)), information_constraint=0.5)
+        >>> batch = TensorDict({
+        ...     "expert": {"observation": torch.randn(8, 4), "action": torch.rand(8, 2)},
+        ...     "agent": {"observation": torch.randn(6, 4), "action": torch.rand(6, 2)},
+        ... }, batch_size=[])
+        >>> sorted(k for k in loss_fn(batch).keys() if k.startswith("loss_"))
+        ['loss_bottleneck', 'loss_discriminator']
     """
 
     def __init__(

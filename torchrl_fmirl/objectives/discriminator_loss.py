@@ -78,6 +78,18 @@ class AdversarialDiscriminatorLoss(LossModule):
         discriminator: the shared discriminator.
         gp_coeff: gradient-penalty coefficient (schedulable), >= 0.
         logit_kwargs: options forwarded to ``discriminator.logit`` (e.g. ``num_samples``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import AdversarialDiscriminatorLoss, GAILDiscriminator
+        >>> loss_fn = AdversarialDiscriminatorLoss(GAILDiscriminator(4, 2, hidden_sizes=(32,)), gp_coeff=10.0)
+        >>> batch = TensorDict({
+        ...     "expert": {"observation": torch.randn(8, 4), "action": torch.rand(8, 2)},
+        ...     "agent": {"observation": torch.randn(6, 4), "action": torch.rand(6, 2)},
+        ... }, batch_size=[])
+        >>> sorted(k for k in loss_fn(batch).keys() if k.startswith("loss_"))
+        ['loss_discriminator', 'loss_gradient_penalty']
     """
 
     @dataclass

@@ -32,6 +32,29 @@ class FMRegularizedSACLoss(FMRegularizerMixin, SACLoss):
         fm_action: ``"mean"`` (the authors' choice: the deterministic action) or ``"sample"``
             (Eq. 11: a reparameterized ``a_π ~ π(·|s_G)``).
         **kwargs: forwarded to ``SACLoss``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import MLP, ValueOperator
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from torchrl_fmirl import FMRegularizedSACLoss, make_student
+        >>> bounds = Bounded(-1.0, 1.0, shape=(2,))
+        >>> actor, _ = make_student(4, 2, hidden_sizes=(16,), tanh_squash=True, action_spec=bounds)
+        >>> q_net = MLP(in_features=6, out_features=1, num_cells=(16,))
+        >>> qvalue = ValueOperator(q_net, in_keys=["observation", "action"])
+        >>> loss_fn = FMRegularizedSACLoss(actor, qvalue, fm_coeff=2.0)
+        >>> target_updater = SoftUpdate(loss_fn, eps=0.995)
+        >>> batch = TensorDict({
+        ...     "observation": torch.randn(10, 4), "action": torch.rand(10, 2) * 2 - 1,
+        ...     "next": {"observation": torch.randn(10, 4), "reward": torch.randn(10, 1),
+        ...              "done": torch.zeros(10, 1, dtype=torch.bool),
+        ...              "terminated": torch.zeros(10, 1, dtype=torch.bool)},
+        ...     "generated": {"observation": torch.randn(10, 4), "action": torch.rand(10, 2) * 2 - 1},  # (s_G, a_G)
+        ... }, batch_size=[10])
+        >>> sorted(k for k in loss_fn(batch).keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_alpha', 'loss_fm_regularization', 'loss_qvalue']
     """
 
     @dataclass

@@ -250,6 +250,13 @@ def build_discriminator(kind: str, observation_dim: int, action_dim: int, **opti
       ``head_hidden_sizes``, ``beta_init``, ``activation``.
 
     Unknown options raise a ``ValueError`` naming the accepted ones.
+
+    Examples:
+        >>> from torchrl_fmirl import build_discriminator
+        >>> type(build_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)).__name__
+        'FlowMatchingDiscriminator'
+        >>> type(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).__name__
+        'GAILDiscriminator'
     """
     _check_kind(kind)
     cls = DISCRIMINATORS[kind]
@@ -274,6 +281,12 @@ def build_discriminator_loss(discriminator: StateActionDiscriminator, **options)
     - ``vail``: :class:`VAILDiscriminatorLoss` (BCE + ``loss_bottleneck``; updates the
       discriminator's ``beta`` buffer in each training-mode forward), ``information_constraint``,
       ``beta_lr``, ``update_beta``, ``gp_coeff``.
+
+    Examples:
+        >>> from torchrl_fmirl import build_discriminator, build_discriminator_loss
+        >>> disc = build_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)
+        >>> type(build_discriminator_loss(disc, fm_bc_coeff=1.0)).__name__
+        'FlowMatchingDiscriminatorLoss'
     """
     kind = discriminator_kind(discriminator)
     cls = LOSSES[kind]
@@ -288,7 +301,13 @@ def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_ty
     is passed only to ``fm``/``drail`` (the others have no Monte Carlo estimate). AIRL's
     ``"airl"`` reward reads ``("next", "observation")``, ``("next", "terminated")`` and
     ``action_log_prob`` from the batch (keys: ``next_observation_key``, ``done_key``,
-    ``log_prob_key``)."""
+    ``log_prob_key``).
+
+    Examples:
+        >>> from torchrl_fmirl import build_discriminator, build_reward_transform
+        >>> build_reward_transform(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).reward_type  # the kind's own
+        'gail'
+    """
     kind = discriminator_kind(discriminator)
     if kind not in GENERATIVE_KINDS:
         options["num_samples"] = None
@@ -404,6 +423,15 @@ def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int, 
       ``("next", "observation")``, ``("next", "terminated")`` and ``action_log_prob``; don't
       select only ``observation``/``action`` before it. ``discriminator.gamma`` is
       ``gamma`` (default ``ppo.gamma``; the SAC recipe passes ``sac.gamma``).
+
+    Examples:
+        >>> from torchrl_fmirl import components_from_config
+        >>> cfg = {"discriminator": {"kind": "fm"}, "reward": {"type": "airl", "num_samples": 10, "offset": 0.0}}
+        >>> parts = components_from_config(cfg, 4, 2)  # the kind's defaults for the keys not given
+        >>> type(parts.discriminator).__name__, type(parts.loss).__name__, parts.generative
+        ('FlowMatchingDiscriminator', 'FlowMatchingDiscriminatorLoss', True)
+        >>> parts.reward_transform.discriminator is parts.discriminator  # one shared network
+        True
     """
     opts = config_options(cfg, reward=reward, gamma=gamma)
     disc = build_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])

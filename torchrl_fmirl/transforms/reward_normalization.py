@@ -32,6 +32,16 @@ class DiscountedReturnNormalization(Transform):
         update_stats: update the running statistics on every call (set to ``False`` to
             freeze them, e.g. for evaluation). Transforms inside a ``TransformedEnv`` are not
             in training mode by default, so this flag, not ``.train()``, controls updates.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl import DiscountedReturnNormalization
+        >>> norm = DiscountedReturnNormalization(gamma=0.99)
+        >>> batch = TensorDict({"next": {"reward": torch.full((6, 1), 50.0),
+        ...                              "done": torch.zeros(6, 1, dtype=torch.bool)}}, batch_size=[6])
+        >>> bool(norm(batch)["next", "reward"].abs().max() < 50.0)  # divided by the running return's std
+        True
     """
 
     def __init__(
