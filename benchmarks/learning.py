@@ -424,7 +424,7 @@ def current_env(task: str, knobs: dict) -> dict | None:
     with ``knobs`` would write with the code as it is now; ``None`` for a task it no longer builds."""
     from omegaconf import OmegaConf
 
-    from torchrl_fmirl.training.run import run_env_settings
+    from torchrl_fmirl.training.task import run_env_settings
 
     try:
         return run_env_settings(OmegaConf.create({"task": {"name": task}, "env": {"knobs": knobs}}))
@@ -440,7 +440,7 @@ def with_env_entries(runs: list[dict]) -> list[dict]:
     a record are taken to be of the current env. Recomputed at every aggregate from the runs'
     records (stored in results.json too), so a later change of a default separates runs that
     were pooled before it."""
-    from torchrl_fmirl.training.run import env_record_changes
+    from torchrl_fmirl.training.task import env_record_changes
 
     knobs: dict[tuple, dict] = {}
     for r in runs:  # an entry's runs share their knobs: the config (and so the fingerprint) holds them
@@ -687,7 +687,7 @@ def command_protocol(commands) -> str:
 
 def run_demo_anchor(run_dir: Path, summary: dict) -> tuple[float | None, str | None]:
     """The run's ``(demo_score, demo_anchor)``: as recorded when its summary says the score covers
-    the episodes it trained on (``demo_anchor``, ``torchrl_fmirl.training.run.DEMO_ANCHOR``);
+    the episodes it trained on (``demo_anchor``, ``torchrl_fmirl.training.task.DEMO_ANCHOR``);
     for a run recorded before that, recomputed from its composed config (``hydra/config.yaml``:
     ``demos`` and ``task.metric``, :func:`torchrl_fmirl.data.demonstration_score`), so that a run
     on one episode is normalized by that episode; otherwise the recorded whole-set mean and
@@ -696,7 +696,7 @@ def run_demo_anchor(run_dir: Path, summary: dict) -> tuple[float | None, str | N
     from omegaconf import OmegaConf
 
     from torchrl_fmirl.data import demonstration_score, subset_options
-    from torchrl_fmirl.training.run import DEMO_ANCHOR
+    from torchrl_fmirl.training.task import DEMO_ANCHOR
 
     if summary.get("demo_anchor") == DEMO_ANCHOR:
         return summary.get("demo_score"), DEMO_ANCHOR

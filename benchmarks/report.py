@@ -229,7 +229,7 @@ def task_anchor(entries: list[Entry]) -> Anchor:
             if value is not None:
                 untrained.append(value)
                 recorded += was_recorded
-    from torchrl_fmirl.training.run import DEMO_ANCHOR
+    from torchrl_fmirl.training.task import DEMO_ANCHOR
 
     runs = [r for e in entries for r in e.row["runs"] if r.get("demo_score") is not None]
     trained_on = [float(r["demo_score"]) for r in runs if r.get("demo_anchor") == DEMO_ANCHOR]

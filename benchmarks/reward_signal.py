@@ -41,7 +41,10 @@ from torchrl_fmirl.training.checkpoint import load_checkpoint
 from torchrl_fmirl.training.components import components_from_config
 from torchrl_fmirl.training.config_schema import register_config_resolvers
 from torchrl_fmirl.training.export import load_student
-from torchrl_fmirl.training.run import load_task_demonstrations, task_knobs
+from torchrl_fmirl.training.task import (
+    load_task_demonstrations,
+    task_knobs,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

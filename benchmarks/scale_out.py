@@ -4,7 +4,7 @@
     python benchmarks/scale_out.py --task pointmaze --frames 4096 --repeats 5
 
 For each backend (``direct`` = one process; ``process`` and ``ray`` with 1 and 2 workers) it
-builds the recipe's collector (``torchrl_fmirl.training.run.make_collector``) around the task env
+builds the recipe's collector (``torchrl_fmirl.training.collectors.make_collector``) around the task env
 with the FM-IRL student (``make_student``), collects ``--frames`` frames in batches of
 ``--frames-per-batch`` calling ``update_policy_weights_()`` after each batch as the recipe does,
 and reports the median frames/s over ``--repeats`` (collector start-up excluded: the first batch
@@ -22,7 +22,11 @@ import torch
 
 from torchrl_fmirl import make_student
 from torchrl_fmirl.envs import make_env
-from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector
+from torchrl_fmirl.training.collectors import make_collector
+from torchrl_fmirl.training.task import (
+    NORM_KEY,
+    TaskEnvFactory,
+)
 
 
 def measure(factory, backend: str, workers: int, frames: int, frames_per_batch: int) -> float:

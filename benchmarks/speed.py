@@ -147,8 +147,13 @@ def plain_ppo_fps(frames: int, *, speed: bool, compile: bool) -> dict:
 
     from torchrl_fmirl import FMRegularizedPPOLoss, make_student
     from torchrl_fmirl.training.collection import LeanGaussianPolicy
+    from torchrl_fmirl.training.collectors import make_collector
     from torchrl_fmirl.training.ppo_update import FusedPPOUpdate, ppo_epochs, use_fused_adam
-    from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, guarded_total_loss, make_collector
+    from torchrl_fmirl.training.run import guarded_total_loss
+    from torchrl_fmirl.training.task import (
+        NORM_KEY,
+        TaskEnvFactory,
+    )
 
     s = AUTHORS_SETTINGS
     factory = TaskEnvFactory("hopper", {}, s["num_envs"], 0, torch.zeros(11), torch.ones(11),
@@ -427,7 +432,11 @@ def robotics_collection(task: str, frames: int) -> dict:
     from torchrl_fmirl import make_student
     from torchrl_fmirl.envs import make_env
     from torchrl_fmirl.training.collection import LeanGaussianPolicy
-    from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector
+    from torchrl_fmirl.training.collectors import make_collector
+    from torchrl_fmirl.training.task import (
+        NORM_KEY,
+        TaskEnvFactory,
+    )
 
     probe = make_env(task)
     obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]

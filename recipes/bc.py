@@ -46,13 +46,15 @@ from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
 from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
-    DEMO_ANCHOR,
-    acquire_run_lock,
-    env_change_refusal,
     non_finite_entries,
     reproducing_command,
-    run_env_settings,
     start_recipe,
+)
+from torchrl_fmirl.training.run_dir import acquire_run_lock
+from torchrl_fmirl.training.task import (
+    DEMO_ANCHOR,
+    env_change_refusal,
+    run_env_settings,
     task_demonstration_score,
     task_knobs,
 )

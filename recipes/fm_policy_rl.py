@@ -36,17 +36,19 @@ from torchrl.objectives.value import GAE
 from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
 from torchrl_fmirl.envs import make_env
+from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.run import (
-    NORM_KEY,
     TrainingRun,
+    start_recipe,
+)
+from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
+from torchrl_fmirl.training.task import (
+    NORM_KEY,
     env_factory,
     load_task_demonstrations,
-    recipe_cli,
-    start_recipe,
     task_demonstration_score,
     task_knobs,
 )
-from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 
 ALGOS = ("fm_ppo", "fm_a2c", "fpo")
 

@@ -36,17 +36,13 @@ from torchrl_fmirl.data import subset_options
 from torchrl_fmirl.modules.student import student_mean_network
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.collection import collector_policy
 from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
 from torchrl_fmirl.training.run import (
-    NORM_KEY,
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
-    env_factory,
-    load_task_demonstrations,
-    recipe_cli,
     start_recipe,
-    task_demonstration_score,
 )
 from torchrl_fmirl.training.steps import (
     episode_metrics,
@@ -55,6 +51,12 @@ from torchrl_fmirl.training.steps import (
     reward_diagnostics,
     sample_rows,
     update_discriminator,
+)
+from torchrl_fmirl.training.task import (
+    NORM_KEY,
+    env_factory,
+    load_task_demonstrations,
+    task_demonstration_score,
 )
 
 log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recipe>.log) and the console

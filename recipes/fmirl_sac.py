@@ -40,16 +40,18 @@ from torchrl_fmirl import components_from_config
 from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_qvalue
 from torchrl_fmirl.objectives import FMRegularizedSACLoss, GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
+from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.run import (
-    NORM_KEY,
     TrainingRun,
-    env_factory,
-    load_task_demonstrations,
-    recipe_cli,
     start_recipe,
-    task_demonstration_score,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
+from torchrl_fmirl.training.task import (
+    NORM_KEY,
+    env_factory,
+    load_task_demonstrations,
+    task_demonstration_score,
+)
 
 # what the buffer keeps of each transition (the reward is recomputed at sampling time)
 KEEP = (NORM_KEY, "observation", "action", "action_log_prob", ("next", NORM_KEY), ("next", "observation"),

@@ -152,7 +152,7 @@ def scaled_actions(td):
 
 
 def task_demos(*overrides):
-    from torchrl_fmirl.training.run import load_task_demonstrations
+    from torchrl_fmirl.training.task import load_task_demonstrations
 
     return load_task_demonstrations(compose_cfg(*overrides))
 

@@ -1,7 +1,12 @@
 """The lines a run prints: readable numbers, the return not repeated, one line per evaluation."""
 import logging
 
-from torchrl_fmirl.training.run import console_logging, final_line, log, progress_line
+from torchrl_fmirl.training.console import (
+    console_logging,
+    final_line,
+    log,
+    progress_line,
+)
 
 
 def test_final_line_rounds_and_does_not_repeat_the_return():
@@ -52,7 +57,7 @@ def test_a_line_logged_while_the_bar_shows_goes_above_it(monkeypatch, capsys):
     from tqdm import tqdm
     from tqdm.std import tqdm as std_tqdm
 
-    from torchrl_fmirl.training.run import log_beside_bar
+    from torchrl_fmirl.training.console import log_beside_bar
 
     written = []
     monkeypatch.setattr(std_tqdm, "write", classmethod(lambda cls, s, file=None, end="\n", nolock=False:
@@ -89,12 +94,15 @@ def test_teacher_pretraining_logs_its_progress_off_a_terminal(caplog):
 
 def test_help_names_the_flags_hydra_does_not_know(monkeypatch, capsys):
     """`fmirl-ppo --help` prints --resume and --config-dir before Hydra's help (the main it then runs)."""
-    from torchrl_fmirl.training.run import recipe_cli, resume_help
+    from torchrl_fmirl.training.cli import (
+        recipe_cli,
+        resume_help,
+    )
 
     assert resume_help("fm_policy_rl").startswith("fmirl-fm-policy (python recipes/fm_policy_rl.py) [--resume RUN_DIR]")
     ran = []
     # recipe_cli marks the process as a command (config errors end it in one line): restored after the test
-    monkeypatch.setattr("torchrl_fmirl.training.run._FROM_CLI", False)
+    monkeypatch.setattr("torchrl_fmirl.training.cli._FROM_CLI", False)
     monkeypatch.setattr("sys.argv", ["fmirl-ppo", "--help"])
     recipe_cli(lambda: ran.append(True), "fmirl_ppo")
     out = capsys.readouterr().out
@@ -107,7 +115,7 @@ def test_help_names_the_flags_hydra_does_not_know(monkeypatch, capsys):
 
 def test_a_resume_without_env_state_says_why_for_its_backend():
     """A direct-backend run lacks env state only in an old checkpoint; it is not told to use the direct backend."""
-    from torchrl_fmirl.training.run import resume_env_line
+    from torchrl_fmirl.training.console import resume_env_line
 
     direct = resume_env_line("direct", 7)
     assert "older version" in direct and "collector.backend=direct" not in direct and "(seed 7)" in direct

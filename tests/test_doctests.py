@@ -2,12 +2,10 @@
 drifts from the API fails here instead of in a user's session."""
 from __future__ import annotations
 
-import doctest
-import importlib
+import json
+import subprocess
+import sys
 from pathlib import Path
-
-import pytest
-import torch
 
 PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_fmirl"
 
@@ -36,10 +34,28 @@ def test_every_public_name_has_an_example():
     assert not missing, f"no doctested Examples: {missing}"
 
 
-@pytest.mark.parametrize("module", modules_with_examples())
-def test_examples_run(module):
+_RUNNER = """
+import doctest, importlib, json, sys, torch
+results = {}
+for name in sys.argv[1:]:
     torch.manual_seed(0)
     flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
-    result = doctest.testmod(importlib.import_module(module), optionflags=flags, verbose=False, report=True)
-    assert result.attempted > 0, f"{module}: no example found"
-    assert result.failed == 0, f"{module}: {result.failed} of {result.attempted} example lines failed (see the output)"
+    r = doctest.testmod(importlib.import_module(name), optionflags=flags, report=True)
+    results[name] = [r.attempted, r.failed]
+print("RESULTS " + json.dumps(results))
+"""
+
+
+def test_examples_run():
+    """Every module's examples, in one fresh interpreter: an example may register things (a
+    discriminator kind) that the rest of the suite must not see."""
+    modules = modules_with_examples()
+    proc = subprocess.run([sys.executable, "-c", _RUNNER, *modules], capture_output=True, text=True, timeout=600,
+                          cwd=PACKAGE.parent)
+    line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULTS ")), None)
+    assert proc.returncode == 0 and line, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads(line[len("RESULTS "):])
+    assert set(results) == set(modules)
+    assert all(attempted > 0 for attempted, _ in results.values()), results
+    failed = {m: f for m, (_, f) in results.items() if f}
+    assert not failed, f"failing examples {failed}:\n{proc.stdout[-6000:]}"

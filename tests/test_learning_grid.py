@@ -318,7 +318,7 @@ def test_runs_of_an_env_the_code_now_builds_differently_are_not_pooled(tmp_path,
 def test_a_run_records_its_env_with_the_builders_defaults():
     from omegaconf import OmegaConf
 
-    from torchrl_fmirl.training.run import run_env_settings
+    from torchrl_fmirl.training.task import run_env_settings
 
     cfg = OmegaConf.create({"task": {"name": "antgoal"}, "env": {"knobs": {"progress_reward": 20.0}}})
     env = run_env_settings(cfg)

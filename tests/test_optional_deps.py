@@ -24,7 +24,7 @@ def _minari(tmp_path):
 
 
 def _ray(tmp_path):
-    from torchrl_fmirl.training.run import make_collector
+    from torchrl_fmirl.training.collectors import make_collector
 
     make_collector(None, None, backend="ray", frames_per_batch=1, total_frames=1)
 

@@ -71,7 +71,7 @@ def test_protocol_paper_runs_are_measured_against_the_episode_they_train_on():
     """Catches the "1" of Walker2d's normalized score taken from the sampled set's whole mean
     (4,823) when protocol=paper trains on its first episode only (4,915)."""
     from torchrl_fmirl.data import episode_returns
-    from torchrl_fmirl.training.run import task_demonstration_score
+    from torchrl_fmirl.training.task import task_demonstration_score
 
     cfg = _compose("task=walker2d", "protocol=paper")
     one = load_demonstrations(cfg.demos.name, num_episodes=1)

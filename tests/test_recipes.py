@@ -204,7 +204,10 @@ def test_the_discriminator_learns_to_separate_expert_from_agent(tmp_path):
 def test_non_finite_loss_saves_state_and_stops_with_a_named_error():
     from tensordict import TensorDict
 
-    from torchrl_fmirl.training.run import NonFiniteLossError, guarded_total_loss
+    from torchrl_fmirl.training.run import (
+        NonFiniteLossError,
+        guarded_total_loss,
+    )
 
     saved = []
     ok = TensorDict({"loss_a": torch.tensor(1.0), "loss_b": torch.tensor(2.0),

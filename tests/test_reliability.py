@@ -285,7 +285,7 @@ def test_replay_buffer_with_prefetch_pickle_is_refused_and_the_payload_does_not_
 def test_resume_refuses_a_foreign_overrides_yaml(tmp_path, override):
     import yaml
 
-    from torchrl_fmirl.training.run import rewrite_resume_flag
+    from torchrl_fmirl.training.cli import rewrite_resume_flag
 
     run = tmp_path / "run"
     (run / "hydra").mkdir(parents=True)
@@ -303,7 +303,7 @@ def test_resume_refuses_a_foreign_overrides_yaml(tmp_path, override):
 def test_resume_applies_or_refuses_overrides(tmp_path):
     import yaml
 
-    from torchrl_fmirl.training.run import rewrite_resume_flag
+    from torchrl_fmirl.training.cli import rewrite_resume_flag
 
     run = tmp_path / "run"
     (run / "hydra").mkdir(parents=True)
@@ -334,7 +334,7 @@ def _config_dir_run(run, config_dir, overrides):
 def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_overrides(tmp_path, monkeypatch):
     from hydra._internal.utils import get_args_parser
 
-    from torchrl_fmirl.training.run import rewrite_resume_flag
+    from torchrl_fmirl.training.cli import rewrite_resume_flag
 
     tasks = tmp_path / "my_tasks"
     (tasks / "task").mkdir(parents=True)
@@ -438,9 +438,9 @@ def test_resume_applies_the_configs_learning_rate_over_the_saved_optimizer(tmp_p
     run, net, opt = _tiny_run(tmp_path / "run", lr=1e-3, allow_resume=False)
     run.begin_iteration(10)
     run.checkpoint()
-    import torchrl_fmirl.training.run as run_mod
+    from torchrl_fmirl.training.run_dir import release_run_lock
 
-    os.close(run_mod._LOCKS.pop(run_mod._key(tmp_path / "run")))  # as if a new process
+    release_run_lock(tmp_path / "run")  # as if a new process
     with pytest.raises(RuntimeError, match="already holds a run .checkpoint.pt.; .*--resume"):
         _tiny_run(tmp_path / "run", lr=3e-4)  # a fresh run refuses the directory
     run2, net2, opt2 = _tiny_run(tmp_path / "run", lr=3e-4, allow_resume=True)
@@ -451,13 +451,14 @@ def test_resume_applies_the_configs_learning_rate_over_the_saved_optimizer(tmp_p
 def test_resume_refuses_a_run_whose_env_the_code_now_builds_differently(tmp_path, monkeypatch):
     # the config holds only the knobs given: a changed builder default would go unnoticed
     import torchrl_fmirl.training.run as run_mod
+    from torchrl_fmirl.training.run_dir import release_run_lock
 
     run, _, _ = _tiny_run(tmp_path / "run", allow_resume=False, task="hopper")
     assert run.env_record == {"gym_id": "torchrl_fmirl/Hopper-v0", "knobs": {}, "settings": {"horizon": 1000}}
     run.begin_iteration(10)
     run.checkpoint()
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["env"] == run.env_record
-    os.close(run_mod._LOCKS.pop(run_mod._key(tmp_path / "run")))  # as if a new process
+    release_run_lock(tmp_path / "run")  # as if a new process
     real = run_mod.run_env_settings
     monkeypatch.setattr(run_mod, "run_env_settings", lambda cfg: {**real(cfg), "settings": {"horizon": 500}})
     later, _, _ = _tiny_run(tmp_path / "run", allow_resume=True, task="hopper")
@@ -469,12 +470,12 @@ def test_resume_refuses_a_run_whose_env_the_code_now_builds_differently(tmp_path
 def test_a_second_process_on_one_run_directory_is_refused(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    code = ("import sys, time; from torchrl_fmirl.training.run import acquire_run_lock; "
+    code = ("import sys, time; from torchrl_fmirl.training.run_dir import acquire_run_lock; "
             f"acquire_run_lock({str(run)!r}); print('locked', flush=True); time.sleep(60)")
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        from torchrl_fmirl.training.run import rewrite_resume_flag
+        from torchrl_fmirl.training.cli import rewrite_resume_flag
 
         save_checkpoint({"frames": 0}, run / "checkpoint.pt")
         with pytest.raises(SystemExit, match=rf"run directory {run} is in use by another process \(pid {holder.pid}"):
@@ -485,7 +486,7 @@ def test_a_second_process_on_one_run_directory_is_refused(tmp_path):
 
 
 def test_a_fresh_run_refuses_a_directory_holding_a_run(tmp_path):
-    from torchrl_fmirl.training.run import rewrite_resume_flag
+    from torchrl_fmirl.training.cli import rewrite_resume_flag
 
     save_checkpoint({"frames": 0}, tmp_path / "checkpoint.pt")
     with pytest.raises(SystemExit, match=rf"{tmp_path} already holds a run \(checkpoint.pt\).*--resume"):

@@ -141,8 +141,8 @@ def test_training_run_checkpoints_and_resumes_its_buffer_as_a_pair(tmp_path, mon
     corrupt newest checkpoint)."""
     from omegaconf import OmegaConf
 
-    import torchrl_fmirl.training.run as run_mod
     from torchrl_fmirl.training.run import TrainingRun
+    from torchrl_fmirl.training.run_dir import release_run_lock
 
     cfg = OmegaConf.create({"task": {"metric": "return"}, "logger": {"backend": "csv", "exp_name": "x", "project": "p"},
                             "eval": {"interval_frames": 10}, "collector": {"total_frames": 100},
@@ -150,9 +150,7 @@ def test_training_run_checkpoints_and_resumes_its_buffer_as_a_pair(tmp_path, mon
     run_dir = tmp_path / "run"
 
     def new_run(rb, **kwargs):
-        key = run_mod._key(run_dir)
-        if key in run_mod._LOCKS:  # as if a new process
-            os.close(run_mod._LOCKS.pop(key))
+        release_run_lock(run_dir)  # as if a new process
         return TrainingRun(cfg, run_dir, script="x.py", state={"net": torch.nn.Linear(2, 2)}, eval_env=None,
                            policy=None, replay_buffer=rb, **kwargs)
 
@@ -252,8 +250,8 @@ class _Touch:
 
 # ---------------------------------------------------------------- recipes
 def test_resume_flag_takes_allow_empty_buffer(tmp_path):
-    import torchrl_fmirl.training.run as run_mod
-    from torchrl_fmirl.training.run import rewrite_resume_flag
+    from torchrl_fmirl.training.cli import rewrite_resume_flag
+    from torchrl_fmirl.training.run_dir import empty_buffer_allowed, release_run_lock
 
     run = tmp_path / "run"
     (run / "hydra").mkdir(parents=True)
@@ -261,11 +259,11 @@ def test_resume_flag_takes_allow_empty_buffer(tmp_path):
     save_checkpoint({"frames": 1}, run / "checkpoint.pt")
     argv = rewrite_resume_flag(["recipes/fmirl_sac.py", "--resume", str(run), "--allow-empty-buffer"])
     assert argv == ["recipes/fmirl_sac.py", "seed=3", f"hydra.run.dir={run}"]
-    assert run_mod._key(run) in run_mod._EMPTY_BUFFER_ALLOWED
+    assert empty_buffer_allowed(run)
     with pytest.raises(SystemExit, match="--allow-empty-buffer only applies with --resume"):
         rewrite_resume_flag(["recipes/fmirl_sac.py", "--allow-empty-buffer"])
-    run_mod._EMPTY_BUFFER_ALLOWED.discard(run_mod._key(run))
-    os.close(run_mod._LOCKS.pop(run_mod._key(run)))
+    release_run_lock(run)
+    assert not empty_buffer_allowed(run)
 
 
 def load_train_expert():

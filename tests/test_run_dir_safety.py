@@ -11,8 +11,9 @@ import pytest
 import yaml
 
 from torchrl_fmirl.training.checkpoint import save_checkpoint
+from torchrl_fmirl.training.cli import rewrite_resume_flag
 from torchrl_fmirl.training.loggers import plot_learning_curve
-from torchrl_fmirl.training.run import acquire_run_lock, rewrite_resume_flag
+from torchrl_fmirl.training.run_dir import acquire_run_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = str(ROOT / "recipes" / "fmirl_ppo.py")
@@ -113,7 +114,7 @@ def test_the_learning_curve_replaces_a_link_rather_than_writing_through_it(tmp_p
 
 _HOLD = """
 import sys, time
-from torchrl_fmirl.training.run import rewrite_resume_flag
+from torchrl_fmirl.training.cli import rewrite_resume_flag
 rewrite_resume_flag([sys.argv[1], sys.argv[2]], recipe="fmirl_ppo")
 print("locked", flush=True)
 time.sleep(60)

@@ -6,7 +6,12 @@ import torch
 
 from test_recipes import check_run_dir, run_recipe  # noqa: E402  (tests/ is on sys.path)
 from torchrl_fmirl import make_student
-from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector, select_device
+from torchrl_fmirl.training.collectors import make_collector
+from torchrl_fmirl.training.run import select_device
+from torchrl_fmirl.training.task import (
+    NORM_KEY,
+    TaskEnvFactory,
+)
 
 # ray is imported by the tests that use it (a module-level importorskip would skip the others too)
 

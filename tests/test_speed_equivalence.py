@@ -27,7 +27,10 @@ from torchrl_fmirl import FMRegularizedPPOLoss, make_student
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.objectives import GeneratedPairPool
 from torchrl_fmirl.training.ppo_update import FusedPPOUpdate, fused_supported, ppo_epochs, use_fused_adam
-from torchrl_fmirl.training.run import NonFiniteLossError, guarded_total_loss
+from torchrl_fmirl.training.run import (
+    NonFiniteLossError,
+    guarded_total_loss,
+)
 
 OBS, ACT = 11, 3
 
@@ -268,7 +271,7 @@ def test_lean_env_with_the_recipe_transforms():
     torchrl transforms on the SerialEnv."""
     from tensordict.nn import TensorDictModule
 
-    from torchrl_fmirl.training.run import TaskEnvFactory
+    from torchrl_fmirl.training.task import TaskEnvFactory
 
     loc, scale = torch.randn(OBS), torch.rand(OBS) + 0.5
     serial = TaskEnvFactory("hopper", {}, 4, 9, loc, scale, "serial")()
@@ -293,7 +296,11 @@ def test_lean_policy_collects_the_actor_batches():
     """speed.lean_policy: the recipe's collector (lean env) with LeanGaussianPolicy vs the
     ProbabilisticActor: the same batch, entry for entry (the same RNG draws for the actions)."""
     from torchrl_fmirl.training.collection import LeanGaussianPolicy
-    from torchrl_fmirl.training.run import NORM_KEY, TaskEnvFactory, make_collector
+    from torchrl_fmirl.training.collectors import make_collector
+    from torchrl_fmirl.training.task import (
+        NORM_KEY,
+        TaskEnvFactory,
+    )
 
     batches = []
     for lean in (False, True):
@@ -312,7 +319,7 @@ def test_lean_policy_collects_the_actor_batches():
 def test_env_factory_reads_the_speed_switch():
     from omegaconf import OmegaConf
 
-    from torchrl_fmirl.training.run import env_factory
+    from torchrl_fmirl.training.task import env_factory
 
     norm = type("Norm", (), {"loc": torch.zeros(11), "scale": torch.ones(11)})()
     cfg = OmegaConf.create({"task": {"name": "hopper"}, "env": {"knobs": {}}, "speed": {"env_backend": "lean"}})

@@ -30,7 +30,7 @@ env:
 collector:
   total_frames: ${task.total_frames}
   frames_per_batch: ${task.frames_per_batch}
-  backend: direct            # direct | process | ray (torchrl_fmirl.training.run.make_collector)
+  backend: direct            # direct | process | ray (torchrl_fmirl.training.collectors.make_collector)
   num_workers: 1
 
 policy:                      # the FM policy: FP's residual field v(a_t, t, s), Euler sampler

@@ -21,6 +21,7 @@ from typing import Any, NoReturn
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from torchrl_fmirl.training.collectors import COLLECTOR_BACKENDS
 from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.training.config_specs import (
     ADAM_EPS,
@@ -124,7 +125,7 @@ COLLECTOR = {
     "env.num_envs": ENVS,
     "collector.total_frames": FRAMES,
     "collector.frames_per_batch": BATCH_FRAMES,
-    "collector.backend": Choice(("direct", "process", "ray")),
+    "collector.backend": Choice(COLLECTOR_BACKENDS),
     "collector.num_workers": WORKERS,
     "eval.interval_frames": FRAMES,
     "eval.episodes": EPISODES,
