@@ -173,4 +173,4 @@ def test_import_layers_hold_for_the_installed_recipes(installed):
             f"print(torchrl_fmirl.__file__); sys.exit(lint_imports(config_filename={str(ROOT / 'pyproject.toml')!r}, "
             "no_cache=True))")
     proc = _command(venv, work, "python", "-c", code)
-    assert Path(proc.stdout.splitlines()[0]).is_relative_to(venv) and "1 kept, 0 broken" in proc.stdout
+    assert Path(proc.stdout.splitlines()[0]).is_relative_to(venv) and "2 kept, 0 broken" in proc.stdout

@@ -24,7 +24,9 @@ from torchrl_fmirl.experts.pointmaze import maze_of
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--task", required=True, choices=sorted(EXPERTS))
+    p.add_argument("--task", required=True, choices=sorted(EXPERTS),
+                   help="a shipped task with a shipped expert; for an env or expert of your own, "
+                        "torchrl_fmirl.data.collect_episodes(env, policy, n) and save_demonstrations")
     p.add_argument("--expert", required=True, help="expert kind, e.g. 'planner'")
     p.add_argument("--num-episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
