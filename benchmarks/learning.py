@@ -689,28 +689,37 @@ def run_demo_anchor(run_dir: Path, summary: dict) -> tuple[float | None, str | N
     """The run's ``(demo_score, demo_anchor)``: as recorded when its summary says the score covers
     the episodes it trained on (``demo_anchor``, ``torchrl_fmirl.training.task.DEMO_ANCHOR``);
     for a run recorded before that, recomputed from its composed config (``hydra/config.yaml``:
-    ``demos`` and ``task.metric``, :func:`torchrl_fmirl.data.demonstration_score`), so that a run
-    on one episode is normalized by that episode; otherwise the recorded whole-set mean and
-    ``None`` (benchmarks/report.py does not mix the two within a task)."""
+    ``demos``, with the summary's ``metric``; :func:`torchrl_fmirl.data.demonstration_score`), so
+    that a run on one episode is normalized by that episode; otherwise (no config, a ``demos``
+    section that does not resolve, a set without the metric) the recorded whole-set mean and
+    ``None`` (benchmarks/report.py does not mix the two within a task). A run directory is data:
+    only the interpolations the recipes' ``demos`` sections use are resolved (``${seed}``,
+    ``${task.*}``, ``${oc.select:task.*,...}``), never ``oc.env`` or another resolver."""
+    import re
+
     import yaml
     from omegaconf import OmegaConf
 
     from torchrl_fmirl.data import demonstration_score, subset_options
     from torchrl_fmirl.training.task import DEMO_ANCHOR
 
+    recorded = summary.get("demo_score"), None
     if summary.get("demo_anchor") == DEMO_ANCHOR:
         return summary.get("demo_score"), DEMO_ANCHOR
     path = run_dir / "hydra" / "config.yaml"
     raw = (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
-    if not (isinstance(raw, dict) and isinstance(raw.get("demos"), dict) and isinstance(raw.get("task"), dict)):
-        return summary.get("demo_score"), None
-    cfg = OmegaConf.create(raw)
+    metric = summary.get("metric")
+    if not (isinstance(raw, dict) and isinstance(raw.get("demos"), dict) and isinstance(raw.get("task"), dict)
+            and metric in ("return", "success")):
+        return recorded
+    heads = re.findall(r"\$\{([^}:,$]*)", json.dumps(raw["demos"]))
+    if not all(h == "seed" or h == "oc.select" or h.startswith("task.") for h in heads):
+        return recorded
     try:
-        demos = OmegaConf.to_container(cfg.demos, resolve=True)
-        score = demonstration_score(demos["name"], str(cfg.task.metric), **subset_options(demos))
-    except (OSError, ValueError, KeyError) as err:
-        raise ValueError(f"{path}: the demonstrations it names cannot be scored ({err})") from None
-    return score, DEMO_ANCHOR
+        demos = OmegaConf.to_container(OmegaConf.create(raw).demos, resolve=True)
+        return demonstration_score(demos["name"], metric, **subset_options(demos)), DEMO_ANCHOR
+    except Exception:  # noqa: BLE001  (a config or a set this code cannot read: the recorded value stays)
+        return recorded
 
 
 def run_protocol(run_dir: Path, command: str | None) -> str:

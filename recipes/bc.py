@@ -44,7 +44,7 @@ from torchrl_fmirl.training import (
 )
 from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
-from torchrl_fmirl.training.loggers import log_run_artifacts, logger_options, truncate_csv_logs
+from torchrl_fmirl.training.loggers import close_logger, log_run_artifacts, logger_options, truncate_csv_logs
 from torchrl_fmirl.training.run import (
     non_finite_entries,
     reproducing_command,
@@ -204,6 +204,7 @@ def train(cfg: DictConfig) -> dict:
     write_bytes_atomic(run_dir / "metrics.json",
                        json.dumps({"summary": summary, "history": history}, indent=1).encode())
     log_run_artifacts(logger, f"{cfg.logger.exp_name}-policy", [run_dir / "policy.pt2", run_dir / "metrics.json"])
+    close_logger(logger)  # the last rows flushed (tensorboard, wandb) before the process or the next sweep job goes on
     mode = "deterministic, zero initial noise" if cfg.eval.deterministic else "sampled"
     log.info(f"final eval ({cfg.eval.final_episodes} episodes, {cfg.policy.upper()} {mode}): "
           f"{metric} = {final.get(f'eval/{metric}_mean', float('nan')):.3f} ± "

@@ -43,6 +43,7 @@ from torchrl_fmirl.training.run import (
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.task import (
+    DEMO_ANCHOR,
     NORM_KEY,
     env_factory,
     load_task_demonstrations,
@@ -145,7 +146,7 @@ def train(cfg: DictConfig) -> dict:
 
     # ---------------------------------------------------------------- run directory, resume
     run = TrainingRun(cfg, run_dir, script="recipes/fm_policy_rl.py", eval_env=eval_env, policy=actor,
-                      demo_score=demo_score,
+                      demo_score=demo_score, demo_anchor=DEMO_ANCHOR if demo_score is not None else None,
                       state={"policy_loss": loss, "optimizer": opt, "discriminator": disc, "disc_opt": disc_opt})
     # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step (direct
     # backend: exact resume) or, without a saved env state, reseeds them itself (cfg.seed + iteration)

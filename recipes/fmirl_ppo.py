@@ -53,6 +53,7 @@ from torchrl_fmirl.training.steps import (
     update_discriminator,
 )
 from torchrl_fmirl.training.task import (
+    DEMO_ANCHOR,
     NORM_KEY,
     env_factory,
     load_task_demonstrations,
@@ -127,7 +128,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- run directory, resume
     run = TrainingRun(
         cfg, run_dir, script="recipes/fmirl_ppo.py", eval_env=eval_env, policy=actor,
-        demo_score=task_demonstration_score(cfg),
+        demo_score=task_demonstration_score(cfg), demo_anchor=DEMO_ANCHOR,
         state={"discriminator": disc, "ppo_loss": ppo_loss, "disc_opt": disc_opt, "ppo_opt": ppo_opt,
                "reward_norm": reward_norm, "reward_stats": reward_transform.logit_stats},
     )

@@ -47,6 +47,7 @@ from torchrl_fmirl.training.run import (
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.task import (
+    DEMO_ANCHOR,
     NORM_KEY,
     env_factory,
     load_task_demonstrations,
@@ -100,7 +101,7 @@ def train(cfg: DictConfig) -> dict:
     # ---------------------------------------------------------------- run directory, resume
     run = TrainingRun(
         cfg, run_dir, script="recipes/fmirl_sac.py", eval_env=eval_env, policy=actor,
-        demo_score=task_demonstration_score(cfg),
+        demo_score=task_demonstration_score(cfg), demo_anchor=DEMO_ANCHOR,
         state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt,
                "reward_stats": parts.reward_transform.logit_stats},
         replay_buffer=buffer,  # saved with each checkpoint as its pair (pickle-free memmap)

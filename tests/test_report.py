@@ -388,7 +388,8 @@ def test_aggregate_recomputes_the_anchor_of_a_run_from_its_demonstrations(tmp_pa
     """Catches a run on one episode normalized by the whole set's mean: a run whose summary
     predates ``demo_anchor`` gets the level of the episodes its composed config loads (here the
     shipped Hopper set's first episode), one that records it keeps its value, and a config
-    without ``demos`` keeps the recorded mean, unlabelled."""
+    without ``demos``, with an interpolation the recipes never write (``oc.env``: a run directory
+    is data) or naming a set that cannot be read keeps the recorded mean, unlabelled."""
     import torch
 
     from torchrl_fmirl.data import episode_returns, load_demonstrations, load_metadata
@@ -409,7 +410,11 @@ def test_aggregate_recomputes_the_anchor_of_a_run_from_its_demonstrations(tmp_pa
     cell(0, {"demo_score": whole}, one_episode.format(s=0))
     cell(1, {"demo_score": 1234.0, "demo_anchor": "subset"}, one_episode.format(s=1))
     cell(2, {"demo_score": whole}, "seed: 2\n")
+    cell(3, {"demo_score": whole}, "seed: 3\ntask: {}\ndemos:\n  name: ${oc.env:HOME}/x\n")  # never resolved
+    cell(4, {"demo_score": whole}, "seed: 4\ntask: {}\ndemos:\n  name: no_such_set\n")  # unreadable: kept
     runs = {r["seed"]: r for r in learning.load_runs(out)}
+    for seed in (3, 4):
+        assert (runs[seed]["demo_score"], runs[seed]["demo_anchor"]) == (whole, None), seed
     first = float(episode_returns(load_demonstrations("hopper", num_episodes=1))[0])
     assert runs[0]["demo_score"] == pytest.approx(first) and runs[0]["demo_anchor"] == "subset"
     assert not math.isclose(first, whole, rel_tol=1e-3)

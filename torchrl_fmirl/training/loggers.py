@@ -42,8 +42,8 @@ def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, 
     else:
         known = ", ".join(map(repr, LOGGER_BACKENDS))
         raise ValueError(f"Unknown logger backend {backend!r}; expected one of {known}.")
-    if config is not None:  # wandb keeps the nesting; tensorboard takes flat scalars
-        logger.log_hparams(config if backend == "wandb" else flat_hparams(config))
+    if config is not None:  # tensorboard takes flat scalars; the others keep the nesting
+        logger.log_hparams(flat_hparams(config) if backend == "tensorboard" else config)
     return logger
 
 

@@ -60,7 +60,7 @@ from torchrl_fmirl.training.loggers import (
     truncate_csv_logs,
 )
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
-from torchrl_fmirl.training.task import DEMO_ANCHOR, env_change_refusal, run_env_settings
+from torchrl_fmirl.training.task import env_change_refusal, run_env_settings
 
 
 def seed_everything(seed: int) -> None:
@@ -146,7 +146,11 @@ class TrainingRun:
         state: name → object with ``state_dict``/``load_state_dict`` (modules, optimizers,
             transforms) saved in every checkpoint.
         eval_env, policy: unbatched env and policy of :meth:`evaluate`.
-        demo_score: the demonstrations' mean of the task metric (logged next to eval scores).
+        demo_score: the demonstrations' level of the task metric (logged next to eval scores; the
+            recipes pass :func:`~torchrl_fmirl.training.task.task_demonstration_score`).
+        demo_anchor: what ``demo_score`` covers, recorded in the summary: ``"subset"``
+            (:data:`~torchrl_fmirl.training.task.DEMO_ANCHOR`, the episodes the run trained on) or
+            ``None`` (another value, e.g. a whole set's mean).
         replay_buffer: an off-policy recipe's replay buffer, saved with every checkpoint as its
             pair (:func:`~torchrl_fmirl.training.checkpoint.save_checkpoint_and_replay_buffer`:
             ``replay_buffer_dir.frames-<F>.<id>`` beside ``checkpoint.pt``) and refilled by
@@ -168,7 +172,8 @@ class TrainingRun:
     """
 
     def __init__(self, cfg: DictConfig, run_dir: Path, *, script: str, state: dict[str, Any], eval_env,
-                 policy, demo_score: float | None = None, allow_resume: bool | None = None, replay_buffer=None,
+                 policy, demo_score: float | None = None, demo_anchor: str | None = None,
+                 allow_resume: bool | None = None, replay_buffer=None,
                  replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
         console_logging()
         reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient",
@@ -198,13 +203,17 @@ class TrainingRun:
         # (a SAC run's into a PPO run) is refused instead of its state being skipped
         self.identity = run_identity(script, cfg)
         self.demo_score = demo_score
+        self.demo_anchor = demo_anchor
         self.frames, self.iteration = 0, 0
         self.history: list[dict] = []
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
                                   cast(dict, OmegaConf.to_container(cfg, resolve=True)), **logger_options(cfg))
         # wandb cannot take rows back: (step, key) pairs already sent by this run's processes
-        self._sent = SentLedger(self.run_dir / "logs" / "wandb_sent.tsv") if cfg.logger.backend == "wandb" else None
+        backend = cfg.logger.backend
+        # wandb and tensorboard cannot drop rows: what an earlier process of this run sent is not sent again
+        self._sent = (SentLedger(self.run_dir / "logs" / f"{backend}_sent.tsv") if backend in ("wandb", "tensorboard")
+                      else None)
         self._last_good = (0, 0)
         self._collector = None  # the direct backend's collector, whose state goes into checkpoints
         self._collectors: list = []  # every collector made here, shut down by finish()
@@ -457,8 +466,8 @@ class TrainingRun:
 
     def _log(self, values: dict, step: int) -> None:
         """Log a row. CSV rows after the checkpoint are dropped on resume and logged again; wandb
-        cannot drop rows, so a (step, key) already sent by an earlier process of this run (the
-        iterations a resumed run redoes, with identical values) is not sent again."""
+        and tensorboard cannot drop rows, so a (step, key) already sent by an earlier process of
+        this run (the iterations a resumed run redoes, with identical values) is not sent again."""
         if self.logger is None:
             return
         fresh = {}
@@ -497,7 +506,7 @@ class TrainingRun:
         summary = {
             "algorithm": self.cfg.algorithm, "task": self.cfg.task.name, "seed": self.cfg.seed,
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
-            "demo_anchor": DEMO_ANCHOR,
+            "demo_anchor": self.demo_anchor,
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
             "command": reproducing_command(self.script), "env": self.env_record,
