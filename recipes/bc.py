@@ -5,7 +5,7 @@
     python recipes/bc.py policy=fp task=fetch_pick train.steps=50000 seed=1 logger.backend=wandb
     fmirl-bc policy=fp                                 # installed: the same, as a command
 
-Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DiffusionBCLoss
+Loop: sample a minibatch of expert (observation, action) → FlowMatchingBCLoss / DDPMBCLoss
 (`loss_bc`) → Adam step (`BCUpdate`: plain or, per the `speed` section, on plain tensors and
 compiled); every `eval.interval_steps` (and at the end) evaluate the policy with
 `evaluate_policy` on `make_env(task, **env.knobs)`. Observations are normalized inside the policy with the
@@ -44,7 +44,13 @@ from torchrl_fmirl.training import (
 )
 from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
-from torchrl_fmirl.training.loggers import close_logger, log_run_artifacts, logger_options, truncate_csv_logs
+from torchrl_fmirl.training.loggers import (
+    RowLogger,
+    close_logger,
+    log_run_artifacts,
+    logger_options,
+    truncate_csv_logs,
+)
 from torchrl_fmirl.training.run import (
     non_finite_entries,
     reproducing_command,
@@ -140,6 +146,7 @@ def train(cfg: DictConfig) -> dict:
 
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.exp_name, cfg.logger.project,
                          OmegaConf.to_container(cfg, resolve=True), **logger_options(cfg))
+    rows = RowLogger(logger, cfg.logger.backend, run_dir)  # a resumed run does not resend wandb/tensorboard rows
     metric = cfg.task.metric
     demo_score = task_demonstration_score(cfg)
 
@@ -181,8 +188,7 @@ def train(cfg: DictConfig) -> dict:
                 last_eval = row[f"eval/{metric}_mean"]
             row.update({"time/train_s": train_s, "time/eval_s": eval_s})
             history.append(row)
-            if logger is not None:  # one call per row: one wandb history step, not one per key
-                logger.log_metrics({k: float(v) for k, v in row.items() if k != "step"}, step=step)
+            rows.log({k: v for k, v in row.items() if k != "step"}, step=step)
             bar.set_postfix({"loss_bc": f"{row['train/loss_bc']:.4f}", f"eval_{metric}": f"{last_eval:.3g}"})
             if step % cfg.checkpoint.interval_steps == 0 or step == total:
                 checkpoint()

@@ -13,7 +13,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fmirl.baselines import (
-    DiffusionBCLoss,
+    DDPMBCLoss,
     FlowMatchingBCLoss,
     FlowMatchingBCPolicy,
     make_bc_loss,
@@ -50,7 +50,7 @@ def test_loss_keys_set_keys_and_shapes(kind):
     torch.manual_seed(0)
     policy = small_policy(kind)
     loss = make_bc_loss(policy)
-    assert isinstance(loss, FlowMatchingBCLoss if kind == "fp" else DiffusionBCLoss)
+    assert isinstance(loss, FlowMatchingBCLoss if kind == "fp" else DDPMBCLoss)
     assert loss.in_keys == ["observation", "action"] and loss.out_keys == ["loss_bc"]
     out = loss(batch())
     assert set(out.keys()) == {"loss_bc"} and out["loss_bc"].shape == () and torch.isfinite(out["loss_bc"])
@@ -67,7 +67,7 @@ def test_loss_keys_set_keys_and_shapes(kind):
     with pytest.raises(ValueError, match="trailing dimension"):
         make_bc_loss(policy)(batch(da=3))
     with pytest.raises(TypeError):
-        (DiffusionBCLoss if kind == "fp" else FlowMatchingBCLoss)(policy)
+        (DDPMBCLoss if kind == "fp" else FlowMatchingBCLoss)(policy)
 
 
 @pytest.mark.parametrize("kind", KINDS)

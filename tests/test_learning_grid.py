@@ -401,6 +401,7 @@ def test_settings_overrides_leave_out_restated_defaults_and_measurement():
     assert learning.settings_overrides("pointmaze", "fmirl", "default", None) is None
 
 
+@pytest.mark.slow  # subprocess smoke: a fresh interpreter
 def test_the_default_fingerprint_needs_no_earlier_import():
     # the recipes' discriminator config groups are registered by torchrl_fmirl.training: a fresh
     # aggregate process must compose the defaults without having imported it first

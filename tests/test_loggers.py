@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 from torchrl.record.loggers import Logger
 
-from torchrl_fmirl.training.loggers import LOGGER_BACKENDS, close_logger, flat_hparams, make_logger
-from torchrl_fmirl.training.run import TrainingRun
+from torchrl_fmirl.training.loggers import LOGGER_BACKENDS, RowLogger, close_logger, flat_hparams, make_logger
 
 CONFIG = {"seed": 0, "ppo": {"lr": 3e-4, "hidden_sizes": [64, 64]}, "demos": {"fraction": None, "name": "hopper"}}
 
@@ -59,20 +58,22 @@ class _Recorder(Logger):
     def log_histogram(self, *args, **kwargs): ...
 
 
-class _Ledger(set):
-    def add(self, step, key):  # the SentLedger interface
-        super().add((step, key))
-
-
-def test_a_training_row_is_one_log_metrics_call_without_what_was_sent_before():
+def test_a_row_is_one_log_metrics_call_and_a_resumed_process_skips_what_was_sent(tmp_path):
     """Catches one wandb history step per key (every scalar its own ``log`` call) and a resumed
-    run resending the (step, key) pairs an earlier process sent."""
-    run = TrainingRun.__new__(TrainingRun)
-    run.logger, run._sent = _Recorder(), None
-    run._log({"eval/return_mean": 1.0, "train/loss": 2}, step=5)
-    assert run.logger.calls == [({"eval/return_mean": 1.0, "train/loss": 2.0}, 5)]
-    run.logger.calls.clear()
-    run._sent = _Ledger({(7, "eval/return_mean")})
-    run._log({"eval/return_mean": 1.0, "train/loss": 2.0}, step=7)
-    run._log({"eval/return_mean": 3.0}, step=7)
-    assert run.logger.calls == [({"train/loss": 2.0}, 7)]
+    run (TrainingRun or recipes/bc.py, a second process on the same run directory) resending the
+    (step, key) pairs its killed predecessor sent to a backend that cannot drop rows."""
+    first = RowLogger(_Recorder(), "tensorboard", tmp_path)
+    first.log({"eval/return_mean": 1.0, "train/loss": 2}, step=5)
+    first.log({"eval/return_mean": 1.5}, step=7)
+    assert first.logger.calls == [({"eval/return_mean": 1.0, "train/loss": 2.0}, 5), ({"eval/return_mean": 1.5}, 7)]
+    again = RowLogger(_Recorder(), "tensorboard", tmp_path)  # the resumed process redoes steps 5 and 7
+    again.log({"eval/return_mean": 1.0, "train/loss": 2.0}, step=5)
+    again.log({"eval/return_mean": 1.5, "train/loss": 2.5}, step=7)
+    again.log({"eval/return_mean": 3.0}, step=9)
+    assert again.logger.calls == [({"train/loss": 2.5}, 7), ({"eval/return_mean": 3.0}, 9)]
+    csv = RowLogger(_Recorder(), "csv", tmp_path / "csv")  # CSV rows are truncated on resume: no ledger
+    csv.log({"a": 1.0}, step=5)
+    csv.log({"a": 1.0}, step=5)
+    assert len(csv.logger.calls) == 2 and not (tmp_path / "csv" / "logs").exists()
+    RowLogger(None, "wandb", tmp_path / "off").log({"a": 1.0}, step=1)  # logger.backend=none: nothing, no file
+    assert not (tmp_path / "off").exists()

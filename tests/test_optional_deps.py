@@ -44,3 +44,20 @@ def test_the_components_import_without_the_extras():
             "import torchrl_fmirl, torchrl_fmirl.data, torchrl_fmirl.training\nprint('ok')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def test_importing_the_components_loads_no_config_or_plotting_stack():
+    """The builders that read OmegaConf configs load on first use: `import torchrl_fmirl` must not pull in
+    hydra, omegaconf or matplotlib (an eager import in the package root would), and the lazy names resolve."""
+    import subprocess
+
+    code = ("import sys, torchrl_fmirl\n"
+            "heavy = [m for m in ('hydra', 'omegaconf', 'matplotlib', 'wandb') if m in sys.modules]\n"
+            "assert not heavy, heavy\n"
+            "assert 'build_discriminator' in dir(torchrl_fmirl)\n"
+            "from torchrl_fmirl import components_from_config\n"
+            "assert torchrl_fmirl.components_from_config is components_from_config\n"
+            "try:\n    torchrl_fmirl.not_a_name\nexcept AttributeError as e:\n    print('ok', e)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.startswith("ok"), proc.stderr[-2000:]
+    assert "not_a_name" in proc.stdout

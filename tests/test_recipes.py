@@ -235,20 +235,48 @@ def test_adversarial_baselines_run_through_the_same_recipe(tmp_path, method):
     assert expected in row and all(torch.isfinite(torch.tensor(v)) for k, v in row.items() if k.startswith("disc/"))
 
 
-def test_every_task_profile_method_combination_composes_and_validates():
+PROFILES = ("paper", "reference_code", "fast")
+METHODS = ("fmirl", "gail", "drail", "airl", "wail", "vail", "survival")
+
+
+def _composes_and_validates(task, profile, method):
     sys.path.insert(0, str(ROOT / "tests"))
     from bad_input_cases import compose
 
+    cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")  # with the schema check
+    assert cfg.task.name == {"hopper_200_pairs": "hopper"}.get(task, task)
+    assert cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
+    if method != "fmirl":
+        assert cfg.fm.coeff == 0
+
+
+def _tasks():
     tasks = sorted(p.stem for p in (ROOT / "recipes" / "config" / "task").glob("*.yaml"))
     assert {"pointmaze", "hopper", "walker2d", "fetch_pick", "hand_rotate", "antgoal"} <= set(tasks)
-    for task in tasks:
-        for profile in ("paper", "reference_code", "fast"):
-            for method in ("fmirl", "gail", "drail", "airl", "wail", "vail", "survival"):
-                cfg = compose(f"task={task}", f"profile={profile}", f"method={method}")
-                assert cfg.task.name == {"hopper_200_pairs": "hopper"}.get(task, task)
-                assert cfg.discriminator.kind == {"fmirl": "fm", "survival": "fm"}.get(method, method)
-                if method != "fmirl":
-                    assert cfg.fm.coeff == 0
+    return tasks
+
+
+def test_every_task_profile_and_method_composes_and_validates():
+    """Every task with every profile, the methods taken in turn (each method meets every profile
+    and three tasks): catches a preset, profile or method group that does not compose or fails the
+    schema. The full product is the slow test below."""
+    for i, task in enumerate(_tasks()):
+        for j, profile in enumerate(PROFILES):
+            _composes_and_validates(task, profile, METHODS[(i * len(PROFILES) + j) % len(METHODS)])
+
+
+@pytest.mark.slow  # 147 Hydra composes: about a minute
+def test_every_task_profile_method_combination_composes_and_validates():
+    for task in _tasks():
+        for profile in PROFILES:
+            for method in METHODS:
+                _composes_and_validates(task, profile, method)
+
+
+def test_the_profiles_and_tasks_choose_their_documented_settings():
+    sys.path.insert(0, str(ROOT / "tests"))
+    from bad_input_cases import compose
+
     paper = compose("profile=paper")
     ref = compose("profile=reference_code", "task=hopper")
     assert (paper.discriminator.hidden_dim, ref.discriminator.hidden_dim) == (128, 1024)

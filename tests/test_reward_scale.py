@@ -196,12 +196,9 @@ def generator_mean_error(cfg, updates: int) -> torch.Tensor:
     return (x.mean(0) - MEAN).abs() / STD
 
 
-@pytest.mark.parametrize("profile", [
-    pytest.param("fast"),
-    # 1000 pre-training steps + 800 updates at lr 1e-4, and a 256-wide field: ~20 s each on an idle core
-    pytest.param("paper", marks=pytest.mark.slow),
-    pytest.param("reference_code", marks=pytest.mark.slow),
-])
+# each trains a teacher as the recipe does (1000 pre-training steps + 800 updates): 20-40 s on an idle core
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["fast", "paper", "reference_code"])
 def test_every_shipped_profile_has_an_expert_like_generator(profile):
     """The c = 1 samples of each shipped profile, after a fixed budget of 800 discriminator
     updates (plus the profile's own pre-training), have the expert's mean within 0.3 expert
@@ -214,6 +211,7 @@ def test_every_shipped_profile_has_an_expert_like_generator(profile):
     assert err.max() < 0.3, err
 
 
+@pytest.mark.slow  # 800 teacher updates: ~20 s on an idle core
 def test_the_generator_check_fails_on_a_bce_only_teacher():
     """The same check on the paper's Eq. 5 alone (no FM term on expert data, no pre-training):
     the c = 1 samples are far from the expert (about 7 std in one dimension at this budget)."""

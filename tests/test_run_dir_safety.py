@@ -121,7 +121,9 @@ time.sleep(60)
 """
 
 
-@pytest.mark.parametrize("flag", ["hydra.run.dir=", "++hydra.run.dir=", "+hydra.run.dir="])
+# two recipe subprocesses each: the two other spellings of the override are slow smokes
+@pytest.mark.parametrize("flag", ["hydra.run.dir=", pytest.param("++hydra.run.dir=", marks=pytest.mark.slow),
+                                  pytest.param("+hydra.run.dir=", marks=pytest.mark.slow)])
 def test_a_second_start_into_a_new_run_directory_is_refused_before_hydra_writes(tmp_path, flag):
     run = tmp_path / "new_run"  # does not exist yet: the first start creates and locks it
     first = subprocess.Popen([sys.executable, "-c", _HOLD, RECIPE, f"{flag}{run}"], stdout=subprocess.PIPE,

@@ -41,7 +41,7 @@ def ray_local():
 
 
 @pytest.mark.parametrize("backend", [
-    "process",
+    pytest.param("process", marks=pytest.mark.slow),  # subprocess workers: a smoke
     # Ray on loopback (a local cluster and two workers): 8-150 s depending on the machine's load
     pytest.param("ray", marks=pytest.mark.slow),
 ])

@@ -116,6 +116,7 @@ def test_pt2_whose_symbolic_shape_is_code_is_refused_and_the_payload_does_not_ru
         torch.testing.assert_close(load_student(good)(OBSERVATIONS[1]), policy(OBSERVATIONS[1]))
 
 
+@pytest.mark.slow  # subprocess smoke of the CLI; the loader itself is checked above
 def test_evaluate_cli_refuses_a_pt2_whose_symbolic_shape_is_code(tmp_path):
     """Bug: ``fmirl-evaluate --policy`` (recipes/tools/evaluate.py) ran the payload of a crafted
     symbolic shape; it must stop with the refusal, before any env is built."""
@@ -138,6 +139,7 @@ def test_evaluate_cli_refuses_a_pt2_whose_symbolic_shape_is_code(tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.slow  # subprocess smoke of the CLI
 def test_evaluate_cli_runs_a_safetensors_student(tmp_path):
     """Bug: ``fmirl-evaluate --policy student.safetensors`` read the file as a .pt2 archive and
     stopped; it now evaluates the rebuilt MLP."""

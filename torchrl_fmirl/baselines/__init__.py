@@ -1,8 +1,8 @@
 """Baselines of the paper (Appendix G): the behaviour-cloning policies FP and DP, and the
 online-updated FM policies of the case study (Section 4.4): FM-PPO, FM-A2C and FPO."""
 from torchrl_fmirl.baselines.bc import (
+    DDPMBCLoss,
     DiffusionActionModel,
-    DiffusionBCLoss,
     DiffusionBCPolicy,
     FlowMatchingActionModel,
     FlowMatchingBCLoss,
@@ -24,7 +24,7 @@ from torchrl_fmirl.baselines.fm_policy_losses import FMA2CLoss, FMPPOLoss, FPOLo
 
 __all__ = [
     "DiffusionActionModel",
-    "DiffusionBCLoss",
+    "DDPMBCLoss",
     "DiffusionBCPolicy",
     "FMA2CLoss",
     "FMPPOLoss",

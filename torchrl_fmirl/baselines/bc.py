@@ -21,7 +21,7 @@ Pieces:
   statistics (``fit_normalization``) and clip the action to the env bounds.
 - :class:`FlowMatchingBCPolicy` / :class:`DiffusionBCPolicy`: ``TensorDictModule`` actors,
   ``in_keys=["observation"]``, ``out_keys=["action"]``.
-- :class:`FlowMatchingBCLoss` / :class:`DiffusionBCLoss`: torchrl ``LossModule`` s writing
+- :class:`FlowMatchingBCLoss` / :class:`DDPMBCLoss`: torchrl ``LossModule`` s writing
   ``loss_bc`` (keys configurable with ``set_keys(observation=..., action=...)``).
 
 Deterministic vs stochastic acting (the choice is the caller's, through torchrl's exploration
@@ -478,9 +478,13 @@ class FlowMatchingBCLoss(_BCLossBase):
         return TensorDict({"loss_bc": _reduce(per_sample, self.reduction)}, batch_size=[])
 
 
-class DiffusionBCLoss(_BCLossBase):
+class DDPMBCLoss(_BCLossBase):
     """DP loss (Eq. 36): ``E_{k~U{0..T−1}, ε~N(0,I), (s,a_0)~D_E} ‖ε_θ(√ᾱ_k a_0 + √(1−ᾱ_k) ε, k, s) − ε‖²``
-    (squared norm over action dimensions, ``reduction`` over the batch). Output: ``loss_bc``."""
+    (squared norm over action dimensions, ``reduction`` over the batch). Output: ``loss_bc``.
+
+    Not ``torchrl.objectives.DiffusionBCLoss``: that one has a fixed linear schedule, feeds the raw
+    integer step to the network and writes ``loss_diffusion_bc``; this one reads the policy's
+    :class:`DiffusionActionModel` (its schedule and step embedding)."""
 
     _model_type = DiffusionActionModel
 
@@ -517,5 +521,5 @@ def make_bc_loss(policy: TensorDictModule, **kwargs) -> LossModule:
     if isinstance(model, FlowMatchingActionModel):
         return FlowMatchingBCLoss(policy, **kwargs)
     if isinstance(model, DiffusionActionModel):
-        return DiffusionBCLoss(policy, **kwargs)
+        return DDPMBCLoss(policy, **kwargs)
     raise TypeError(f"no BC loss for {type(model).__name__}.")

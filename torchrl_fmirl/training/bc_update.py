@@ -32,7 +32,7 @@ COMPILE_AUTO_MIN_STEPS = 10_000
 
 class BCUpdate:
     """One minibatch gradient step of a BC loss (:class:`~torchrl_fmirl.baselines.FlowMatchingBCLoss`
-    or :class:`~torchrl_fmirl.baselines.DiffusionBCLoss`, ``reduction="mean"``) on demonstrations.
+    or :class:`~torchrl_fmirl.baselines.DDPMBCLoss`, ``reduction="mean"``) on demonstrations.
 
     :meth:`loss` samples ``batch_size`` rows uniformly with replacement and returns the minibatch
     loss (with its graph); :meth:`apply` backpropagates it, clips the gradient norm to

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TextIO
 
@@ -181,6 +182,36 @@ class SentLedger:
         self._file.write(f"{int(step)}\t{key}\n")
         self._file.flush()
         self._sent.add((int(step), str(key)))
+
+
+# backends whose rows cannot be taken back: a resumed run must not send again what an earlier process sent
+LEDGER_BACKENDS = ("wandb", "tensorboard")
+
+
+class RowLogger:
+    """Sends one row of scalars per call to a torchrl logger (one wandb history step, not one per
+    key). CSV rows after a checkpoint are dropped on resume (:func:`truncate_csv_logs`) and logged
+    again; wandb and tensorboard cannot drop rows, so a ``(step, key)`` an earlier process of this
+    run sent (the iterations a resumed run redoes, with identical values) is skipped, through a
+    :class:`SentLedger` at ``run_dir/logs/<backend>_sent.tsv``. ``logger=None`` logs nothing."""
+
+    def __init__(self, logger, backend: str, run_dir: str | os.PathLike):
+        self.logger = logger
+        self._sent = (SentLedger(Path(run_dir) / "logs" / f"{backend}_sent.tsv")
+                      if logger is not None and backend in LEDGER_BACKENDS else None)
+
+    def log(self, values: Mapping[str, float], step: int) -> None:
+        if self.logger is None:
+            return
+        fresh = {}
+        for k, v in values.items():
+            if self._sent is not None:
+                if (step, k) in self._sent:
+                    continue
+                self._sent.add(step, k)  # before sending: a kill in between loses it, never duplicates it
+            fresh[k] = float(v)
+        if fresh:
+            self.logger.log_metrics(fresh, step=step)
 
 
 def truncate_csv_logs(run_dir: str | os.PathLike, max_step: int) -> int:

@@ -51,7 +51,7 @@ from torchrl_fmirl.training.console import (
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.loggers import (
-    SentLedger,
+    RowLogger,
     close_logger,
     log_run_artifacts,
     logger_options,
@@ -209,11 +209,7 @@ class TrainingRun:
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
                                   cast(dict, OmegaConf.to_container(cfg, resolve=True)), **logger_options(cfg))
-        # wandb cannot take rows back: (step, key) pairs already sent by this run's processes
-        backend = cfg.logger.backend
-        # wandb and tensorboard cannot drop rows: what an earlier process of this run sent is not sent again
-        self._sent = (SentLedger(self.run_dir / "logs" / f"{backend}_sent.tsv") if backend in ("wandb", "tensorboard")
-                      else None)
+        self._rows = RowLogger(self.logger, cfg.logger.backend, self.run_dir)  # one call per row; no resends
         self._last_good = (0, 0)
         self._collector = None  # the direct backend's collector, whose state goes into checkpoints
         self._collectors: list = []  # every collector made here, shut down by finish()
@@ -465,20 +461,9 @@ class TrainingRun:
         return out
 
     def _log(self, values: dict, step: int) -> None:
-        """Log a row. CSV rows after the checkpoint are dropped on resume and logged again; wandb
-        and tensorboard cannot drop rows, so a (step, key) already sent by an earlier process of
-        this run (the iterations a resumed run redoes, with identical values) is not sent again."""
-        if self.logger is None:
-            return
-        fresh = {}
-        for k, v in values.items():
-            if self._sent is not None:
-                if (step, k) in self._sent:
-                    continue
-                self._sent.add(step, k)  # before sending: a kill in between loses it, never duplicates it
-            fresh[k] = float(v)
-        if fresh:  # one call per row: one wandb history step, not one per key
-            self.logger.log_metrics(fresh, step=step)
+        """Log a row (:class:`~torchrl_fmirl.training.loggers.RowLogger`: what an earlier process of a
+        resumed run sent to wandb or tensorboard is not sent again)."""
+        self._rows.log(values, step)
 
     # ------------------------------------------------------------------ the end
     def finish(self, title: str, student=None, extra_summary: dict | None = None) -> dict:
