@@ -23,7 +23,9 @@ import json
 import logging
 import math
 import os
+import sys
 import time
+from pathlib import Path
 
 import hydra
 import torch
@@ -44,6 +46,7 @@ from torchrl_fmirl.training import (
 )
 from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
+from torchrl_fmirl.training.cli import recipe_help
 from torchrl_fmirl.training.loggers import (
     RowLogger,
     close_logger,
@@ -230,6 +233,11 @@ def main(cfg: DictConfig) -> None:
 def cli() -> None:
     """The ``fmirl-bc`` command (``python recipes/bc.py`` from a checkout)."""
     os.environ.setdefault("WANDB_SILENT", "true")
+    if any(a in ("--help", "-h") for a in sys.argv[1:]):  # only this recipe's groups, not every recipe's
+        print(recipe_help("bc", Path(__file__).resolve().parent / "config", sys.argv[1:], usage=(
+            "fmirl-bc (python recipes/bc.py) [KEY=VALUE ...]\n\n"
+            "  rerunning with the same hydra.run.dir resumes that run from its last good checkpoint\n")))
+        return
     main()
 
 

@@ -1,5 +1,9 @@
 """The lines a run prints: readable numbers, the return not repeated, one line per evaluation."""
 import logging
+import sys
+from pathlib import Path
+
+import pytest
 
 from torchrl_fmirl.training.console import (
     console_logging,
@@ -7,6 +11,8 @@ from torchrl_fmirl.training.console import (
     log,
     progress_line,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_final_line_rounds_and_does_not_repeat_the_return():
@@ -92,25 +98,54 @@ def test_teacher_pretraining_logs_its_progress_off_a_terminal(caplog):
     assert steps == [f"teacher pre-training: step {k}/10" for k in (2, 4, 6, 8, 10)]
 
 
-def test_help_names_the_flags_hydra_does_not_know(monkeypatch, capsys):
-    """`fmirl-ppo --help` prints --resume and --config-dir before Hydra's help (the main it then runs)."""
-    from torchrl_fmirl.training.cli import (
-        recipe_cli,
-        resume_help,
-    )
+@pytest.mark.parametrize("recipe, groups, absent", [
+    ("fmirl_ppo", {"task", "protocol", "profile", "scale", "method", "discriminator", "student"}, ("algo",)),
+    ("fm_policy_rl", {"task", "protocol", "algo", "discriminator"}, ("method", "student", "profile")),
+])
+def test_help_shows_the_flags_hydra_does_not_know_and_only_the_recipe_s_groups(monkeypatch, capsys, recipe, groups,
+                                                                               absent):
+    """`fmirl-ppo --help` prints --resume and --config-dir, this recipe's own groups (Hydra's help
+    lists every group of the shared config folder: `algo` of fm_policy_rl, `student: sac`) and
+    the config composed with the overrides given beside --help; the recipe itself does not run."""
+    from torchrl_fmirl.training.cli import recipe_cli, resume_help
 
     assert resume_help("fm_policy_rl").startswith("fmirl-fm-policy (python recipes/fm_policy_rl.py) [--resume RUN_DIR]")
     ran = []
-    # recipe_cli marks the process as a command (config errors end it in one line): restored after the test
-    monkeypatch.setattr("torchrl_fmirl.training.cli._FROM_CLI", False)
-    monkeypatch.setattr("sys.argv", ["fmirl-ppo", "--help"])
-    recipe_cli(lambda: ran.append(True), "fmirl_ppo")
+
+    def main():
+        ran.append(True)
+
+    config_dir = ROOT / "recipes" / "config"
+    # recipe_cli finds the config folder beside the file of the recipe's main: a stand-in file
+    fake = config_dir.parent / f"{recipe}.py"
+    main.__code__ = main.__code__.replace(co_filename=str(fake))
+    monkeypatch.setattr("torchrl_fmirl.training.cli._FROM_CLI", False)  # recipe_cli marks the process a command
+    monkeypatch.setattr("sys.argv", [recipe, "task=pointmaze", "--help"])
+    recipe_cli(main, recipe)
     out = capsys.readouterr().out
-    assert ran and out.startswith("fmirl-ppo (python recipes/fmirl_ppo.py) [--resume RUN_DIR]")
-    assert "--config-dir" in out
-    monkeypatch.setattr("sys.argv", ["fmirl-ppo", "seed=1"])
-    recipe_cli(lambda: None, "fmirl_ppo")
-    assert "--resume" not in capsys.readouterr().out
+    assert not ran
+    command = resume_help(recipe).splitlines()[0]
+    assert out.startswith(command) and "--config-dir" in out
+    listed = {line.split(":")[0].strip() for line in out.split("== Config groups (group=option) ==\n")[1]
+              .split("\n\n")[0].splitlines()}
+    assert listed == groups and not set(absent) & listed
+    assert "pointmaze (chosen)" in out and "\n  name: pointmaze\n" in out
+    if "student" in groups:
+        assert "  student: ppo (chosen)\n" in out
+    monkeypatch.setattr("sys.argv", [recipe, "seed=1"])
+    recipe_cli(main, recipe)
+    assert ran and "--resume" not in capsys.readouterr().out
+
+
+def test_bc_help_shows_its_two_groups(monkeypatch, capsys):
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import bc
+
+    monkeypatch.setattr("sys.argv", ["fmirl-bc", "--help"])
+    bc.cli()
+    out = capsys.readouterr().out
+    assert out.startswith("fmirl-bc (python recipes/bc.py)") and "--resume" not in out
+    assert "  task: " in out and "  protocol: ours (chosen), paper" in out and "  algo:" not in out
 
 
 def test_a_resume_without_env_state_says_why_for_its_backend():

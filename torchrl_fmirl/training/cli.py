@@ -3,6 +3,7 @@
 ``--help``'s extra lines, and whether a config error ends the command with one line."""
 from __future__ import annotations
 
+import inspect
 import os
 import re
 import sys
@@ -19,8 +20,9 @@ def recipe_cli(main: Callable[[], Any], recipe: str) -> None:
     run's saved overrides (and its ``--config-dir``), then the recipe's Hydra ``main``."""
     global _FROM_CLI
     os.environ.setdefault("WANDB_SILENT", "true")
-    if any(a in ("--help", "-h") for a in sys.argv[1:]):  # Hydra's help, which follows, knows no --resume
-        print(resume_help(recipe))
+    if any(a in ("--help", "-h") for a in sys.argv[1:]):  # Hydra's own would list every recipe's groups
+        print(recipe_help(recipe, _recipe_config_dir(main), sys.argv[1:]))
+        return
     sys.argv = rewrite_resume_flag(sys.argv, recipe=recipe)
     _FROM_CLI = True
     main()
@@ -34,6 +36,53 @@ def resume_help(recipe: str) -> str:
             "                     was started with (further KEY=VALUE overrides may change e.g. the logger)\n"
             "  --config-dir DIR   a folder of task presets of your own (task=<name>); a run started with one\n"
             "                     names it again on --resume\n")
+
+
+def _recipe_config_dir(main: Callable[[], Any]) -> Path:
+    """The ``config`` folder beside the recipe file whose ``hydra.main`` ``main`` is."""
+    return Path(inspect.getfile(inspect.unwrap(main))).resolve().parent / "config"
+
+
+def recipe_help(recipe: str, config_dir: str | os.PathLike, argv: Sequence[str] = (),
+                usage: str | None = None) -> str:
+    """``--help``: the command's flags (``usage``; default :func:`resume_help`), the config groups
+    this recipe selects (``GROUPS`` of the schema) with their options, and the config composed
+    with the ``KEY=VALUE`` overrides in ``argv`` (``--config-dir DIR`` adds that folder's
+    presets). The recipes share one config folder, so Hydra's own help would also list the other
+    recipes' groups; the student's section (``student``) is each recipe's own: its one option.
+    ``--hydra-help`` still prints Hydra's flags."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.training.config_schema import GROUPS
+
+    overrides, extra = [], None
+    args = list(argv)
+    for i, a in enumerate(args):
+        if a in ("--config-dir", "-cd") and i + 1 < len(args):
+            extra = args[i + 1]
+        elif a.startswith("--config-dir="):
+            extra = a.split("=", 1)[1]
+        elif not a.startswith("-") and "=" in a and (i == 0 or args[i - 1] not in ("--config-dir", "-cd", "--resume")):
+            overrides.append(a)
+    if extra is not None:
+        overrides.append(f"hydra.searchpath=[file://{Path(extra).resolve()}]")
+    with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
+        cfg = compose(config_name=recipe, overrides=overrides, return_hydra_config=True)
+        loader = GlobalHydra.instance().config_loader()
+        choices = cfg.hydra.runtime.choices
+        lines = []
+        for group in GROUPS.get(recipe, ()):
+            chosen = choices.get(group)
+            options = [chosen] if group == "student" else loader.get_group_options(group)
+            marked = ", ".join(f"{o} (chosen)" if o == chosen else str(o) for o in options)
+            lines.append(f"  {group}: {marked}")
+    shown = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    head = resume_help(recipe) if usage is None else usage
+    return (head + "\n== Config groups (group=option) ==\n" + "\n".join(lines)
+            + "\n\n== Config (override any key: key.sub=value) ==\n" + OmegaConf.to_yaml(shown)
+            + "\nHydra's own flags: --hydra-help\n")
 
 
 _FROM_CLI = False  # set by recipe_cli: a config error ends the command with one line, not a traceback
