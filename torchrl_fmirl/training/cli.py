@@ -78,7 +78,7 @@ def recipe_help(recipe: str, config_dir: str | os.PathLike, argv: Sequence[str] 
             options = [chosen] if group == "student" else loader.get_group_options(group)
             marked = ", ".join(f"{o} (chosen)" if o == chosen else str(o) for o in options)
             lines.append(f"  {group}: {marked}")
-    shown = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    shown = OmegaConf.masked_copy(cfg, [str(k) for k in cfg if k != "hydra"])
     head = resume_help(recipe) if usage is None else usage
     return (head + "\n== Config groups (group=option) ==\n" + "\n".join(lines)
             + "\n\n== Config (override any key: key.sub=value) ==\n" + OmegaConf.to_yaml(shown)
