@@ -64,6 +64,7 @@ from torchrl_fmirl.training.task import (
     DEMO_ANCHOR,
     env_change_refusal,
     run_env_settings,
+    task_demonstration_record,
     task_demonstration_score,
     task_knobs,
 )
@@ -206,7 +207,7 @@ def train(cfg: DictConfig) -> dict:
     summary = {
         "policy": cfg.policy, "task": cfg.task.name, "seed": cfg.seed, "steps": step, "metric": metric,
         "deterministic_eval": bool(cfg.eval.deterministic), "final": final, "demo_score": demo_score,
-        "demo_anchor": DEMO_ANCHOR,
+        "demo_anchor": DEMO_ANCHOR, "demos": task_demonstration_record(cfg),
         "train_minutes": train_s / 60, "eval_minutes": eval_s / 60,
         "command": reproducing_command("recipes/bc.py"), "env": env_record,
     }

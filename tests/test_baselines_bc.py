@@ -210,6 +210,10 @@ def test_recipe_smoke_pointmaze(kind, tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     summary = metrics["summary"]
     assert summary["policy"] == kind and summary["steps"] == 40
+    from torchrl_fmirl.data import demonstration_digest
+
+    assert summary["demos"]["name"] == "pointmaze" and summary["demos"]["manifest_sha256"] == demonstration_digest(
+        "pointmaze")
     assert summary["env"]["gym_id"] == "torchrl_fmirl/PointMaze-v0"
     assert summary["env"]["settings"]["horizon"] == 400 and "cell_pairs" in summary["env"]["settings"]  # defaults too
     assert "eval/success_mean" in summary["final"] and summary["final"]["episodes"] == 2

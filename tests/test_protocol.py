@@ -77,3 +77,25 @@ def test_protocol_paper_runs_are_measured_against_the_episode_they_train_on():
     one = load_demonstrations(cfg.demos.name, num_episodes=1)
     assert task_demonstration_score(cfg) == pytest.approx(float(episode_returns(one)[0]))
     assert abs(task_demonstration_score(cfg) - load_metadata(cfg.demos.name)["return_mean"]) > 50
+
+
+def test_a_run_records_which_files_and_subset_it_trained_on(tmp_path):
+    """The summary's ``demos`` names the set, its manifest digest and the subset: catches two runs
+    on different files (a re-generated set under the same name) or subsets looking alike."""
+    import shutil
+
+    from torchrl_fmirl.data import demonstration_digest
+    from torchrl_fmirl.data.demonstrations import SHIPPED_DIR, write_manifest
+    from torchrl_fmirl.training.task import task_demonstration_record
+
+    cfg = _compose("task=walker2d", "protocol=paper")
+    record = task_demonstration_record(cfg)
+    assert record == {"name": "walker2d_sampled", "manifest_sha256": demonstration_digest("walker2d_sampled"),
+                      "num_episodes": 1}
+    assert task_demonstration_record(_compose("task=walker2d"))["manifest_sha256"] != record["manifest_sha256"]
+    copy = shutil.copytree(SHIPPED_DIR / "walker2d_sampled", tmp_path / "set")
+    assert demonstration_digest(copy) == record["manifest_sha256"]  # the same files: the same digest
+    meta = copy / "metadata.json"
+    meta.write_text(meta.read_text().replace('"seed": 0', '"seed": 1'))
+    write_manifest(copy)
+    assert demonstration_digest(copy) != record["manifest_sha256"]

@@ -58,6 +58,8 @@ def check_run_dir(run_dir: Path, metric: str):
     task = metrics["summary"]["task"]
     assert metrics["summary"]["env"] == {"gym_id": task_spec(task).gym_id, "knobs": {},
                                          "settings": json.loads(json.dumps(env_settings(task)))}
+    demos = metrics["summary"]["demos"]  # which files it trained on: the set's manifest digest
+    assert len(demos["manifest_sha256"]) == 64 and demos["name"]
     assert metrics["history"][-1]["frames"] >= 512
     assert metrics["history"][0]["frames"] == 0 and f"eval/{metric}_mean" in metrics["history"][0]  # untrained
     row = metrics["history"][1]

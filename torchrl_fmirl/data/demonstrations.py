@@ -201,6 +201,25 @@ def _read_manifest(path: Path) -> dict[str, dict]:
     return files
 
 
+def demonstration_digest(name_or_path) -> str | None:
+    """The SHA-256 of a set's ``manifest.json`` (which holds the SHA-256 of each of its files):
+    one hex string that names exactly these demonstrations, recorded in run summaries so that two
+    runs can be told to have trained on the same data. ``None`` for a set without a manifest.
+    A manifest that is a symbolic link is refused (:class:`UnsafeFileError`).
+
+    Examples:
+        >>> from torchrl_fmirl.data import demonstration_digest
+        >>> digest = demonstration_digest("hopper")
+        >>> len(digest), digest == demonstration_digest("hopper")
+        (64, True)
+    """
+    path = _resolve(name_or_path)
+    file = path / MANIFEST_FILE
+    if not os.path.lexists(file):
+        return None
+    return hashlib.sha256(read_text_no_follow(file).encode()).hexdigest()
+
+
 def verify_manifest(name_or_path) -> Path:
     """Check every file of a demonstration set against its ``manifest.json``: each listed file
     present with its size and SHA-256, no file unlisted. A :class:`ManifestMismatchError` names

@@ -60,7 +60,7 @@ from torchrl_fmirl.training.loggers import (
     truncate_csv_logs,
 )
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
-from torchrl_fmirl.training.task import env_change_refusal, run_env_settings
+from torchrl_fmirl.training.task import env_change_refusal, run_env_settings, task_demonstration_record
 
 
 def seed_everything(seed: int) -> None:
@@ -491,7 +491,7 @@ class TrainingRun:
         summary = {
             "algorithm": self.cfg.algorithm, "task": self.cfg.task.name, "seed": self.cfg.seed,
             "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
-            "demo_anchor": self.demo_anchor,
+            "demo_anchor": self.demo_anchor, "demos": task_demonstration_record(self.cfg),
             "untrained_score": untrained,
             "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
             "command": reproducing_command(self.script), "env": self.env_record,

@@ -133,6 +133,21 @@ def load_task_demonstrations(cfg: DictConfig, **kwargs) -> TensorDictBase:
 DEMO_ANCHOR = "subset"
 
 
+def task_demonstration_record(cfg: DictConfig) -> dict | None:
+    """Which demonstrations this run trained on, for its summary: the set's ``name``, the SHA-256
+    of its ``manifest.json`` (:func:`torchrl_fmirl.data.demonstration_digest`: the same digest is
+    the same files) and the subset options of ``cfg.demos``. ``None`` for a config without
+    ``demos``."""
+    from omegaconf import OmegaConf
+
+    from torchrl_fmirl.data import demonstration_digest, subset_options
+
+    demos = OmegaConf.select(cfg, "demos")
+    if demos is None:
+        return None
+    return {"name": str(demos.name), "manifest_sha256": demonstration_digest(demos.name), **subset_options(demos)}
+
+
 def task_demonstration_score(cfg: DictConfig) -> float | None:
     """The level of the demonstrations this run learns from (``cfg.task.metric`` over the episodes
     of ``cfg.demos``' subset, :func:`torchrl_fmirl.data.demonstration_score`): the run's
