@@ -74,7 +74,7 @@ log = logging.getLogger("torchrl_fmirl")  # the run log (Hydra: <run_dir>/<recip
 
 def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
     net = dict(hidden_dim=cfg.network.hidden_dim, num_layers=cfg.network.num_layers,
-               num_time_frequencies=cfg.network.num_time_frequencies)
+               num_time_frequencies=cfg.network.num_time_frequencies, time_embedding=cfg.network.time_embedding)
     if cfg.policy == "fp":
         return make_bc_policy("fp", obs_dim, act_dim, low=low, high=high, steps=cfg.fp.steps, **net)
     return make_bc_policy("dp", obs_dim, act_dim, low=low, high=high, num_steps=cfg.dp.num_steps,
@@ -104,6 +104,8 @@ def train(cfg: DictConfig) -> dict:
     def lr_at(step: int) -> float:
         if cfg.train.lr_schedule == "constant":
             return cfg.train.lr
+        if cfg.train.lr_schedule == "linear":  # the authors' FP and DP: linear decay to 0
+            return cfg.train.lr * (1 - min(step, total) / total)
         return cfg.train.lr * 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
 
     step, history, train_s, eval_s = 0, [], 0.0, 0.0

@@ -271,14 +271,15 @@ def test_rerun_refuses_a_checkpoint_whose_env_the_code_now_builds_differently(tm
     assert load_checkpoint(run_dir / "checkpoint.pt")["step"] == 20  # nothing trained on, nothing written over
 
 
+@pytest.mark.parametrize("time_embedding", ["sinusoidal", "two_feature"])
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("mode", [ExplorationType.DETERMINISTIC, ExplorationType.RANDOM])
-def test_fast_inference_acts_as_the_full_field(kind, mode):
+def test_fast_inference_acts_as_the_full_field(kind, mode, time_embedding):
     """Acting without autograd conditions the field once per call (the state's share of the input
     projection, the time grid's embeddings): the same actions as one full field pass per step, up to
     float rounding, for the deterministic and the sampled chains (the same draws in the same order)."""
     torch.manual_seed(3)
-    policy = small_policy(kind, ds=4, da=3, steps=25)
+    policy = small_policy(kind, ds=4, da=3, steps=25, time_embedding=time_embedding)
     with torch.no_grad():  # a field far from its init: weights and biases of order 1
         for p in policy.parameters():
             p.add_(0.3 * torch.randn_like(p))
@@ -319,3 +320,23 @@ def test_fast_inference_check_catches_a_wrong_time_grid(kind, monkeypatch):
         policy.module.fast_inference = True
         shifted = policy(obs.clone())["action"]
     assert not torch.allclose(shifted, full, atol=1e-5, rtol=1e-5)
+
+
+def test_the_two_feature_time_embedding_barely_tells_times_apart():
+    """The authors' FP time input (an MLP to 2 features, a LayerNorm over them) carries about one
+    bounded feature: at initialization its 2 normalized features are ±(1, −1) up to the affine part
+    at every t, against the sinusoidal embedding's distinct features. Catches the option building
+    the sinusoidal embedding, or a LayerNorm over more than the 2 features."""
+    from torchrl_fmirl.baselines.bc import StateConditionedField, TwoFeatureTimeEmbedding
+
+    torch.manual_seed(0)
+    emb = TwoFeatureTimeEmbedding(8)
+    t = torch.linspace(0, 1, 101)
+    with torch.no_grad():
+        two = emb.mlp(t.unsqueeze(-1))
+    torch.testing.assert_close(two[:, 0], -two[:, 1], atol=1e-4, rtol=0)  # one feature, mirrored
+    assert bool((two.abs() <= 1.0 + 1e-4).all())
+    field = StateConditionedField(3, 2, 16, 1, time_embedding="two_feature")
+    assert isinstance(field.time_embedding, TwoFeatureTimeEmbedding)
+    with pytest.raises(ValueError, match="time_embedding must be"):
+        StateConditionedField(3, 2, 16, 1, time_embedding="fourier")

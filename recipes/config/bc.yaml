@@ -22,6 +22,8 @@ network:                     # f(a_t, t, s): residual MLP with a sinusoidal time
   hidden_dim: 256
   num_layers: 4
   num_time_frequencies: 32
+  time_embedding: sinusoidal # sinusoidal | two_feature (the authors' FP: an MLP of t to 2 features and a
+                             # LayerNorm over them, about one saturating feature; docs/equations.md)
 
 fp:
   steps: 100                 # Euler steps of the action ODE (paper: 100)
@@ -35,7 +37,7 @@ train:
   steps: 15000               # gradient steps (pointmaze: about 3-4 min on 1 busy CPU core)
   batch_size: 256
   lr: 1e-3
-  lr_schedule: cosine        # cosine (to 0 at train.steps) | constant
+  lr_schedule: cosine        # cosine (to 0 at train.steps) | linear (to 0: the authors' FP/DP) | constant
   weight_decay: 0.0
   max_grad_norm: 1.0         # null: no clipping
 

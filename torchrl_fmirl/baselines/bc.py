@@ -66,23 +66,50 @@ def acting_deterministically() -> bool:
 
 
 # --------------------------------------------------------------------------------- network
+class TwoFeatureTimeEmbedding(nn.Module):
+    """``t`` ``(*B,)`` → ``(*B, out_dim)``: ``Linear(1, 64)``, SiLU, ``Linear(64, 2)``, a LayerNorm over
+    those 2 features, then ``Linear(2, out_dim)``. The time input of the authors' FP network,
+    where the 2 features are concatenated to the field's input (the same as adding their linear
+    map to the input projection, as here). A LayerNorm over 2 features returns ``±(1, −1)`` up to
+    its affine part: one feature that saturates within a small range of ``t``."""
+
+    def __init__(self, out_dim: int, width: int = 64):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(1, width), nn.SiLU(), nn.Linear(width, 2), nn.LayerNorm(2))
+        self.out = nn.Linear(2, out_dim)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.out(self.mlp(t.unsqueeze(-1)))
+
+
 class StateConditionedField(nn.Module):
     """Residual MLP ``f(a_t, t, s)`` over actions: the FP velocity or the DP noise predictor.
 
     ``a_t`` ``(*B, da)`` and the normalized state ``s`` ``(*B, ds)`` are concatenated and
-    projected to ``hidden_dim``, the sinusoidal embedding of ``t`` ``(*B,)`` (in ``[0, 1]``)
-    is added, then ``num_layers`` residual blocks and a LayerNorm + linear head give ``(*B, da)``.
+    projected to ``hidden_dim``, the embedding of ``t`` ``(*B,)`` (in ``[0, 1]``) is added, then
+    ``num_layers`` residual blocks and a LayerNorm + linear head give ``(*B, da)``.
+
+    ``time_embedding``: ``"sinusoidal"`` (:class:`SinusoidalTimeEmbedding`, ``num_time_frequencies``
+    Fourier features) or ``"two_feature"`` (:class:`TwoFeatureTimeEmbedding`, the authors' FP:
+    an MLP of ``t`` to 2 features and a LayerNorm over them, which leaves about one saturating
+    feature, so the field barely tells the times of the ODE apart).
     """
 
     def __init__(self, observation_dim: int, action_dim: int, hidden_dim: int = 256, num_layers: int = 4, *,
-                 num_time_frequencies: int = 32):
+                 num_time_frequencies: int = 32, time_embedding: str = "sinusoidal"):
         super().__init__()
         if min(observation_dim, action_dim, hidden_dim, num_layers) < 1:
             raise ValueError("observation_dim, action_dim, hidden_dim and num_layers must be positive, got "
                              f"{observation_dim}, {action_dim}, {hidden_dim}, {num_layers}.")
         self.observation_dim, self.action_dim = observation_dim, action_dim
         self.input_proj = nn.Linear(action_dim + observation_dim, hidden_dim)
-        self.time_embedding = SinusoidalTimeEmbedding(hidden_dim, num_time_frequencies)
+        self.time_embedding: nn.Module
+        if time_embedding == "sinusoidal":
+            self.time_embedding = SinusoidalTimeEmbedding(hidden_dim, num_time_frequencies)
+        elif time_embedding == "two_feature":
+            self.time_embedding = TwoFeatureTimeEmbedding(hidden_dim)
+        else:
+            raise ValueError(f"time_embedding must be 'sinusoidal' or 'two_feature', got {time_embedding!r}.")
         self.blocks = nn.Sequential(*(ResidualBlock(hidden_dim) for _ in range(num_layers)))
         self.head = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, action_dim))
 
@@ -333,9 +360,10 @@ class FlowMatchingBCPolicy(TensorDictModule):
 
     def __init__(self, observation_dim: int, action_dim: int, *, steps: int = 100, low=-1.0, high=1.0,
                  hidden_dim: int = 256, num_layers: int = 4, num_time_frequencies: int = 32,
+                 time_embedding: str = "sinusoidal",
                  in_keys: list[NestedKey] | None = None, out_keys: list[NestedKey] | None = None):
         field = StateConditionedField(observation_dim, action_dim, hidden_dim, num_layers,
-                                      num_time_frequencies=num_time_frequencies)
+                                      num_time_frequencies=num_time_frequencies, time_embedding=time_embedding)
         super().__init__(FlowMatchingActionModel(field, steps=steps, low=low, high=high),
                          in_keys=in_keys or ["observation"], out_keys=out_keys or ["action"])
 
@@ -347,9 +375,10 @@ class DiffusionBCPolicy(TensorDictModule):
     def __init__(self, observation_dim: int, action_dim: int, *, num_steps: int = 100,
                  schedule: Schedule = "cosine", clip_sample: bool = True, low=-1.0, high=1.0,
                  hidden_dim: int = 256, num_layers: int = 4, num_time_frequencies: int = 32,
+                 time_embedding: str = "sinusoidal",
                  in_keys: list[NestedKey] | None = None, out_keys: list[NestedKey] | None = None):
         field = StateConditionedField(observation_dim, action_dim, hidden_dim, num_layers,
-                                      num_time_frequencies=num_time_frequencies)
+                                      num_time_frequencies=num_time_frequencies, time_embedding=time_embedding)
         model = DiffusionActionModel(field, num_steps=num_steps, schedule=schedule, clip_sample=clip_sample,
                                      low=low, high=high)
         super().__init__(model, in_keys=in_keys or ["observation"], out_keys=out_keys or ["action"])

@@ -187,6 +187,7 @@ BC = {
     "network.hidden_dim": WIDTH,
     "network.num_layers": LAYERS,
     "network.num_time_frequencies": WIDTH,  # the embedding's first Linear is 2 x this wide
+    "network.time_embedding": Choice(("sinusoidal", "two_feature")),
     "fp.steps": ODE_STEPS,
     "dp.num_steps": ODE_STEPS,
     "dp.schedule": Choice(("cosine", "linear")),
@@ -194,7 +195,7 @@ BC = {
     "train.steps": GRAD_STEPS,
     "train.batch_size": MINIBATCH,
     "train.lr": LR,
-    "train.lr_schedule": Choice(("cosine", "constant")),
+    "train.lr_schedule": Choice(("cosine", "linear", "constant")),
     "train.weight_decay": COEFF,  # Adam's L2 weight (coupled)
     "train.max_grad_norm": Nullable(GRAD_NORM),
     "eval.interval_steps": GRAD_STEPS,
