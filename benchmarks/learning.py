@@ -8,6 +8,13 @@ paper, learning curves and a JSON record.
     nohup python benchmarks/learning.py run --tasks pointmaze --methods fmirl gail drail fp \\
         --seeds 0 --out runs/grid > /dev/null 2>&1 &          # in the background; log: runs/grid/grid.log
 
+    # the same grid as Hydra multiruns (one per method) on a launcher, its jobs side by side:
+    # joblib (local processes, --jobs per core; pip install "torchrl_fmirl[sweep]"), ray, submitit_slurm;
+    # the cells land in the same folders (aggregate pools them alike), and a rerun after a kill skips
+    # the finished jobs and continues the others from their checkpoints (the recipes' resume=auto)
+    python benchmarks/learning.py sweep --tasks pointmaze hopper --methods fmirl gail drail fp \
+        --seeds 0 1 2 --frames 1000000 --launcher joblib --jobs 2 --out runs/grid
+
     # table into docs/results.md (between the learning-table markers), curves into
     # docs/img/learning_<task>.png, rows merged into docs/results.json
     python benchmarks/learning.py aggregate --out runs/grid
@@ -264,6 +271,15 @@ def now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+def call_logged(cmd: list[str], log_file: Path, label: str, env: dict) -> int:
+    """Run ``cmd`` from the repository root, its output appended to ``log_file`` under a
+    ``=== <date> <label><command>`` line; returns its exit status."""
+    with log_file.open("a") as f:
+        f.write(f"\n=== {now_iso()} {label}{shlex.join(cmd)}\n")
+        f.flush()
+        return subprocess.call(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
 def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
     """Run the cells of ``args`` one after another (``argv``: the grid's own command line, recorded)."""
     extras = parse_extras(args.extra, args.methods)
@@ -306,11 +322,7 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
                          "frames": args.frames, "train_steps": args.bc_steps if m.budget == "steps" else None})
             log(f"{tag}: {mode} -> {run_dir}")
             t0, started = time.time(), now_iso()
-            with (run_dir / "recipe.log").open("a") as f:
-                f.write(f"\n=== {now_iso()} {mode}: {shlex.join(cmd)}\n")
-                f.flush()
-                rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL)
+            rc = call_logged(cmd, run_dir / "recipe.log", f"{mode}: ", env)
             minutes = (time.time() - t0) / 60
             ok = rc == 0 and (run_dir / "metrics.json").exists()
             attempt = {"date": now_iso(), "started": started, "mode": mode, "argv": cmd, "returncode": rc,
@@ -330,12 +342,107 @@ def run_grid(args: argparse.Namespace, argv: list[str]) -> int:
     return 1 if failed else 0
 
 
+# ---------------------------------------------------------------------------------- sweep
+# Hydra launchers a sweep can run its jobs on (hydra/launcher=<name>): joblib (local processes, the
+# default), basic (one after another, in this process), ray (a Ray cluster: RAY_ADDRESS, or a local
+# one), submitit_local / submitit_slurm (a SLURM cluster); each a hydra-*-launcher package
+LAUNCHERS = {"joblib": "hydra-joblib-launcher", "basic": None, "ray": "hydra-ray-launcher",
+             "submitit_local": "hydra-submitit-launcher", "submitit_slurm": "hydra-submitit-launcher"}
+
+
+def sweep_command(args: argparse.Namespace, method: str, extras: list[str]) -> list[str]:
+    """The Hydra multirun (``-m``) of one method's cells: every task x seed of ``args`` as a job
+    whose run directory is the grid's cell folder (``OUT/<task>/<method>/<budget>/seed<N>``, as
+    :func:`cell_dir`), with ``resume=auto`` so that rerunning the sweep after a kill skips the
+    finished jobs and continues the others from their checkpoints."""
+    m = METHODS[method]
+    budget = []
+    if m.budget == "frames" and args.frames is not None:
+        budget = [f"collector.total_frames={args.frames}"]
+    elif m.budget == "steps" and args.bc_steps is not None:
+        budget = [f"train.steps={args.bc_steps}"]
+    launcher = [f"hydra/launcher={args.launcher}"]
+    if args.launcher == "joblib":
+        launcher.append(f"hydra.launcher.n_jobs={args.jobs}")
+    name = budget_name(m, args.frames, args.bc_steps)
+    return [sys.executable, str(ROOT / m.recipe), "-m", *m.overrides, "task=" + ",".join(args.tasks),
+            "seed=" + ",".join(str(s) for s in args.seeds), *budget, *extras, "resume=auto", *launcher,
+            f"hydra.sweep.dir={for_recipe(Path(args.out).resolve())}",
+            "hydra.sweep.subdir=${hydra.runtime.choices.task}/" + f"{method}/{name}/seed${{seed}}"]
+
+
+def run_sweep(args: argparse.Namespace, argv: list[str]) -> int:
+    """The grid as Hydra multiruns on a launcher (one per method; its jobs run side by side:
+    ``--launcher joblib --jobs 2`` on two cores). The cells land where :func:`run_grid` puts them,
+    each with its ``cell.json``, so ``aggregate`` pools them alike; finished cells are skipped."""
+    package = LAUNCHERS[args.launcher]
+    if package is not None:
+        plugin = f"hydra_plugins.hydra_{args.launcher.split('_')[0]}_launcher"
+        if importlib.util.find_spec(plugin) is None:
+            raise SystemExit(f"--launcher {args.launcher} needs the {package} package: pip install {package}")
+    extras = parse_extras(args.extra, args.methods)
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    state = git_state()
+    log_path = out / "grid.log"
+
+    def log(msg: str) -> None:
+        line = f"[{now_iso()}] {msg}"
+        print(line, flush=True)
+        with log_path.open("a") as f:
+            f.write(line + "\n")
+
+    failed = 0
+    with GridLock(out):
+        manifest = out / "grid.json"
+        record = json.loads(manifest.read_text()) if manifest.exists() else {"invocations": []}
+        started = now_iso()
+        record["invocations"].append({"date": started, "argv": ["python", "benchmarks/learning.py", *argv],
+                                       "root": str(ROOT), **state})
+        manifest.write_text(json.dumps(record, indent=1))
+        env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+               "WANDB_SILENT": "true", "PYTHONUNBUFFERED": "1"}
+        for method in args.methods:
+            m = METHODS[method]
+            cmd = sweep_command(args, method, extras[method])
+            dirty = " with uncommitted changes" if state["dirty"] else ""
+            log(f"sweep {method}: {len(args.tasks)} task(s) x {len(args.seeds)} seed(s) on hydra/launcher="
+                f"{args.launcher}, code: {ROOT} at {state['commit']}{dirty}")
+            t0 = time.time()
+            rc = call_logged(cmd, out / "sweep.log", "", env)
+            minutes = (time.time() - t0) / 60
+            for task in args.tasks:
+                for seed in args.seeds:
+                    run_dir = cell_dir(out, task, method, seed, args.frames, args.bc_steps)
+                    cell_file = run_dir / "cell.json"
+                    info = json.loads(cell_file.read_text()) if cell_file.exists() else {"attempts": []}
+                    ok = (run_dir / "metrics.json").exists()
+                    if info.get("status") == "done" and ok:
+                        continue  # finished by an earlier invocation: skipped by this one
+                    if not run_dir.is_dir():
+                        run_dir.mkdir(parents=True)
+                    info.update({"task": task, "method": method, "seed": seed, "recipe": m.recipe,
+                                 "budget_kind": m.budget, "frames": args.frames,
+                                 "train_steps": args.bc_steps if m.budget == "steps" else None})
+                    info["attempts"].append({"date": now_iso(), "started": started, "mode": "sweep", "argv": cmd,
+                                             "returncode": rc, "minutes": round(minutes, 3), **state})
+                    info["status"] = "done" if ok else "failed"
+                    cell_file.write_text(json.dumps(info, indent=1))
+                    if not ok:
+                        failed += 1
+                        log(f"{task} {method} seed{seed}: FAILED (sweep exit {rc}); see {out / 'sweep.log'} and "
+                            f"{run_dir}")
+            log(f"sweep {method}: exit {rc} after {minutes:.1f} min")
+        log(f"sweep finished: {failed} failed cell(s)")
+    return 1 if failed else 0
+
+
 # ---------------------------------------------------------------------------------- aggregate
 # config paths that do not change what a run learns: where it runs, how fast, what it logs; and
 # task.demo_episodes, task.demo_subsample, task.fast and task.paper_protocol, defaults of demos.num_episodes,
 # demos.subsample, the fast profile's reward offset and clip and protocol=paper's demos, whose own keys
 # hold the values used
-NOT_SETTINGS = ("seed", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
+NOT_SETTINGS = ("seed", "resume", "device", "compile", "threads", "logger", "checkpoint", "hydra", "speed", "export",
                 "collector.backend", "collector.num_workers", "task.demo_episodes", "task.demo_subsample",
                 "task.fast", "task.paper_protocol")
 
@@ -1195,6 +1302,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="runs/grid")
     r.add_argument("--extra", nargs="*", default=[], metavar="[METHODS:]KEY=VALUE",
                    help="overrides for every cell, or for the comma-separated METHODS only")
+    w = sub.add_parser("sweep", help="the same grid as Hydra multiruns on a launcher (joblib: jobs side by side)")
+    for action in r._actions[1:]:  # run's options, the same meaning
+        w._add_action(action)
+    w.add_argument("--launcher", choices=sorted(LAUNCHERS), default="joblib",
+                   help="hydra/launcher of the multiruns (joblib: local processes; ray: RAY_ADDRESS or a local "
+                        "Ray; submitit_slurm: a SLURM cluster, hydra.launcher.* via --extra)")
+    w.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1,
+                   help="joblib: jobs at once (default: one per core)")
     a = sub.add_parser("aggregate", help="table, learning curves and JSON rows from a grid folder")
     a.add_argument("--out", nargs="+", default=["runs/grid"], help="one or more grid folders")
     a.add_argument("--at-frames", nargs="*", type=positive_int, default=[], metavar="F",
@@ -1236,7 +1351,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:10s} {m.label:12s} {m.recipe} {' '.join(m.overrides)} (budget: {m.budget})")
         print("tasks:", " ".join(TASKS))
         return 0
-    if args.command == "run":
+    if args.command in ("run", "sweep"):
         bad_t = [t for t in args.tasks if t not in TASKS]
         bad_m = [m for m in args.methods if m not in METHODS]
         if bad_t:
@@ -1245,7 +1360,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown method(s) {bad_m}; known: {', '.join(METHODS)}")
         if len(set(args.seeds)) != len(args.seeds):
             parser.error(f"--seeds: repeated seed in {args.seeds}")
-        return run_grid(args, argv)
+        return run_grid(args, argv) if args.command == "run" else run_sweep(args, argv)
     try:
         args.reach = reach_thresholds(args.reach)
     except ValueError as err:

@@ -56,6 +56,7 @@ from torchrl_fmirl.training.loggers import (
 )
 from torchrl_fmirl.training.run import (
     non_finite_entries,
+    recipe_job,
     reproducing_command,
     start_recipe,
 )
@@ -115,6 +116,9 @@ def train(cfg: DictConfig) -> dict:
         acquire_run_lock(run_dir)
     except RuntimeError as err:
         raise SystemExit(str(err)) from None
+    if (ckpt_path.exists() or backup_path(ckpt_path).exists()) and cfg.resume == "never":
+        raise SystemExit(f"{run_dir} already holds a run (checkpoint.pt); rerun with resume=auto to continue it, "
+                         "or choose another hydra.run.dir")
     if ckpt_path.exists() or backup_path(ckpt_path).exists():
         # the newest checkpoint, or its backup if the newest is corrupt (a warning names both)
         ckpt, used = load_checkpoint_with_fallback(
@@ -228,9 +232,7 @@ def train(cfg: DictConfig) -> dict:
     return summary
 
 
-@hydra.main(config_path="config", config_name="bc", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    train(cfg)
+main = hydra.main(config_path="config", config_name="bc", version_base="1.3")(recipe_job(train))
 
 
 def cli() -> None:

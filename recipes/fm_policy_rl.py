@@ -39,6 +39,7 @@ from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.run import (
     TrainingRun,
+    recipe_job,
     start_recipe,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
@@ -212,7 +213,7 @@ def train(cfg: DictConfig) -> dict:
     return summary
 
 
-main = hydra.main(config_path="config", config_name="fm_policy_rl", version_base="1.3")(train)
+main = hydra.main(config_path="config", config_name="fm_policy_rl", version_base="1.3")(recipe_job(train))
 cli = functools.partial(recipe_cli, main, "fm_policy_rl")  # `fmirl-fm-policy`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":

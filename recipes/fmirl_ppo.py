@@ -42,6 +42,7 @@ from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_upd
 from torchrl_fmirl.training.run import (
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
+    recipe_job,
     start_recipe,
 )
 from torchrl_fmirl.training.steps import (
@@ -207,7 +208,7 @@ def train(cfg: DictConfig) -> dict:
     return run.finish(f"{cfg.algorithm} (PPO) on {cfg.task.name}", student=student)
 
 
-main = hydra.main(config_path="config", config_name="fmirl_ppo", version_base="1.3")(train)
+main = hydra.main(config_path="config", config_name="fmirl_ppo", version_base="1.3")(recipe_job(train))
 cli = functools.partial(recipe_cli, main, "fmirl_ppo")  # `fmirl-ppo`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.run import (
     TrainingRun,
+    recipe_job,
     start_recipe,
 )
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
@@ -158,7 +159,7 @@ def train(cfg: DictConfig) -> dict:
     return run.finish(f"{cfg.algorithm} (SAC) on {cfg.task.name}", student=student)
 
 
-main = hydra.main(config_path="config", config_name="fmirl_sac", version_base="1.3")(train)
+main = hydra.main(config_path="config", config_name="fmirl_sac", version_base="1.3")(recipe_job(train))
 cli = functools.partial(recipe_cli, main, "fmirl_sac")  # `fmirl-sac`: --resume RUN_DIR rewritten, then Hydra
 
 if __name__ == "__main__":

@@ -489,3 +489,91 @@ def test_grid_folders_are_shown_without_machine_paths(tmp_path):
     assert learning.shown_path(tmp_path / "wt" / "runs" / "grid_paper_maze") == "runs/grid_paper_maze"
     assert learning.shown_path(learning.ROOT / "runs" / "grid") == "runs/grid"
     assert learning.shown_path(tmp_path / "elsewhere") == "elsewhere"
+
+
+@pytest.mark.slow  # subprocess smoke: 4 cells by the runner, 4 by the sweep, then the sweep again
+def test_a_sweep_on_the_joblib_launcher_gives_the_runner_s_cells_and_aggregate(tmp_path):
+    """The grid as a Hydra multirun (`sweep`, joblib, 2 jobs at once) writes the cells the runner
+    writes: the same folders, scores and settings fingerprints, so the aggregates agree; rerun after
+    a cell lost its metrics.json, the sweep runs only that cell again (resume=auto) and skips the
+    finished ones. Catches a job's recorded command being the whole sweep's, a job folder off the
+    cell layout, and a rerun that starts finished jobs over."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    cells = ["--tasks", "pointmaze", "--methods", "fmirl", "gail", "--seeds", "0", "1", "--frames", "256"]
+    runner, swept = tmp_path / "run", tmp_path / "sweep"
+    proc = grid("run", *cells, "--out", str(runner), "--extra", *TINY, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    proc = grid("sweep", *cells, "--launcher", "joblib", "--jobs", "2", "--out", str(swept), "--extra", *TINY,
+                timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    found = sorted(p.relative_to(swept) for p in swept.glob("*/*/*/seed*/metrics.json"))
+    assert found == sorted(p.relative_to(runner) for p in runner.glob("*/*/*/seed*/metrics.json")) and len(found) == 4
+    for rel in found:
+        a, b = (json.loads((root / rel).read_text())["summary"] for root in (runner, swept))
+        assert a["final"] == b["final"], rel  # the same run: seeded, one thread
+        assert b["command"].startswith("python recipes/fmirl_ppo.py") and "seed=0,1" not in b["command"]
+        assert json.loads((swept / rel.parent / "cell.json").read_text())["status"] == "done"
+
+    def rows(out):
+        docs = tmp_path / f"docs_{out.name}"
+        docs.mkdir()
+        (docs / "results.md").write_text("# Measured results\n")
+        assert learning.main(["aggregate", "--out", str(out), "--only-out", "--results-md", str(docs / "results.md"),
+                              "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]) == 0
+        return sorted((r["task"], r["method"], r["frames"], r["seeds"], r["mean"], r["std"], r.get("settings"))
+                      for r in json.loads((docs / "results.json").read_text()) if r.get("kind", "final") == "final")
+
+    assert rows(swept) == rows(runner)
+
+    (swept / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").unlink()
+    proc = grid("sweep", *cells, "--launcher", "joblib", "--jobs", "2", "--out", str(swept), "--extra", *TINY,
+                timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    log = (swept / "sweep.log").read_text().split("=== ")[-2:]  # this invocation's two multiruns
+    assert sum(part.count("holds a finished run (metrics.json): skipped (resume=auto)") for part in log) == 3
+    assert (swept / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").exists()
+
+
+def test_a_sweep_is_one_multirun_per_method_into_the_cell_folders(tmp_path):
+    """Each method's tasks and seeds are one `-m` job list whose job folders are the runner's cell
+    folders, resumable (resume=auto), on the chosen launcher; catches a subdir off cell_dir's layout
+    or a budget/extra that reaches the wrong method."""
+    args = learning.build_parser().parse_args(["sweep", "--tasks", "pointmaze", "hopper", "--methods", "fmirl", "fp",
+                                               "--seeds", "0", "2", "--frames", "512", "--bc-steps", "40", "--out",
+                                               str(tmp_path), "--jobs", "3", "--extra", "fp:eval.episodes=1"])
+    extras = learning.parse_extras(args.extra, args.methods)
+    rl = learning.sweep_command(args, "fmirl", extras["fmirl"])
+    bc = learning.sweep_command(args, "fp", extras["fp"])
+    assert rl[1].endswith("recipes/fmirl_ppo.py") and rl[2] == "-m" and "method=fmirl" in rl
+    assert {"task=pointmaze,hopper", "seed=0,2", "collector.total_frames=512", "resume=auto",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=3"} <= set(rl) and "eval.episodes=1" not in rl
+    assert bc[1].endswith("recipes/bc.py") and {"policy=fp", "train.steps=40", "eval.episodes=1"} <= set(bc)
+    subdir = next(a for a in rl if a.startswith("hydra.sweep.subdir=")).split("=", 1)[1]
+    folder = subdir.replace("${hydra.runtime.choices.task}", "hopper").replace("${seed}", "2")
+    assert tmp_path / folder == learning.cell_dir(tmp_path, "hopper", "fmirl", 2, 512, 40)
+    ray = learning.build_parser().parse_args(["sweep", "--tasks", "pointmaze", "--methods", "gail", "--launcher",
+                                              "ray", "--out", str(tmp_path)])
+    cmd = learning.sweep_command(ray, "gail", [])
+    assert "hydra/launcher=ray" in cmd and not any(a.startswith("hydra.launcher.n_jobs") for a in cmd)
+
+
+def test_resume_auto_skips_a_finished_run_and_leaves_others_to_train(tmp_path, monkeypatch):
+    """recipe_job under resume=auto returns the recorded summary of a finished run directory
+    without training; an unfinished one (no metrics.json) or resume=never trains."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    import torchrl_fmirl.training.run as run
+
+    calls = []
+    job = run.recipe_job(lambda cfg: calls.append(cfg.seed) or {"trained": True})
+    monkeypatch.setattr(run.HydraConfig, "get",
+                        staticmethod(lambda: SimpleNamespace(runtime=SimpleNamespace(output_dir=str(tmp_path)))))
+    auto, never = OmegaConf.create({"seed": 1, "resume": "auto"}), OmegaConf.create({"seed": 2, "resume": "never"})
+    assert job(auto) == {"trained": True} and calls == [1]  # nothing finished there yet
+    (tmp_path / "metrics.json").write_text(json.dumps({"summary": {"final": {"eval/return_mean": 5.0}}}))
+    assert job(auto) == {"final": {"eval/return_mean": 5.0}} and calls == [1]
+    assert job(never) == {"trained": True} and calls == [1, 2]
+    (tmp_path / "metrics.json").write_text("{torn")
+    assert run.completed_run(tmp_path) is None

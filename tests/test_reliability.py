@@ -395,7 +395,7 @@ def test_resume_of_a_config_dir_run_puts_the_config_dir_back_before_the_override
     assert get_args_parser().parse_args(argv[1:]).overrides == ["seed=1", "task=my_task"]
 
 
-def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None, task=None):
+def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None, task=None, **extra):
     from omegaconf import OmegaConf
 
     from torchrl_fmirl.training.run import TrainingRun
@@ -403,7 +403,7 @@ def _tiny_run(run_dir, *, lr=1e-3, allow_resume=None, task=None):
     cfg = OmegaConf.create({"task": {"metric": "return", **({"name": task} if task else {})},
                             "logger": {"backend": "csv", "exp_name": "x", "project": "p"},
                             "eval": {"interval_frames": 10}, "collector": {"total_frames": 100},
-                            "checkpoint": {"interval_batches": 1}, "threads": None})
+                            "checkpoint": {"interval_batches": 1}, "threads": None, **extra})
     torch.manual_seed(0)
     net = torch.nn.Linear(2, 2)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -446,6 +446,24 @@ def test_resume_applies_the_configs_learning_rate_over_the_saved_optimizer(tmp_p
     run2, net2, opt2 = _tiny_run(tmp_path / "run", lr=3e-4, allow_resume=True)
     assert run2.resume() and run2.frames == 10
     assert opt2.param_groups[0]["lr"] == 3e-4  # the override, not the checkpoint's 1e-3
+
+
+def test_resume_auto_continues_a_run_of_the_same_settings_and_refuses_other_settings(tmp_path):
+    """resume=auto (a sweep's rerun: its job overrides are not checked as --resume checks them)
+    continues a checkpoint trained with the same settings (a changed logger or lr is fine, as on
+    --resume) and refuses one trained with others, naming the key: catches a rerun with another
+    --extra silently mixing two settings in one run."""
+    from torchrl_fmirl.training.run_dir import release_run_lock
+
+    run, _, _ = _tiny_run(tmp_path / "run", allow_resume=False, resume="auto", fm={"coeff": 2.0})
+    run.begin_iteration(10)
+    run.checkpoint()
+    release_run_lock(tmp_path / "run")
+    with pytest.raises(RuntimeError, match=r"resume=auto: .* other settings \(fm.coeff: 2.0 -> 0.5\)"):
+        _tiny_run(tmp_path / "run", resume="auto", fm={"coeff": 0.5})[0].resume()
+    release_run_lock(tmp_path / "run")
+    again, _, opt = _tiny_run(tmp_path / "run", lr=3e-4, resume="auto", fm={"coeff": 2.0})
+    assert again.allow_resume and again.resume() and again.frames == 10 and opt.param_groups[0]["lr"] == 3e-4
 
 
 def test_resume_refuses_a_run_whose_env_the_code_now_builds_differently(tmp_path, monkeypatch):

@@ -12,6 +12,8 @@ defaults:
 
 policy: fp                   # fp | dp
 seed: 0
+resume: auto                 # auto: rerunning the same hydra.run.dir continues its run from the checkpoint and
+                             # skips one that finished (metrics.json) | never: a directory holding a run is refused
 threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest on a busy CPU; null: torch's default)
 
 env:

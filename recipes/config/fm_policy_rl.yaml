@@ -16,6 +16,9 @@ algorithm: fm_ppo            # set by the algo group
 reward: true                 # true: the env's reward (Section 4.4) | learned: the FM-IRL
                              # discriminator's reward, trained on the demonstrations (Appendix F.4)
 seed: 0
+resume: never                # never: a run directory that already holds a run is refused (continue it with
+                             # --resume RUN_DIR) | auto: continue the run there from its checkpoint, skip one
+                             # that finished (metrics.json), else start: a sweep rerun after a kill
 device: cpu                  # cpu | cuda | cuda:N | auto
 threads: 1                   # torch intra-op threads (small networks: 1 is fastest on a busy CPU)
 normalization: demos         # demos: observations normalized with the demonstrations' mean/std (as

@@ -20,6 +20,9 @@ defaults:
 
 algorithm: fmirl             # set by the method group
 seed: 0
+resume: never                # never: a run directory that already holds a run is refused (continue it with
+                             # --resume RUN_DIR) | auto: continue the run there from its checkpoint, skip one
+                             # that finished (metrics.json), else start: a sweep rerun after a kill
 device: cpu                  # cpu | cuda | cuda:N | auto: student, critic, discriminator and
                              # generator (the FM distance and the ODE run batched there)
 compile: false               # torch.compile the discriminator's vector field (measured no faster on one CPU thread:

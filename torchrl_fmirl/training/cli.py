@@ -94,7 +94,7 @@ _FROM_CLI = False  # set by recipe_cli: a config error ends the command with one
 RESUME_MUTABLE = (
     "ppo.lr", "discriminator.lr", "sac.lr", "optim.lr", "ppo.epochs", "optim.epochs", "ppo.max_grad_norm",
     "optim.max_grad_norm", "collector.total_frames", "eval.interval_frames", "eval.episodes", "eval.final_episodes",
-    "checkpoint.interval_batches", "threads", "device", "compile", "logger.backend",
+    "checkpoint.interval_batches", "threads", "device", "compile", "logger.backend", "resume",
 )
 
 

@@ -80,6 +80,7 @@ __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SEC
 # every numeric key has an upper bound (config_specs.py, "physical bounds", says why each)
 COMMON = {
     "seed": SEED,
+    "resume": Choice(("never", "auto")),
     "threads": Nullable(THREADS),
     "logger.backend": Nullable(Choice(LOGGER_BACKENDS)),
     "logger.project": Str(),

@@ -82,10 +82,80 @@ def select_device(name: str) -> torch.device:
 def reproducing_command(script: str) -> str:
     """The command that reruns this process with its arguments: ``python <script> ...`` (the
     recipe's path in a checkout) when it was started as a script, the console command
-    (``fmirl-ppo ...``) when it was started as one."""
+    (``fmirl-ppo ...``) when it was started as one. For a job of a multirun (``-m``), the job's
+    own overrides (Hydra's ``overrides.task``: ``task=hopper seed=1 ...``), not the sweep's."""
     launcher = Path(sys.argv[0]).name
     head = [launcher] if launcher.startswith("fmirl-") and not launcher.endswith(".py") else ["python", script]
-    return " ".join([*head, *sys.argv[1:]])
+    args = sys.argv[1:]
+    if HydraConfig.initialized():
+        from hydra.types import RunMode
+
+        hc = HydraConfig.get()
+        if hc.mode == RunMode.MULTIRUN:
+            args = list(hc.overrides.task)
+    return " ".join([*head, *args])
+
+
+def completed_run(run_dir: str | os.PathLike) -> dict | None:
+    """The summary of the finished run in ``run_dir`` (its ``metrics.json``, written last by
+    :meth:`TrainingRun.finish` and by recipes/bc.py), or ``None`` when it has not finished."""
+    path = Path(run_dir) / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        summary = json.loads(path.read_text()).get("summary")
+    except (ValueError, AttributeError):
+        return None
+    return summary if isinstance(summary, dict) else None
+
+
+# config paths a resumed run may change without changing what it learns from here on (where and how it
+# runs, logs and checkpoints; the keys --resume accepts, RESUME_MUTABLE)
+_RESUME_FREE = ("hydra", "logger", "checkpoint", "resume", "threads", "device", "compile", "speed", "export",
+                "collector.backend", "collector.num_workers")
+
+
+def run_settings_record(cfg: DictConfig) -> dict:
+    """The resolved config as plain data (what a checkpoint records of its run's settings)."""
+    return cast(dict, OmegaConf.to_container(cfg, resolve=True))
+
+
+def settings_changes(before: Mapping, after: Mapping, prefix: str = "") -> list[str]:
+    """``key: old -> new`` for every leaf that differs between two settings records, leaving out
+    :data:`_RESUME_FREE` and the ``--resume``-mutable keys (``RESUME_MUTABLE``)."""
+    from torchrl_fmirl.training.cli import RESUME_MUTABLE
+
+    out = []
+    for key in sorted(set(before) | set(after)):
+        path = f"{prefix}{key}"
+        if path in RESUME_MUTABLE or any(path == k or path.startswith(k + ".") for k in _RESUME_FREE):
+            continue
+        a, b = before.get(key), after.get(key)
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out.extend(settings_changes(a, b, path + "."))
+        elif a != b:
+            out.append(f"{path}: {a!r} -> {b!r}")
+    return out
+
+
+def recipe_job(train: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
+    """A recipe's ``train(cfg)`` as Hydra runs it, once or as each job of a sweep: with
+    ``resume=auto``, a run directory whose run finished (:func:`completed_run`) is skipped and
+    its recorded summary returned, so that rerunning a killed sweep runs only what is left (the
+    unfinished jobs continue from their checkpoints: ``TrainingRun`` resumes under ``auto``)."""
+
+    @functools.wraps(train)
+    def job(cfg: DictConfig) -> Any:
+        if OmegaConf.select(cfg, "resume") == "auto":
+            run_dir = Path(HydraConfig.get().runtime.output_dir)
+            done = completed_run(run_dir)
+            if done is not None:
+                console_logging()
+                log.info(f"{run_dir} holds a finished run (metrics.json): skipped (resume=auto)")
+                return done
+        return train(cfg)
+
+    return job
 
 
 def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
@@ -176,13 +246,14 @@ class TrainingRun:
                  allow_resume: bool | None = None, replay_buffer=None,
                  replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
         console_logging()
-        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient",
+        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient", "config",
                     "replay_buffer", "env"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
         self.cfg, self.run_dir, self.script, self.state = cfg, Path(run_dir), script, state
-        # None: as the command line asked (--resume RUN_DIR, see rewrite_resume_flag)
-        self.allow_resume = resume_requested(run_dir) if allow_resume is None else allow_resume
+        # None: as the command line asked (--resume RUN_DIR, see rewrite_resume_flag) or the config (resume=auto)
+        self.allow_resume = ((resume_requested(run_dir) or OmegaConf.select(cfg, "resume") == "auto")
+                             if allow_resume is None else allow_resume)
         self.replay_buffer = replay_buffer
         self.replay_buffer_dir = (Path(replay_buffer_dir) if replay_buffer_dir is not None
                                   else self.run_dir / "replay_buffer")
@@ -202,6 +273,9 @@ class TrainingRun:
         # recorded in every checkpoint, checked on --resume: a checkpoint of another recipe / method / student
         # (a SAC run's into a PPO run) is refused instead of its state being skipped
         self.identity = run_identity(script, cfg)
+        # the settings a checkpoint was trained with, as JSON text: resume=auto (a sweep's rerun, whose job
+        # overrides are not checked as --resume checks them) refuses a checkpoint trained with others
+        self._config_record = json.dumps(run_settings_record(cfg), sort_keys=True)
         self.demo_score = demo_score
         self.demo_anchor = demo_anchor
         self.frames, self.iteration = 0, 0
@@ -234,8 +308,9 @@ class TrainingRun:
         if not (self.ckpt_path.exists() or backup_path(self.ckpt_path).exists()):
             if self.allow_resume:
                 dropped = truncate_csv_logs(self.run_dir, -1)
-                log.info(f"resume: {self.run_dir} holds no checkpoint yet (killed before the first one); restarting "
-                      "the run from scratch" + (f", dropped {dropped} CSV row(s)" if dropped else ""))
+                if dropped or resume_requested(self.run_dir):  # resume=auto starting a job that never ran: silent
+                    log.info(f"resume: {self.run_dir} holds no checkpoint yet (killed before the first one); "
+                             "restarting the run from scratch" + (f", dropped {dropped} CSV row(s)" if dropped else ""))
             return False
         if not self.allow_resume:
             raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
@@ -245,6 +320,14 @@ class TrainingRun:
         refusal = env_change_refusal(f"--resume {self.run_dir}", ckpt.get("env"), self.env_record)
         if refusal:
             raise RuntimeError(refusal)
+        if not resume_requested(self.run_dir) and isinstance(ckpt.get("config"), str):
+            differs = settings_changes(json.loads(ckpt["config"]), json.loads(self._config_record))
+            if differs:
+                raise RuntimeError(
+                    f"resume=auto: {self.run_dir} holds a checkpoint trained with other settings ("
+                    + "; ".join(differs[:6]) + (", ..." if len(differs) > 6 else "")
+                    + "); continuing it would mix the two. Rerun with the run's own settings, continue it with "
+                    f"--resume {self.run_dir}, or choose another hydra.run.dir / sweep folder")
         buffer_from = None
         # the loaded checkpoint's own buffer (or a refusal), before any state changes
         if self.replay_buffer is not None:
@@ -286,6 +369,7 @@ class TrainingRun:
             "frames": self.frames if frames is None else frames,
             "iteration": self.iteration if iteration is None else iteration,
             "history": self.history, "rng": rng_state(), "env": self.env_record,
+            "config": self._config_record,
         }
         # what the next batch depends on besides the weights and RNGs (exact resume): the
         # simulators and pending step of the direct backend's collector, the eval env
