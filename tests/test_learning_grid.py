@@ -559,7 +559,8 @@ def test_a_sweep_is_one_multirun_per_method_into_the_cell_folders(tmp_path):
 
 def test_resume_auto_skips_a_finished_run_and_leaves_others_to_train(tmp_path, monkeypatch):
     """recipe_job under resume=auto returns the recorded summary of a finished run directory
-    without training; an unfinished one (no metrics.json) or resume=never trains."""
+    without training; an unfinished one (no metrics.json), one asked for a larger budget (a
+    rerun with more train.steps extends it) or resume=never trains."""
     from types import SimpleNamespace
 
     from omegaconf import OmegaConf
@@ -572,8 +573,11 @@ def test_resume_auto_skips_a_finished_run_and_leaves_others_to_train(tmp_path, m
                         staticmethod(lambda: SimpleNamespace(runtime=SimpleNamespace(output_dir=str(tmp_path)))))
     auto, never = OmegaConf.create({"seed": 1, "resume": "auto"}), OmegaConf.create({"seed": 2, "resume": "never"})
     assert job(auto) == {"trained": True} and calls == [1]  # nothing finished there yet
-    (tmp_path / "metrics.json").write_text(json.dumps({"summary": {"final": {"eval/return_mean": 5.0}}}))
-    assert job(auto) == {"final": {"eval/return_mean": 5.0}} and calls == [1]
+    (tmp_path / "metrics.json").write_text(json.dumps({"summary": {"final": {"eval/return_mean": 5.0}, "steps": 20}}))
+    assert job(auto) == {"final": {"eval/return_mean": 5.0}, "steps": 20} and calls == [1]
     assert job(never) == {"trained": True} and calls == [1, 2]
+    longer = OmegaConf.create({"seed": 3, "resume": "auto", "train": {"steps": 40}})  # a larger budget continues it
+    assert job(longer) == {"trained": True} and calls == [1, 2, 3]
+    assert job(OmegaConf.create({"seed": 4, "resume": "auto", "train": {"steps": 20}}))["steps"] == 20
     (tmp_path / "metrics.json").write_text("{torn")
     assert run.completed_run(tmp_path) is None

@@ -138,18 +138,30 @@ def settings_changes(before: Mapping, after: Mapping, prefix: str = "") -> list[
     return out
 
 
+def reached_budget(summary: Mapping, cfg: DictConfig) -> bool:
+    """Whether a finished run's ``summary`` covers the budget ``cfg`` asks for (its ``frames``
+    against ``collector.total_frames``, its ``steps`` against ``train.steps``): a larger budget
+    continues the run instead (the budget keys may change on resume)."""
+    for done, asked in (("frames", "collector.total_frames"), ("steps", "train.steps")):
+        want = OmegaConf.select(cfg, asked, default=None)
+        if isinstance(summary.get(done), int) and isinstance(want, int) and summary[done] < want:
+            return False
+    return True
+
+
 def recipe_job(train: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
     """A recipe's ``train(cfg)`` as Hydra runs it, once or as each job of a sweep: with
-    ``resume=auto``, a run directory whose run finished (:func:`completed_run`) is skipped and
-    its recorded summary returned, so that rerunning a killed sweep runs only what is left (the
-    unfinished jobs continue from their checkpoints: ``TrainingRun`` resumes under ``auto``)."""
+    ``resume=auto``, a run directory whose run finished (:func:`completed_run`) at this config's
+    budget (:func:`reached_budget`) is skipped and its recorded summary returned, so that
+    rerunning a killed sweep runs only what is left (the unfinished jobs continue from their
+    checkpoints: ``TrainingRun`` resumes under ``auto``, recipes/bc.py always)."""
 
     @functools.wraps(train)
     def job(cfg: DictConfig) -> Any:
         if OmegaConf.select(cfg, "resume") == "auto":
             run_dir = Path(HydraConfig.get().runtime.output_dir)
             done = completed_run(run_dir)
-            if done is not None:
+            if done is not None and reached_budget(done, cfg):
                 console_logging()
                 log.info(f"{run_dir} holds a finished run (metrics.json): skipped (resume=auto)")
                 return done
