@@ -19,10 +19,21 @@ field (:func:`conditional_actions`), a candidate for pairs whose a | s is right.
     python benchmarks/generator_fit.py                                   # pointmaze, 10 and 100 episodes
     python benchmarks/generator_fit.py --expert planner --pretrain-steps 1000
     python benchmarks/generator_fit.py --task hopper --episodes 25 --pretrain-steps 1000 4000 --expert sac
+
+With ``--solvers`` it also compares ODE solvers on the same pre-trained field and the same noise
+(a seeded draw): each ``SOLVER:STEPS``'s endpoints against a fine reference solve
+(``--reference``, default ``euler:1000``), as the RMS distance in flow space (the standardized
+joint the field lives in), beside the fit figures above and the time per ``--samples`` pairs. A
+coarser or higher-order solver that lands as close to the reference as the profile's own (the fast
+profile's ``euler:40``) samples the same distribution for the regularizer at less cost:
+
+    python benchmarks/generator_fit.py --task hopper --episodes 4 --subsample 20 --pretrain-steps 2000 \
+        --expert sac --solvers euler:40 euler:20 midpoint:10 midpoint:20
 """
 from __future__ import annotations
 
 import argparse
+import time
 
 import torch
 from hydra import compose, initialize_config_dir
@@ -56,6 +67,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--expert", default=None, metavar="KIND",
                    help="an expert of the task (pointmaze: planner; hopper, walker2d: sac) to score the generated "
                         "actions")
+    p.add_argument("--subsample", type=int, default=None, help="then one transition in every K of each episode")
+    p.add_argument("--solvers", nargs="*", default=[], metavar="SOLVER:STEPS",
+                   help="ODE solvers to compare on the same noise, e.g. euler:40 midpoint:10")
+    p.add_argument("--reference", default="euler:1000", metavar="SOLVER:STEPS",
+                   help="the fine solve the --solvers are measured against")
     p.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
                    help="recipe config overrides, e.g. discriminator.hidden_dim=512")
     return p.parse_args(argv)
@@ -90,6 +106,24 @@ def conditional_actions(disc, observation: torch.Tensor, steps: int) -> torch.Te
     return disc.denormalize(x1)[1]
 
 
+def solver_spec(text: str) -> tuple[str, int]:
+    """``"midpoint:10"`` -> ``("midpoint", 10)``."""
+    solver, _, steps = text.partition(":")
+    if solver not in ("euler", "midpoint") or not steps.isdigit() or int(steps) < 1:
+        raise SystemExit(f"--solvers/--reference: {text!r} is not SOLVER:STEPS with SOLVER euler or midpoint")
+    return solver, int(steps)
+
+
+def seeded_sample(disc, num: int, seed: int, solver: str, steps: int) -> tuple[TensorDict, torch.Tensor, float]:
+    """``num`` c = 1 pairs of ``solver`` at ``steps`` from the noise of ``seed`` (the same for every
+    solver), their flow-space joint and the solve's seconds."""
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        x = disc.sample(num, steps=steps, solver=solver, generator=torch.Generator().manual_seed(seed))
+    seconds = time.perf_counter() - t0
+    return x, torch.cat((x["observation"], x["action"]), -1), seconds
+
+
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     torch.set_num_threads(1)
@@ -101,7 +135,7 @@ def main(argv=None) -> list[dict]:
     expert = make_expert(args.task, args.expert, make_env(args.task)) if args.expert else None
     rows = []
     for episodes in args.episodes:
-        demos = subset_demonstrations(full, num_episodes=episodes)
+        demos = subset_demonstrations(full, num_episodes=episodes, subsample=args.subsample)
         obs, act, ep = (demos["observation"] - loc) / scale, demos["action"], demos["episode"]
         dist = torch.cdist(obs, obs)
         dist[ep[:, None] == ep[None, :]] = float("inf")
@@ -138,11 +172,39 @@ def main(argv=None) -> list[dict]:
                       f"state: median {row['expert_action_difference_median']:.3f} (the expert's action norm there: "
                       f"median {norm:.3f}); an action inpainted for that state instead: median "
                       f"{row['inpainted_expert_action_difference_median']:.3f}", flush=True)
+            if args.solvers:
+                row["solvers"] = compare_solvers(disc, args, loc, scale, obs, act, expert)
             rows.append(row)
             print(f"  {steps} pre-training steps: FM loss {fm_loss:.3f} | generated state -> nearest demonstration "
                   f"state: median {row['state_distance_median']:.3f} (90 % {row['state_distance_p90']:.3f}) | "
                   f"generated action vs that demonstration's: median {row['action_difference_median']:.3f}", flush=True)
     return rows
+
+
+def compare_solvers(disc, args, loc, scale, obs, act, expert) -> dict:
+    """Each of ``args.solvers`` on the same noise: its endpoints' RMS distance to the reference
+    solve's, its seconds per ``args.samples`` pairs, and the fit figures of :func:`main`."""
+    _, reference, _ = seeded_sample(disc, args.samples, args.seed, *solver_spec(args.reference))
+    out = {}
+    for text in args.solvers:
+        solver, steps = solver_spec(text)
+        g, joint, seconds = seeded_sample(disc, args.samples, args.seed, solver, steps)
+        rms = float((joint - reference).pow(2).mean().sqrt())  # per coordinate, flow space
+        g_obs = (g["denormalized", "observation"] - loc) / scale
+        d, i = torch.cdist(g_obs, obs).min(1)
+        res = {"evaluations": steps * (2 if solver == "midpoint" else 1), "endpoint_rms_vs_reference": rms,
+               "seconds": seconds, "state_distance_median": float(d.median()),
+               "action_difference_median": float((g["denormalized", "action"] - act[i]).norm(dim=-1).median())}
+        extra = ""
+        if expert is not None:
+            res["expert_action_difference_median"], _ = against_expert(
+                expert, g["denormalized", "observation"], g["denormalized", "action"])
+            extra = f" | vs the expert's action {res['expert_action_difference_median']:.3f}"
+        out[text] = res
+        print(f"    {text:>12} ({res['evaluations']:>3} field evaluations, {seconds:.3f} s): endpoints vs "
+              f"{args.reference}: RMS {rms:.4f} | nearest demonstration state {res['state_distance_median']:.3f}, "
+              f"action difference {res['action_difference_median']:.3f}{extra}", flush=True)
+    return out
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ paper, learning curves and a JSON record.
         --seeds 0 --out runs/grid > /dev/null 2>&1 &          # in the background; log: runs/grid/grid.log
 
     # the same grid as Hydra multiruns (one per method) on a launcher, its jobs side by side:
-    # joblib (local processes, --jobs per core; pip install "torchrl_fmirl[sweep]"), ray, submitit_slurm;
+    # joblib (local processes, --jobs per core; pip install "torchrl_fmirl[sweep]"), ray (RAY_ADDRESS or a
+    # local Ray; pip install "torchrl_fmirl[ray-sweep]"), submitit_slurm;
     # the cells land in the same folders (aggregate pools them alike), and a rerun after a kill skips
     # the finished jobs and continues the others from their checkpoints (the recipes' resume=auto)
     python benchmarks/learning.py sweep --tasks pointmaze hopper --methods fmirl gail drail fp \

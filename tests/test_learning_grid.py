@@ -491,47 +491,70 @@ def test_grid_folders_are_shown_without_machine_paths(tmp_path):
     assert learning.shown_path(tmp_path / "elsewhere") == "elsewhere"
 
 
-@pytest.mark.slow  # subprocess smoke: 4 cells by the runner, 4 by the sweep, then the sweep again
-def test_a_sweep_on_the_joblib_launcher_gives_the_runner_s_cells_and_aggregate(tmp_path):
-    """The grid as a Hydra multirun (`sweep`, joblib, 2 jobs at once) writes the cells the runner
-    writes: the same folders, scores and settings fingerprints, so the aggregates agree; rerun after
-    a cell lost its metrics.json, the sweep runs only that cell again (resume=auto) and skips the
-    finished ones. Catches a job's recorded command being the whole sweep's, a job folder off the
-    cell layout, and a rerun that starts finished jobs over."""
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
-    cells = ["--tasks", "pointmaze", "--methods", "fmirl", "gail", "--seeds", "0", "1", "--frames", "256"]
-    runner, swept = tmp_path / "run", tmp_path / "sweep"
-    proc = grid("run", *cells, "--out", str(runner), "--extra", *TINY, timeout=900)
+SWEEP_CELLS = ["--tasks", "pointmaze", "--methods", "fmirl", "gail", "--seeds", "0", "1", "--frames", "256"]
+
+
+@pytest.fixture(scope="module")
+def runner_grid(tmp_path_factory):
+    """The 4 smoke cells as the runner (`run`) writes them, shared by the launchers' sweep tests."""
+    out = tmp_path_factory.mktemp("runner") / "run"
+    proc = grid("run", *SWEEP_CELLS, "--out", str(out), "--extra", *TINY, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    proc = grid("sweep", *cells, "--launcher", "joblib", "--jobs", "2", "--out", str(swept), "--extra", *TINY,
-                timeout=900)
+    return out
+
+
+def _grid_rows(out: Path, docs: Path) -> list[tuple]:
+    docs.mkdir()
+    (docs / "results.md").write_text("# Measured results\n")
+    assert learning.main(["aggregate", "--out", str(out), "--only-out", "--results-md", str(docs / "results.md"),
+                          "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]) == 0
+    return sorted((r["task"], r["method"], r["frames"], r["seeds"], r["mean"], r["std"], r.get("settings"))
+                  for r in json.loads((docs / "results.json").read_text()) if r.get("kind", "final") == "final")
+
+
+def _untimed(history: list[dict]) -> list[dict]:
+    return [{k: v for k, v in row.items() if not k.startswith("time/")} for row in history]
+
+
+@pytest.mark.slow  # subprocess smoke: 4 cells by the sweep (the runner's 4 shared), then the sweep again
+@pytest.mark.parametrize("launcher", ["joblib", "ray", "submitit_local"])
+def test_a_sweep_on_a_launcher_gives_the_runner_s_cells_and_aggregate(launcher, runner_grid, tmp_path):
+    """The grid as Hydra multiruns (`sweep`: joblib, 2 jobs at once; ray: a local Ray started by the
+    launcher; submitit_local: submitit's local processes, as on SLURM) writes the cells the runner
+    writes: the same folders, training histories (every logged loss and statistic of every
+    iteration), scores and settings fingerprints, so the aggregates agree; rerun after a cell lost
+    its metrics.json, the sweep runs only that cell again (resume=auto) and leaves the finished ones
+    untouched. Catches a job's recorded command being the whole sweep's, a job folder off the cell
+    layout, a job that runs with other settings or seeds than its cell (a launcher's worker
+    environment), and a rerun that starts finished jobs over."""
+    pytest.importorskip(f"hydra_plugins.hydra_{launcher.split('_')[0]}_launcher")
+    jobs = ["--jobs", "2"] if launcher == "joblib" else []
+    swept = tmp_path / "sweep"
+    sweep = ["sweep", *SWEEP_CELLS, "--launcher", launcher, *jobs, "--out", str(swept), "--extra", *TINY]
+    proc = grid(*sweep, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     found = sorted(p.relative_to(swept) for p in swept.glob("*/*/*/seed*/metrics.json"))
-    assert found == sorted(p.relative_to(runner) for p in runner.glob("*/*/*/seed*/metrics.json")) and len(found) == 4
+    assert found == sorted(p.relative_to(runner_grid) for p in runner_grid.glob("*/*/*/seed*/metrics.json"))
+    assert len(found) == 4
     for rel in found:
-        a, b = (json.loads((root / rel).read_text())["summary"] for root in (runner, swept))
-        assert a["final"] == b["final"], rel  # the same run: seeded, one thread
-        assert b["command"].startswith("python recipes/fmirl_ppo.py") and "seed=0,1" not in b["command"]
+        a, b = (json.loads((root / rel).read_text()) for root in (runner_grid, swept))
+        assert a["summary"]["final"] == b["summary"]["final"], rel  # the same run: seeded, one thread
+        assert _untimed(a["history"]) == _untimed(b["history"]), rel
+        assert b["summary"]["command"].startswith("python recipes/fmirl_ppo.py")
+        assert "seed=0,1" not in b["summary"]["command"]
         assert json.loads((swept / rel.parent / "cell.json").read_text())["status"] == "done"
+    assert _grid_rows(swept, tmp_path / "docs_sweep") == _grid_rows(runner_grid, tmp_path / "docs_run")
 
-    def rows(out):
-        docs = tmp_path / f"docs_{out.name}"
-        docs.mkdir()
-        (docs / "results.md").write_text("# Measured results\n")
-        assert learning.main(["aggregate", "--out", str(out), "--only-out", "--results-md", str(docs / "results.md"),
-                              "--img-dir", str(docs / "img"), "--results-json", str(docs / "results.json")]) == 0
-        return sorted((r["task"], r["method"], r["frames"], r["seeds"], r["mean"], r["std"], r.get("settings"))
-                      for r in json.loads((docs / "results.json").read_text()) if r.get("kind", "final") == "final")
-
-    assert rows(swept) == rows(runner)
-
-    (swept / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").unlink()
-    proc = grid("sweep", *cells, "--launcher", "joblib", "--jobs", "2", "--out", str(swept), "--extra", *TINY,
-                timeout=900)
+    lost = swept / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json"
+    lost.unlink()
+    kept = {rel: (swept / rel).stat().st_mtime_ns for rel in found if swept / rel != lost}
+    proc = grid(*sweep, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    log = (swept / "sweep.log").read_text().split("=== ")[-2:]  # this invocation's two multiruns
-    assert sum(part.count("holds a finished run (metrics.json): skipped (resume=auto)") for part in log) == 3
-    assert (swept / "pointmaze" / "gail" / "frames256" / "seed1" / "metrics.json").exists()
+    assert {rel: (swept / rel).stat().st_mtime_ns for rel in kept} == kept  # the finished 3: not run again
+    assert lost.exists()
+    if launcher != "submitit_local":  # submitit's jobs log to their own .submitit files, not the sweep's output
+        log = (swept / "sweep.log").read_text().split("=== ")[-2:]  # this invocation's two multiruns
+        assert sum(part.count("holds a finished run (metrics.json): skipped (resume=auto)") for part in log) == 3
 
 
 def test_a_sweep_is_one_multirun_per_method_into_the_cell_folders(tmp_path):
