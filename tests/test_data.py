@@ -257,6 +257,26 @@ def test_minari_round_trip(tmp_path, monkeypatch):
     assert torch.equal(back["next", "observation"][ends], td["next", "observation"][ends])
 
 
+@pytest.mark.xfail(strict=True, reason="torchrl 0.15's MinariExperienceReplay stores its data with memmap_like, "
+                   "a contentless copy: every field reads 0 (why from_minari has its own reader)")
+def test_torchrl_minari_reader_round_trips_a_written_set(tmp_path, monkeypatch):
+    # an XPASS (strict: a failure) means torchrl's reader works: from_minari can read through it
+    _minari_backend()
+    from torchrl.data.datasets import MinariExperienceReplay
+
+    from torchrl_fmirl.data.minari_io import to_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    td = _demos()
+    td["next", "truncated"] = torch.zeros_like(td["next", "done"])
+    to_minari(td, "fmirl/synthetic/test-v0", algorithm_name="synthetic")
+    replay = MinariExperienceReplay("fmirl/synthetic/test-v0", batch_size=4, root=str(tmp_path / "torchrl"),
+                                    download=False, load_from_local_minari=True)
+    stored = replay.storage[:len(replay)]
+    assert torch.equal(stored["observation"], td["observation"])
+    assert torch.equal(stored["episode"], td["episode"])
+
+
 def test_minari_missing_dataset(tmp_path, monkeypatch):
     pytest.importorskip("minari")
     from torchrl_fmirl.data.minari_io import from_minari
