@@ -44,8 +44,9 @@ from torchrl_fmirl.training import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_fmirl.training.atomic_files import backup_path, write_bytes_atomic
 from torchrl_fmirl.training.bc_update import make_bc_update
-from torchrl_fmirl.training.checkpoint import backup_path, load_checkpoint_with_fallback, write_bytes_atomic
+from torchrl_fmirl.training.checkpoint import load_checkpoint_with_fallback
 from torchrl_fmirl.training.cli import recipe_help
 from torchrl_fmirl.training.loggers import (
     RowLogger,

@@ -16,20 +16,18 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-import torchrl_fmirl.training.checkpoint as ckpt_mod
+import torchrl_fmirl.training.replay_checkpoint as replay_mod
+from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path
 from torchrl_fmirl.training.checkpoint import (
     CheckpointLoadError,
     CheckpointMismatchError,
-    CheckpointWriteError,
-    backup_path,
     checkpoint_info,
     load_checkpoint,
     load_checkpoint_with_fallback,
-    load_paired_replay_buffer,
     run_identity,
     save_checkpoint,
-    save_checkpoint_and_replay_buffer,
 )
+from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
 
 PPO = {"recipe": "fmirl_ppo", "method": "fmirl", "student": "ppo"}
 SAC = {"recipe": "fmirl_sac", "method": "fmirl", "student": "sac"}
@@ -335,4 +333,4 @@ def test_reserving_the_replay_buffer_space_leaves_nothing_behind(tmp_path):
     path = tmp_path / "checkpoint.pt"
     save_checkpoint_and_replay_buffer({"frames": 5}, path, _buffer(5), tmp_path / "replay_buffer")
     assert not list(tmp_path.glob(".space-check.*"))
-    assert ckpt_mod._buffer_nbytes(_buffer(5)) >= 64 * 33 * 4  # the storage's capacity, not its fill
+    assert replay_mod._buffer_nbytes(_buffer(5)) >= 64 * 33 * 4  # the storage's capacity, not its fill

@@ -16,11 +16,8 @@ from tensordict import TensorDict
 
 from torchrl_fmirl._safe_files import UnsafeFileError
 from torchrl_fmirl.data import available_demonstrations, load_demonstrations, load_metadata, save_demonstrations
-from torchrl_fmirl.data.demonstrations import (
-    ManifestMismatchError,
-    rehash_demonstrations,
-    verify_manifest,
-)
+from torchrl_fmirl.data.demonstrations import rehash_demonstrations
+from torchrl_fmirl.data.manifest import ManifestMismatchError, verify_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -105,7 +102,7 @@ def test_a_symlink_anywhere_in_a_set_is_refused_and_nothing_outside_is_read(tmp_
 def test_a_symlinked_replay_buffer_storage_is_refused(tmp_path):
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-    from torchrl_fmirl.training.checkpoint import load_replay_buffer, save_replay_buffer
+    from torchrl_fmirl.training.replay_checkpoint import load_replay_buffer, save_replay_buffer
 
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(8), batch_size=2)
     rb.extend(TensorDict({"x": torch.arange(3.0)}, [3]))

@@ -85,7 +85,8 @@ def test_a_run_records_which_files_and_subset_it_trained_on(tmp_path):
     import shutil
 
     from torchrl_fmirl.data import demonstration_digest
-    from torchrl_fmirl.data.demonstrations import SHIPPED_DIR, write_manifest
+    from torchrl_fmirl.data.manifest import write_manifest
+    from torchrl_fmirl.data.store import SHIPPED_DIR
     from torchrl_fmirl.training.task import task_demonstration_record
 
     cfg = _compose("task=walker2d", "protocol=paper")

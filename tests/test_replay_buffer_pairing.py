@@ -22,15 +22,13 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-import torchrl_fmirl.training.checkpoint as ckpt_mod
+import torchrl_fmirl.training.replay_checkpoint as ckpt_mod  # the pairing's module: its save_checkpoint is patched
 from torchrl_fmirl._safe_files import UnsafeFileError
-from torchrl_fmirl.training.checkpoint import (
+from torchrl_fmirl.training.atomic_files import backup_path
+from torchrl_fmirl.training.checkpoint import load_checkpoint, load_checkpoint_with_fallback, save_checkpoint
+from torchrl_fmirl.training.replay_checkpoint import (
     ReplayBufferMismatchError,
-    backup_path,
-    load_checkpoint,
-    load_checkpoint_with_fallback,
     load_paired_replay_buffer,
-    save_checkpoint,
     save_checkpoint_and_replay_buffer,
     save_replay_buffer,
 )

@@ -36,7 +36,7 @@ from pathlib import Path
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.experts.rl import list_snapshots, load_sac_expert
 from torchrl_fmirl.training import evaluate_policy
-from torchrl_fmirl.training.checkpoint import write_bytes_atomic
+from torchrl_fmirl.training.atomic_files import write_bytes_atomic
 
 
 def level_targets(rows: list[dict], levels: int) -> list[float]:

@@ -18,12 +18,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_fmirl.data.demonstrations import (
-    SHIPPED_DIR,
-    available_demonstrations,
-    rehash_demonstrations,
-    verify_manifest,
-)
+from torchrl_fmirl.data.demonstrations import rehash_demonstrations
+from torchrl_fmirl.data.manifest import verify_manifest
+from torchrl_fmirl.data.store import SHIPPED_DIR, available_demonstrations
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -22,7 +22,7 @@ from pathlib import Path
 from torchrl_fmirl.data import collect_episodes, episode_final_success, episode_returns
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.experts.rl import list_snapshots, load_sac_expert
-from torchrl_fmirl.training.checkpoint import write_bytes_atomic
+from torchrl_fmirl.training.atomic_files import write_bytes_atomic
 
 
 def main(argv=None) -> dict:

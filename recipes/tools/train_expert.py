@@ -60,7 +60,8 @@ from torchrl_fmirl.training import (
     save_checkpoint_and_replay_buffer,
     set_rng_state,
 )
-from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY, backup_path
+from torchrl_fmirl.training.atomic_files import backup_path
+from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY
 
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
          ("next", "terminated"))

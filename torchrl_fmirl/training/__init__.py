@@ -2,18 +2,13 @@
 the config-driven builders of the discriminator, its loss and reward transform
 (:mod:`torchrl_fmirl.training.components`) and their typed config sections
 (:mod:`torchrl_fmirl.training.discriminator_configs`). The top layer of the package: nothing below imports it."""
+from torchrl_fmirl.training.atomic_files import CheckpointWriteError
 from torchrl_fmirl.training.checkpoint import (
     CheckpointLoadError,
-    ReplayBufferMismatchError,
-    find_paired_replay_buffer,
     load_checkpoint,
     load_checkpoint_with_fallback,
-    load_paired_replay_buffer,
-    load_replay_buffer,
     rng_state,
     save_checkpoint,
-    save_checkpoint_and_replay_buffer,
-    save_replay_buffer,
     set_rng_state,
 )
 from torchrl_fmirl.training.components import (
@@ -50,6 +45,14 @@ from torchrl_fmirl.training.export import (
     load_student,
 )
 from torchrl_fmirl.training.loggers import make_logger, plot_learning_curve
+from torchrl_fmirl.training.replay_checkpoint import (
+    ReplayBufferMismatchError,
+    find_paired_replay_buffer,
+    load_paired_replay_buffer,
+    load_replay_buffer,
+    save_checkpoint_and_replay_buffer,
+    save_replay_buffer,
+)
 
 register_discriminator_configs()  # the recipes' `discriminator=<kind>` options (Hydra's ConfigStore)
 register_config_resolvers()  # ${lower:...} of the recipes' yaml
@@ -65,6 +68,7 @@ __all__ = [
     "VAILDiscriminatorConfig",
     "WAILDiscriminatorConfig",
     "CheckpointLoadError",
+    "CheckpointWriteError",
     "DeployedPolicy",
     "ReplayBufferMismatchError",
     "UnsafeStudentError",

@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from torchrl_fmirl.training.checkpoint import backup_path
+from torchrl_fmirl.training.atomic_files import backup_path
 from torchrl_fmirl.training.run_dir import acquire_run_lock, holds_a_run, request_resume
 
 

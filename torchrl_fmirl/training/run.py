@@ -24,18 +24,14 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tqdm import tqdm
 
+from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path, write_bytes_atomic
 from torchrl_fmirl.training.checkpoint import (
-    CheckpointWriteError,
-    backup_path,
     load_checkpoint_with_fallback,
-    load_paired_replay_buffer,
     nan_entries,
     rng_state,
     run_identity,
     save_checkpoint,
-    save_checkpoint_and_replay_buffer,
     set_rng_state,
-    write_bytes_atomic,
 )
 from torchrl_fmirl.training.cli import from_cli
 from torchrl_fmirl.training.collectors import make_collector
@@ -59,6 +55,7 @@ from torchrl_fmirl.training.loggers import (
     plot_learning_curve,
     truncate_csv_logs,
 )
+from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
 from torchrl_fmirl.training.task import env_change_refusal, run_env_settings, task_demonstration_record
 
@@ -234,7 +231,7 @@ class TrainingRun:
             (:data:`~torchrl_fmirl.training.task.DEMO_ANCHOR`, the episodes the run trained on) or
             ``None`` (another value, e.g. a whole set's mean).
         replay_buffer: an off-policy recipe's replay buffer, saved with every checkpoint as its
-            pair (:func:`~torchrl_fmirl.training.checkpoint.save_checkpoint_and_replay_buffer`:
+            pair (:func:`~torchrl_fmirl.training.replay_checkpoint.save_checkpoint_and_replay_buffer`:
             ``replay_buffer_dir.frames-<F>.<id>`` beside ``checkpoint.pt``) and refilled by
             :meth:`resume` from the buffer of the checkpoint it loads, never another one's.
         replay_buffer_dir: where the buffer goes (default ``run_dir / "replay_buffer"``).
