@@ -46,18 +46,53 @@ def test_the_components_import_without_the_extras():
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
 
 
-def test_importing_the_components_loads_no_config_or_plotting_stack():
-    """The builders that read OmegaConf configs load on first use: `import torchrl_fmirl` must not pull in
-    hydra, omegaconf or matplotlib (an eager import in the package root would), and the lazy names resolve."""
+def test_importing_the_package_loads_nothing_but_its_version():
+    """Every public name of the root loads on first use: `import torchrl_fmirl` must import neither
+    torch, torchrl, mujoco nor the config and plotting stacks (an eager import in the root would), it
+    takes well under a second, and the lazy names resolve to the subpackages' objects."""
     import subprocess
 
-    code = ("import sys, torchrl_fmirl\n"
-            "heavy = [m for m in ('hydra', 'omegaconf', 'matplotlib', 'wandb') if m in sys.modules]\n"
+    code = ("import sys, time\n"
+            "t = time.perf_counter()\nimport torchrl_fmirl\nseconds = time.perf_counter() - t\n"
+            "heavy = [m for m in ('torch', 'torchrl', 'tensordict', 'numpy', 'mujoco', 'gymnasium', 'hydra',\n"
+            "                     'omegaconf', 'matplotlib', 'wandb') if m in sys.modules]\n"
             "assert not heavy, heavy\n"
-            "assert 'build_discriminator' in dir(torchrl_fmirl)\n"
-            "from torchrl_fmirl import components_from_config\n"
-            "assert torchrl_fmirl.components_from_config is components_from_config\n"
+            "assert seconds < 1.0, seconds\n"
+            "assert 'build_discriminator' in dir(torchrl_fmirl) and 'FMRewardTransform' in dir(torchrl_fmirl)\n"
+            "from torchrl_fmirl import FMRewardTransform, components_from_config\n"
+            "from torchrl_fmirl.transforms import FMRewardTransform as direct\n"
+            "assert FMRewardTransform is direct and torchrl_fmirl.components_from_config is components_from_config\n"
             "try:\n    torchrl_fmirl.not_a_name\nexcept AttributeError as e:\n    print('ok', e)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.startswith("ok"), proc.stderr[-2000:]
     assert "not_a_name" in proc.stdout
+
+
+def test_the_root_exports_exactly_its_lazy_names():
+    """``__all__`` is a literal for the static readers (mypy, the API reference) and ``_LAZY`` is what
+    resolves: a name added to one and not the other is either unimportable or undocumented."""
+    import torchrl_fmirl
+
+    assert sorted(torchrl_fmirl.__all__) == sorted(torchrl_fmirl._LAZY)
+    exported = {}
+    exec("from torchrl_fmirl import *", exported)  # noqa: S102
+    assert set(torchrl_fmirl.__all__) <= set(exported)
+
+
+def test_the_readme_components_snippet_runs_with_the_core_dependencies_only():
+    """The README's component example (the first ``python`` block) in a fresh interpreter where the
+    extras and the recipes' config and plotting stacks cannot be imported: the components need only
+    the core dependencies."""
+    import re
+    import subprocess
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    snippet = re.findall(r"```python\n(.*?)```", readme, flags=re.S)[0]
+    assert "from torchrl_fmirl import" in snippet
+    blocked = ("wandb", "tensorboard", "minari", "ray", "hydra", "omegaconf", "matplotlib", "tqdm")
+    code = (f"import sys\nfor m in {blocked!r}: sys.modules[m] = None\n" + snippet
+            + "\nimport math\nassert math.isfinite(losses['loss_discriminator'].item())\n"
+              "assert batch['next', 'reward'].isfinite().all()\nprint('ok')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]

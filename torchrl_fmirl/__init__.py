@@ -10,46 +10,56 @@
 
 The subpackages import one way only (``[tool.importlinter]`` in pyproject.toml, checked in CI);
 this root only re-exports, and no subpackage imports it.
+
+Every name here loads on first use (PEP 562): ``import torchrl_fmirl`` imports neither torch nor
+torchrl, so a command-line tool, a config check or ``--help`` that only touches the package
+pays for the stack it uses, and ``from torchrl_fmirl import FMRewardTransform`` costs what
+``from torchrl_fmirl.transforms import FMRewardTransform`` does.
 """
 import importlib
 from typing import TYPE_CHECKING, Any
 
 from torchrl_fmirl._version import __version__  # noqa: F401  (torchrl_fmirl.__version__)
-from torchrl_fmirl.modules import (
-    AIRLDiscriminator,
-    DRAILDiscriminator,
-    FlowMatchingDiscriminator,
-    GAILDiscriminator,
-    VAILDiscriminator,
-    WAILDiscriminator,
-)
-from torchrl_fmirl.modules.student import make_student
-from torchrl_fmirl.objectives import (
-    AdversarialDiscriminatorLoss,
-    AIRLDiscriminatorLoss,
-    FlowMatchingDiscriminatorLoss,
-    FMRegularizedPPOLoss,
-    FMRegularizedSACLoss,
-    VAILDiscriminatorLoss,
-    WAILDiscriminatorLoss,
-)
-from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
 
 if TYPE_CHECKING:
+    from torchrl_fmirl.modules import (
+        AIRLDiscriminator,
+        DRAILDiscriminator,
+        FlowMatchingDiscriminator,
+        GAILDiscriminator,
+        VAILDiscriminator,
+        WAILDiscriminator,
+    )
+    from torchrl_fmirl.modules.student import make_student
+    from torchrl_fmirl.objectives import (
+        AdversarialDiscriminatorLoss,
+        AIRLDiscriminatorLoss,
+        FlowMatchingDiscriminatorLoss,
+        FMRegularizedPPOLoss,
+        FMRegularizedSACLoss,
+        VAILDiscriminatorLoss,
+        WAILDiscriminatorLoss,
+    )
     from torchrl_fmirl.training.components import (
         build_discriminator,
         build_discriminator_loss,
         build_reward_transform,
         components_from_config,
     )
+    from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
 
-# The config-driven builders read OmegaConf configs: they load on first use, so that
-# ``import torchrl_fmirl`` (the components alone) does not import omegaconf or hydra.
+# public name -> the module it is imported from on first use
 _LAZY = {
-    "build_discriminator": "torchrl_fmirl.training.components",
-    "build_discriminator_loss": "torchrl_fmirl.training.components",
-    "build_reward_transform": "torchrl_fmirl.training.components",
-    "components_from_config": "torchrl_fmirl.training.components",
+    **dict.fromkeys(("AIRLDiscriminator", "DRAILDiscriminator", "FlowMatchingDiscriminator", "GAILDiscriminator",
+                     "VAILDiscriminator", "WAILDiscriminator"), "torchrl_fmirl.modules"),
+    "make_student": "torchrl_fmirl.modules.student",
+    **dict.fromkeys(("AdversarialDiscriminatorLoss", "AIRLDiscriminatorLoss", "FlowMatchingDiscriminatorLoss",
+                     "FMRegularizedPPOLoss", "FMRegularizedSACLoss", "VAILDiscriminatorLoss",
+                     "WAILDiscriminatorLoss"), "torchrl_fmirl.objectives"),
+    **dict.fromkeys(("DiscountedReturnNormalization", "FMRewardTransform"), "torchrl_fmirl.transforms"),
+    # these read OmegaConf configs, the only names here that import omegaconf
+    **dict.fromkeys(("build_discriminator", "build_discriminator_loss", "build_reward_transform",
+                     "components_from_config"), "torchrl_fmirl.training.components"),
 }
 
 
@@ -65,6 +75,8 @@ def __getattr__(name: str) -> Any:
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
+
+# literal, for the static readers (mypy, ruff, the API reference); a test holds it equal to _LAZY
 __all__ = [
     "AIRLDiscriminator",
     "AIRLDiscriminatorLoss",
