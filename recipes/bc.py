@@ -47,7 +47,8 @@ from torchrl_fmirl.training import (
 from torchrl_fmirl.training.atomic_files import backup_path, write_bytes_atomic
 from torchrl_fmirl.training.bc_update import make_bc_update
 from torchrl_fmirl.training.checkpoint import load_checkpoint_with_fallback
-from torchrl_fmirl.training.cli import recipe_help
+from torchrl_fmirl.training.cli import recipe_help, reproducing_command
+from torchrl_fmirl.training.guard import non_finite_entries
 from torchrl_fmirl.training.loggers import (
     RowLogger,
     close_logger,
@@ -55,12 +56,8 @@ from torchrl_fmirl.training.loggers import (
     logger_options,
     truncate_csv_logs,
 )
-from torchrl_fmirl.training.run import (
-    non_finite_entries,
-    recipe_job,
-    reproducing_command,
-    start_recipe,
-)
+from torchrl_fmirl.training.resume import recipe_job
+from torchrl_fmirl.training.run import start_recipe
 from torchrl_fmirl.training.run_dir import acquire_run_lock
 from torchrl_fmirl.training.task import (
     DEMO_ANCHOR,

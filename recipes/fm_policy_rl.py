@@ -37,11 +37,8 @@ from torchrl_fmirl import components_from_config, make_student
 from torchrl_fmirl.baselines import FlowMatchingRLPolicy, make_action_value_network, make_fm_policy_loss
 from torchrl_fmirl.envs import make_env
 from torchrl_fmirl.training.cli import recipe_cli
-from torchrl_fmirl.training.run import (
-    TrainingRun,
-    recipe_job,
-    start_recipe,
-)
+from torchrl_fmirl.training.resume import recipe_job
+from torchrl_fmirl.training.run import TrainingRun, start_recipe
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, sample_rows, update_discriminator
 from torchrl_fmirl.training.task import (
     DEMO_ANCHOR,

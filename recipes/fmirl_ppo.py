@@ -39,10 +39,10 @@ from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.cli import recipe_cli
 from torchrl_fmirl.training.collection import collector_policy
 from torchrl_fmirl.training.ppo_update import apply_speed_settings, make_ppo_update, ppo_epochs
+from torchrl_fmirl.training.resume import recipe_job
 from torchrl_fmirl.training.run import (
     NonFiniteLossError,  # noqa: F401  (re-exported: tests and users catch it from here)
     TrainingRun,
-    recipe_job,
     start_recipe,
 )
 from torchrl_fmirl.training.steps import (

@@ -41,11 +41,8 @@ from torchrl_fmirl.experts.rl import TanhMeanNetwork, make_sac_actor, make_sac_q
 from torchrl_fmirl.objectives import FMRegularizedSACLoss, GeneratedPairPool
 from torchrl_fmirl.training import DeployedPolicy
 from torchrl_fmirl.training.cli import recipe_cli
-from torchrl_fmirl.training.run import (
-    TrainingRun,
-    recipe_job,
-    start_recipe,
-)
+from torchrl_fmirl.training.resume import recipe_job
+from torchrl_fmirl.training.run import TrainingRun, start_recipe
 from torchrl_fmirl.training.steps import episode_metrics, pretrain_teacher, update_discriminator
 from torchrl_fmirl.training.task import (
     DEMO_ANCHOR,

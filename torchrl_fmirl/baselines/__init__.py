@@ -1,18 +1,15 @@
 """Baselines of the paper (Appendix G): the behaviour-cloning policies FP and DP, and the
 online-updated FM policies of the case study (Section 4.4): FM-PPO, FM-A2C and FPO."""
-from torchrl_fmirl.baselines.bc import (
-    DDPMBCLoss,
+from torchrl_fmirl.baselines.action_models import (
     DiffusionActionModel,
     DiffusionBCPolicy,
     FlowMatchingActionModel,
-    FlowMatchingBCLoss,
     FlowMatchingBCPolicy,
     StateConditionedField,
     acting_deterministically,
-    make_bc_loss,
-    make_bc_policy,
     make_beta_schedule,
 )
+from torchrl_fmirl.baselines.bc import DDPMBCLoss, FlowMatchingBCLoss, make_bc_loss, make_bc_policy
 from torchrl_fmirl.baselines.fm_density import cfm_losses, flow_log_prob, rademacher_probes
 from torchrl_fmirl.baselines.fm_policy import (
     FlowMatchingActionSampler,

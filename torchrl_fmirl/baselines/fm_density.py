@@ -12,7 +12,7 @@ from typing import Literal
 import torch
 
 from torchrl_fmirl._validation import check_last_dim
-from torchrl_fmirl.baselines.bc import FlowMatchingActionModel
+from torchrl_fmirl.baselines.action_models import FlowMatchingActionModel
 from torchrl_fmirl.modules.flow_path import interpolate, target_velocity
 
 TraceEstimator = Literal["hutchinson", "exact"]

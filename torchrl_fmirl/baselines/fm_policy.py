@@ -2,7 +2,7 @@
 Table 5, Appendix D) as torchrl pieces: FM-PPO, FM-A2C and FPO.
 
 All three act with ONE policy, :class:`FlowMatchingRLPolicy`: the FP behaviour-cloning model of
-:mod:`torchrl_fmirl.baselines.bc` (:class:`~torchrl_fmirl.baselines.bc.FlowMatchingActionModel`,
+:mod:`torchrl_fmirl.baselines.action_models` (:class:`~torchrl_fmirl.baselines.action_models.FlowMatchingActionModel`,
 the residual field ``v_θ(a_t, t, s)`` and torchrl's ``FlowMatchingModel`` Euler sampler) used as
 a stochastic policy: ``ξ ~ N(0, I)``, ``a = Φ_θ(ξ; s)`` by ``K`` Euler steps of
 ``da/dt = v_θ(a, t, s)`` from ``t = 0`` to ``1`` (Eq. 19; the paper's "reparameterization
@@ -20,7 +20,7 @@ from torch import nn
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_fmirl._validation import check_last_dim
-from torchrl_fmirl.baselines.bc import FlowMatchingActionModel, StateConditionedField
+from torchrl_fmirl.baselines.action_models import FlowMatchingActionModel, StateConditionedField
 
 
 class FlowMatchingActionSampler(nn.Module):

@@ -1,6 +1,7 @@
 """The recipes' command line: ``--resume RUN_DIR`` rewritten into the run's recorded overrides
 (each checked against the recipe's schema, never code from the run directory), ``--config-dir``,
-``--help``'s extra lines, and whether a config error ends the command with one line."""
+``--help``'s extra lines, whether a config error ends the command with one line, and the command
+that reproduces this process (:func:`reproducing_command`)."""
 from __future__ import annotations
 
 import inspect
@@ -344,3 +345,22 @@ def from_cli() -> bool:
     """Whether this process runs a recipe's console command (:func:`recipe_cli`): a config error
     then ends it with one line, not a traceback."""
     return _FROM_CLI
+
+
+def reproducing_command(script: str) -> str:
+    """The command that reruns this process with its arguments: ``python <script> ...`` (the
+    recipe's path in a checkout) when it was started as a script, the console command
+    (``fmirl-ppo ...``) when it was started as one. For a job of a multirun (``-m``), the job's
+    own overrides (Hydra's ``overrides.task``: ``task=hopper seed=1 ...``), not the sweep's."""
+    launcher = Path(sys.argv[0]).name
+    head = [launcher] if launcher.startswith("fmirl-") and not launcher.endswith(".py") else ["python", script]
+    args = sys.argv[1:]
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        from hydra.types import RunMode
+
+        hc = HydraConfig.get()
+        if hc.mode == RunMode.MULTIRUN:
+            args = list(hc.overrides.task)
+    return " ".join([*head, *args])

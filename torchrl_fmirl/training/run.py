@@ -1,9 +1,11 @@
-"""The run of a recipe: :func:`start_recipe` (config check, seeds, threads, device), the
-non-finite-loss guard, and :class:`TrainingRun`, the bookkeeping of one run directory (history,
-logger, evaluation, atomic checkpoints, resume, final artefacts). The recipes keep only their
-training loop; the task's env and demonstrations are in :mod:`~torchrl_fmirl.training.task`,
-the collectors in :mod:`~torchrl_fmirl.training.collectors`, the command line in
-:mod:`~torchrl_fmirl.training.cli`, the console in :mod:`~torchrl_fmirl.training.console`.
+"""The run of a recipe: :func:`start_recipe` (config check, seeds, threads, device) and
+:class:`TrainingRun`, the bookkeeping of one run directory (history, logger, evaluation, atomic
+checkpoints, resume, final artefacts). The recipes keep only their training loop; the task's env
+and demonstrations are in :mod:`~torchrl_fmirl.training.task`, the collectors in
+:mod:`~torchrl_fmirl.training.collectors`, the non-finite-loss guard in
+:mod:`~torchrl_fmirl.training.guard`, what resuming may change in
+:mod:`~torchrl_fmirl.training.resume`, the command line in :mod:`~torchrl_fmirl.training.cli`,
+the console in :mod:`~torchrl_fmirl.training.console`.
 """
 from __future__ import annotations
 
@@ -11,7 +13,6 @@ import functools
 import json
 import os
 import random
-import sys
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -27,13 +28,12 @@ from tqdm import tqdm
 from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path, write_bytes_atomic
 from torchrl_fmirl.training.checkpoint import (
     load_checkpoint_with_fallback,
-    nan_entries,
     rng_state,
     run_identity,
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_fmirl.training.cli import from_cli
+from torchrl_fmirl.training.cli import from_cli, reproducing_command
 from torchrl_fmirl.training.collectors import make_collector
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.console import (
@@ -46,6 +46,7 @@ from torchrl_fmirl.training.console import (
 )
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
+from torchrl_fmirl.training.guard import NonFiniteLossError, guarded_total_loss, non_finite_entries
 from torchrl_fmirl.training.loggers import (
     RowLogger,
     close_logger,
@@ -56,6 +57,7 @@ from torchrl_fmirl.training.loggers import (
     truncate_csv_logs,
 )
 from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
+from torchrl_fmirl.training.resume import run_settings_record, settings_changes
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
 from torchrl_fmirl.training.task import env_change_refusal, run_env_settings, task_demonstration_record
 
@@ -74,97 +76,6 @@ def select_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"config: device={name!r} but torch sees no CUDA device; use device=cpu or auto")
     return device
-
-
-def reproducing_command(script: str) -> str:
-    """The command that reruns this process with its arguments: ``python <script> ...`` (the
-    recipe's path in a checkout) when it was started as a script, the console command
-    (``fmirl-ppo ...``) when it was started as one. For a job of a multirun (``-m``), the job's
-    own overrides (Hydra's ``overrides.task``: ``task=hopper seed=1 ...``), not the sweep's."""
-    launcher = Path(sys.argv[0]).name
-    head = [launcher] if launcher.startswith("fmirl-") and not launcher.endswith(".py") else ["python", script]
-    args = sys.argv[1:]
-    if HydraConfig.initialized():
-        from hydra.types import RunMode
-
-        hc = HydraConfig.get()
-        if hc.mode == RunMode.MULTIRUN:
-            args = list(hc.overrides.task)
-    return " ".join([*head, *args])
-
-
-def completed_run(run_dir: str | os.PathLike) -> dict | None:
-    """The summary of the finished run in ``run_dir`` (its ``metrics.json``, written last by
-    :meth:`TrainingRun.finish` and by recipes/bc.py), or ``None`` when it has not finished."""
-    path = Path(run_dir) / "metrics.json"
-    if not path.is_file():
-        return None
-    try:
-        summary = json.loads(path.read_text()).get("summary")
-    except (ValueError, AttributeError):
-        return None
-    return summary if isinstance(summary, dict) else None
-
-
-# config paths a resumed run may change without changing what it learns from here on (where and how it
-# runs, logs and checkpoints; the keys --resume accepts, RESUME_MUTABLE)
-_RESUME_FREE = ("hydra", "logger", "checkpoint", "resume", "threads", "device", "compile", "speed", "export",
-                "collector.backend", "collector.num_workers")
-
-
-def run_settings_record(cfg: DictConfig) -> dict:
-    """The resolved config as plain data (what a checkpoint records of its run's settings)."""
-    return cast(dict, OmegaConf.to_container(cfg, resolve=True))
-
-
-def settings_changes(before: Mapping, after: Mapping, prefix: str = "") -> list[str]:
-    """``key: old -> new`` for every leaf that differs between two settings records, leaving out
-    :data:`_RESUME_FREE` and the ``--resume``-mutable keys (``RESUME_MUTABLE``)."""
-    from torchrl_fmirl.training.cli import RESUME_MUTABLE
-
-    out = []
-    for key in sorted(set(before) | set(after)):
-        path = f"{prefix}{key}"
-        if path in RESUME_MUTABLE or any(path == k or path.startswith(k + ".") for k in _RESUME_FREE):
-            continue
-        a, b = before.get(key), after.get(key)
-        if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out.extend(settings_changes(a, b, path + "."))
-        elif a != b:
-            out.append(f"{path}: {a!r} -> {b!r}")
-    return out
-
-
-def reached_budget(summary: Mapping, cfg: DictConfig) -> bool:
-    """Whether a finished run's ``summary`` covers the budget ``cfg`` asks for (its ``frames``
-    against ``collector.total_frames``, its ``steps`` against ``train.steps``): a larger budget
-    continues the run instead (the budget keys may change on resume)."""
-    for done, asked in (("frames", "collector.total_frames"), ("steps", "train.steps")):
-        want = OmegaConf.select(cfg, asked, default=None)
-        if isinstance(summary.get(done), int) and isinstance(want, int) and summary[done] < want:
-            return False
-    return True
-
-
-def recipe_job(train: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
-    """A recipe's ``train(cfg)`` as Hydra runs it, once or as each job of a sweep: with
-    ``resume=auto``, a run directory whose run finished (:func:`completed_run`) at this config's
-    budget (:func:`reached_budget`) is skipped and its recorded summary returned, so that
-    rerunning a killed sweep runs only what is left (the unfinished jobs continue from their
-    checkpoints: ``TrainingRun`` resumes under ``auto``, recipes/bc.py always)."""
-
-    @functools.wraps(train)
-    def job(cfg: DictConfig) -> Any:
-        if OmegaConf.select(cfg, "resume") == "auto":
-            run_dir = Path(HydraConfig.get().runtime.output_dir)
-            done = completed_run(run_dir)
-            if done is not None and reached_budget(done, cfg):
-                console_logging()
-                log.info(f"{run_dir} holds a finished run (metrics.json): skipped (resume=auto)")
-                return done
-        return train(cfg)
-
-    return job
 
 
 def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
@@ -186,33 +97,6 @@ def start_recipe(cfg: DictConfig, recipe: str) -> tuple[Path, torch.device]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     return run_dir, select_device(cfg.get("device", "cpu"))
-
-
-class NonFiniteLossError(FloatingPointError):
-    """A loss (or a state about to be checkpointed) became NaN/inf. The last good checkpoint is
-    never written over: it stays as it was, and the message says where it is."""
-
-
-def guarded_total_loss(losses: TensorDictBase, what: str, iteration: int, on_error: Callable[[], Any]):
-    """Sum of the ``loss_*`` entries; if any is NaN/inf, call ``on_error()`` (which must not write
-    over the last good checkpoint; it may return a sentence saying where the last good state
-    is) and stop the run naming the quantity and the iteration."""
-    terms = {k: cast(torch.Tensor, v) for k, v in losses.items() if k.startswith("loss_")}
-    if not terms:
-        raise ValueError(f"{what}: the loss module returned no loss_* entries (keys: {list(losses.keys())})")
-    for key, value in terms.items():
-        if not torch.isfinite(value).all():
-            where = on_error()
-            raise NonFiniteLossError(
-                f"{what}: {key} = {float(value.detach())} at iteration {iteration}; "
-                + (where if isinstance(where, str) else "no checkpoint was written over")
-            )
-    return sum(terms.values())
-
-
-# names of the tensors of a nested state holding NaN (+-inf is legit: unbounded action spaces); the
-# checkpoint loader's own check, used by the NaN guard before a checkpoint is written
-non_finite_entries = nan_entries
 
 
 class TrainingRun:
@@ -255,7 +139,7 @@ class TrainingRun:
                  allow_resume: bool | None = None, replay_buffer=None,
                  replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
         console_logging()
-        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "transient", "config",
+        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "config",
                     "replay_buffer", "env"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
@@ -357,10 +241,6 @@ class TrainingRun:
                 obj.load_state_dict(ckpt[name])
         self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
         set_rng_state(ckpt["rng"])
-        for name, attrs in ckpt.get("transient", {}).items():  # checkpoints of older versions: plain attributes
-            if self.state.get(name) is not None:
-                for attr, value in attrs.items():
-                    setattr(self.state[name], attr, value.clone())
         if ckpt.get("eval_env") and self.eval_env is not None:
             set_env_state(self.eval_env, ckpt["eval_env"])
         self._resumed_rng, self._resumed_collector = ckpt["rng"], ckpt.get("collector") or None
