@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from conftest import compose_recipe
 from torchrl_fmirl import (
     DiscountedReturnNormalization,
     FlowMatchingDiscriminator,
@@ -26,7 +27,6 @@ from torchrl_fmirl.modules import sample_times
 from torchrl_fmirl.testing import make_discriminator_batch, make_rollout, make_transitions
 from torchrl_fmirl.training import load_checkpoint, load_student
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 OBS, ACT = 5, 2
 
 
@@ -72,24 +72,8 @@ def maze_demos():
 
 
 def compose(*overrides):
-    """Compose the recipe's Hydra config (as the command line would) and validate it."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    from torchrl_fmirl.training.config_schema import check_config
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
-        cfg = hydra_compose(config_name="fmirl_ppo", overrides=list(overrides))
-    check_config(cfg, "fmirl_ppo")
-    return cfg
-
-
-def compose_cfg(*overrides, recipe="fmirl_ppo"):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
-        return hydra_compose(config_name=recipe, overrides=list(overrides))
+    """The PPO recipe's config (as the command line would compose it), validated."""
+    return compose_recipe(*overrides, check=True)
 
 
 def schema(*overrides, recipe="fmirl_ppo"):
@@ -97,7 +81,7 @@ def schema(*overrides, recipe="fmirl_ppo"):
     from torchrl_fmirl.training.config_schema import check_config
 
 
-    check_config(compose_cfg(*overrides, recipe=recipe), recipe)
+    check_config(compose_recipe(*overrides, recipe=recipe), recipe)
 
 
 @functools.cache
@@ -154,7 +138,7 @@ def scaled_actions(td):
 def task_demos(*overrides):
     from torchrl_fmirl.training.task import load_task_demonstrations
 
-    return load_task_demonstrations(compose_cfg(*overrides))
+    return load_task_demonstrations(compose_recipe(*overrides))
 
 
 def bytes_file(name: str, content: bytes) -> Path:

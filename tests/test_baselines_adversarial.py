@@ -351,13 +351,9 @@ def test_separation_of_the_new_baselines_on_the_2d_toy(kind):
 # ---------------------------------------------------------------------------- factory
 def _compose(method):
     """The recipe's config for a method (no recipe import, no recipe-side validation)."""
-    from pathlib import Path
+    from conftest import compose_recipe
 
-    from hydra import compose, initialize_config_dir
-
-    config_dir = Path(__file__).resolve().parents[1] / "recipes" / "config"
-    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-        return compose(config_name="fmirl_ppo", overrides=[f"method={method}", "task=pointmaze", "profile=fast"])
+    return compose_recipe(f"method={method}", "task=pointmaze", "profile=fast")
 
 
 @pytest.mark.parametrize("method", ["fmirl", "gail", "drail", "airl", "wail", "vail"])

@@ -12,6 +12,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+import conftest
 from torchrl_fmirl.baselines import (
     DDPMBCLoss,
     FlowMatchingBCLoss,
@@ -186,11 +187,7 @@ def test_toy_loss_decreases_and_samples_are_bimodal(kind):
 
 
 # ------------------------------------------------------------------ recipe smoke test
-TINY = [
-    "train.steps=40", "train.batch_size=64", "network.hidden_dim=32", "network.num_layers=1",
-    "fp.steps=4", "dp.num_steps=8", "eval.interval_steps=20", "eval.episodes=1", "eval.final_episodes=2",
-    "task.max_episode_steps=30", "checkpoint.interval_steps=20",
-]
+TINY = conftest.TINY["bc"]
 
 
 @pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
@@ -303,7 +300,7 @@ def test_fast_inference_acts_as_the_full_field(kind, mode, time_embedding):
 @pytest.mark.parametrize("kind", KINDS)
 def test_fast_inference_check_catches_a_wrong_time_grid(kind, monkeypatch):
     """The comparison above fails for a kernel conditioned on the time grid shifted by one step."""
-    from torchrl_fmirl.baselines.bc import StateConditionedField
+    from torchrl_fmirl.baselines.action_models import StateConditionedField
 
     torch.manual_seed(3)
     policy = small_policy(kind, ds=4, da=3, steps=25)
@@ -327,7 +324,7 @@ def test_the_two_feature_time_embedding_barely_tells_times_apart():
     bounded feature: at initialization its 2 normalized features are ±(1, −1) up to the affine part
     at every t, against the sinusoidal embedding's distinct features. Catches the option building
     the sinusoidal embedding, or a LayerNorm over more than the 2 features."""
-    from torchrl_fmirl.baselines.bc import StateConditionedField, TwoFeatureTimeEmbedding
+    from torchrl_fmirl.baselines.action_models import StateConditionedField, TwoFeatureTimeEmbedding
 
     torch.manual_seed(0)
     emb = TwoFeatureTimeEmbedding(8)

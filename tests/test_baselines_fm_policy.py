@@ -2,9 +2,6 @@
 FM-PPO, FM-A2C and FPO losses on synthetic TensorDicts, the FM-PPO density (Eq. 21), FPO's ratio,
 and subprocess smoke runs of recipes/fm_policy_rl.py."""
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -234,9 +231,6 @@ def test_bad_arguments():
 
 
 # ------------------------------------------------------------------------------- recipe
-TINY = ["task=pointmaze", "collector.total_frames=256", "collector.frames_per_batch=128", "env.num_envs=2",
-        "optim.epochs=2", "optim.num_minibatches=2", "policy.steps=4", "policy.hidden_dim=32",
-        "critic.hidden_sizes=[32,32]", "eval.episodes=1", "eval.final_episodes=1", "eval.interval_frames=128"]
 LEARNED = ["reward=learned", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
            "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=5",
            "learned_reward.num_samples=4"]
@@ -245,13 +239,11 @@ LEARNED = ["reward=learned", "discriminator.hidden_dim=32", "discriminator.num_l
 @pytest.mark.slow  # subprocess smoke: run by `python -m pytest -m slow` (.ci/run's second step)
 @pytest.mark.parametrize("algo,reward", [("fm_ppo", "true"), ("fm_a2c", "true"), ("fpo", "true"), ("fpo", "learned")])
 def test_recipe_smoke_pointmaze(algo, reward, tmp_path):
+    from conftest import run_recipe
+
     run_dir = tmp_path / f"{algo}_{reward}"
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    args = [f"algo={algo}", *TINY, *(LEARNED if reward == "learned" else ["reward=true"])]
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "fm_policy_rl.py"), *args,
-                           f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    run_recipe("fm_policy_rl", [f"algo={algo}", *(LEARNED if reward == "learned" else ["reward=true"])], run_dir,
+               timeout=120)
     for name in ("checkpoint.pt", "metrics.json", "learning_curve.png", "hydra/config.yaml"):
         assert (run_dir / name).exists(), name
     metrics = json.loads((run_dir / "metrics.json").read_text())

@@ -6,22 +6,19 @@ from __future__ import annotations
 import re
 import time
 import traceback
-from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
+from conftest import CONFIG_DIR, compose_recipe
 from torchrl_fmirl.training.config_schema import SCHEMAS, check_config
 from torchrl_fmirl.training.config_specs import Float, Int, List, Nullable, OneOf
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 TASKS = sorted(p.stem for p in (CONFIG_DIR / "task").glob("*.yaml"))
 
 
 def _compose(recipe, *overrides):
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name=recipe, overrides=list(overrides))
+    return compose_recipe(*overrides, recipe=recipe)
 
 
 def _refusal(recipe, *overrides) -> ValueError:

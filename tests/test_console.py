@@ -46,7 +46,7 @@ def test_messages_reach_stdout_outside_hydra(capsys, monkeypatch):
 
 def test_metrics_record_the_command_the_run_was_started_with(monkeypatch):
     # an installed user reruns `fmirl-ppo ...`, not a path inside a checkout they do not have
-    from torchrl_fmirl.training.run import reproducing_command
+    from torchrl_fmirl.training.cli import reproducing_command
 
     monkeypatch.setattr("sys.argv", ["/venv/bin/fmirl-ppo", "task=hopper", "seed=1"])
     assert reproducing_command("recipes/fmirl_ppo.py") == "fmirl-ppo task=hopper seed=1"

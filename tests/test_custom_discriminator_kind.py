@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 
+from conftest import compose_recipe
 from torchrl_fmirl.modules.gail import GAILDiscriminator
 from torchrl_fmirl.modules.wail import WAILDiscriminator
 from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss
@@ -23,7 +23,6 @@ from torchrl_fmirl.training.config_specs import NONNEG, SIZES
 from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, spec_field
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG_DIR = ROOT / "recipes" / "config"
 
 
 class TwinGAIL(GAILDiscriminator):
@@ -58,15 +57,10 @@ def registered():
         ConfigStore.instance().repo[group].pop("twin_gail.yaml", None)
 
 
-def _compose(*overrides):
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name="fmirl_ppo", overrides=list(overrides))
-
-
 def test_a_registered_kind_is_selected_checked_and_built(registered):
     # catches the schema's kind list frozen at import (the kind refused) and its keys not reaching
     # the constructors
-    cfg = _compose("discriminator=twin_gail", "fm.coeff=0", "task=hopper", "discriminator.label_smoothing=0.2")
+    cfg = compose_recipe("discriminator=twin_gail", "fm.coeff=0", "task=hopper", "discriminator.label_smoothing=0.2")
     check_config(cfg, "fmirl_ppo")
     parts = components.components_from_config(cfg, 11, 3)
     assert parts.kind == "twin_gail" and type(parts.discriminator) is TwinGAIL
@@ -79,18 +73,18 @@ def test_a_registered_kind_is_selected_checked_and_built(registered):
 
 
 def test_method_runs_a_registered_kind_as_a_baseline(registered):
-    cfg = _compose("method=twin_gail", "task=hopper")
+    cfg = compose_recipe("method=twin_gail", "task=hopper")
     check_config(cfg, "fmirl_ppo")
     assert (cfg.algorithm, cfg.reward.type, cfg.fm.coeff, cfg.discriminator.kind) == ("twin_gail", "gail", 0.0,
                                                                                      "twin_gail")
 
 
 def test_a_registered_kinds_values_are_range_checked(registered):
-    cfg = _compose("discriminator=twin_gail", "fm.coeff=0", "discriminator.label_smoothing=-1")
+    cfg = compose_recipe("discriminator=twin_gail", "fm.coeff=0", "discriminator.label_smoothing=-1")
     with pytest.raises(ValueError, match="discriminator.label_smoothing"):
         check_config(cfg, "fmirl_ppo")
     with pytest.raises(ValueError, match="fm.coeff > 0 needs the FM generator"):
-        check_config(_compose("discriminator=twin_gail"), "fmirl_ppo")
+        check_config(compose_recipe("discriminator=twin_gail"), "fmirl_ppo")
 
 
 def test_registration_refuses_what_it_could_not_build(registered):

@@ -26,6 +26,8 @@ from pathlib import Path
 import pytest
 import torch
 
+import conftest
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_ppo.py"
 
@@ -147,12 +149,10 @@ def test_wandb_ledger_sends_each_scalar_once(tmp_path):
 
 
 # ---------------------------------------------------------------- SIGKILL and resume (slow)
+# the PPO recipe's tiny run (conftest.TINY), longer, checkpointing every batch
 TINY = [
-    "task=pointmaze", "seed=3", "collector.frames_per_batch=256", "collector.total_frames=2048", "env.num_envs=2",
-    "ppo.epochs=3", "ppo.num_minibatches=4", "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32",
-    "discriminator.num_layers=2", "discriminator.updates_per_batch=4", "discriminator.batch_size=64",
-    "discriminator.pretrain_steps=20", "reward.num_samples=4", "fm.steps=4", "fm.num_generated=64",
-    "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=2", "eval.interval_frames=768",
+    *conftest.TINY["fmirl_ppo"], "seed=3", "collector.total_frames=2048", "ppo.epochs=3",
+    "discriminator.updates_per_batch=4", "discriminator.pretrain_steps=20", "eval.interval_frames=768",
     "checkpoint.interval_batches=1", "threads=1", "logger.backend=csv",
     "reward.normalize=true",  # its running return of the open episodes is state too
 ]

@@ -1,11 +1,12 @@
 """The teacher flow model: path, time sampling, ODE, vector field, FlowMatchingDiscriminator."""
+import functools
 import math
 
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
 
-from torchrl_fmirl import FlowMatchingDiscriminator
+import conftest
 from torchrl_fmirl.modules import ConditionalVectorField, integrate, interpolate, sample_times, target_velocity
 from torchrl_fmirl.testing import make_transitions
 
@@ -83,11 +84,7 @@ def test_vector_field_shapes_and_shared_labels():
     assert not torch.allclose(both[0], both[1])  # the label matters
 
 
-def make_disc(**kw):
-    kw.setdefault("hidden_dim", 32)
-    kw.setdefault("num_layers", 2)
-    kw.setdefault("num_samples", 8)
-    return FlowMatchingDiscriminator(OBS, ACT, **kw)
+make_disc = functools.partial(conftest.make_disc, OBS, ACT, num_samples=8)
 
 
 def test_distance_shapes():

@@ -112,7 +112,9 @@ def test_installed_commands_train_the_default_and_a_user_task(installed):
     import yaml
     from omegaconf import OmegaConf
 
-    from test_recipes import TINY
+    import conftest
+
+    TINY = conftest.TINY["fmirl_ppo"]
 
     venv, work = installed
     where = _command(venv, work, "python", "-c", "import torchrl_fmirl.recipes.fmirl_ppo as m; print(m.__file__)")

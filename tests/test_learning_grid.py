@@ -13,7 +13,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "learning.py"
-TINY = [  # tests/test_recipes.py's TINY, plus no teacher pre-training and short eval episodes
+TINY = [  # conftest.TINY["fmirl_ppo"] in the runner's --extra form (a method: prefix scopes a key to a method; no
+    # task=, the runner sets it), plus no teacher pre-training and short eval episodes
     "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
     "ppo.hidden_sizes=[32,32]", "fmirl:discriminator.hidden_dim=32", "fmirl:discriminator.num_layers=2",
     "gail:discriminator.hidden_sizes=[32]",  # each kind's section has its own size keys
@@ -186,17 +187,14 @@ def test_bad_cli_input_is_refused_with_a_clear_message(tmp_path, args, message):
     assert not list((tmp_path / "g").glob("*/*"))  # nothing ran
 
 
-def test_every_registry_entry_composes_with_its_recipe_config():
+def test_every_registry_entry_composes_with_its_recipe_config(compose):
     """The registry's overrides (plus the grid's task/seed/budget ones) are valid for each recipe."""
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        for name, m in learning.METHODS.items():
-            budget = "collector.total_frames=1000" if m.budget == "frames" else "train.steps=10"
-            cfg = compose(Path(m.recipe).stem, overrides=[*m.overrides, "task=hopper", "seed=1", budget])
-            assert cfg.task.name == "hopper" and cfg.seed == 1, name
-            assert (cfg.collector.total_frames if m.budget == "frames" else cfg.train.steps) in (1000, 10), name
-            assert cfg.get("algorithm", cfg.get("policy")) == {"fmirl_sac": "fmirl"}.get(name, name), name
+    for name, m in learning.METHODS.items():
+        budget = "collector.total_frames=1000" if m.budget == "frames" else "train.steps=10"
+        cfg = compose(*m.overrides, "task=hopper", "seed=1", budget, recipe=Path(m.recipe).stem)
+        assert cfg.task.name == "hopper" and cfg.seed == 1, name
+        assert (cfg.collector.total_frames if m.budget == "frames" else cfg.train.steps) in (1000, 10), name
+        assert cfg.get("algorithm", cfg.get("policy")) == {"fmirl_sac": "fmirl"}.get(name, name), name
 
 
 def test_score_at_frames_and_first_reaching():
@@ -336,15 +334,13 @@ def _write_config(run_dir: Path, cfg: dict) -> Path:
 
 
 @pytest.mark.parametrize("method", ["fmirl", "gail", "vail"])
-def test_runs_recorded_with_the_flat_discriminator_section_pool_with_new_runs(tmp_path, method):
+def test_runs_recorded_with_the_flat_discriminator_section_pool_with_new_runs(tmp_path, method, compose):
     # a grid spans sessions: cells run before the per-kind discriminator sections (one flat section
     # holding every kind's keys, the MLP kinds' keys prefixed) must keep their settings fingerprint
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        new = OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=[f"method={method}"]))
-        fm = OmegaConf.to_container(compose(config_name="fmirl_ppo"))["discriminator"]
+    new = OmegaConf.to_container(compose(f"method={method}"))
+    fm = OmegaConf.to_container(compose())["discriminator"]
     own = dict(new["discriminator"])
     flat = {**fm, "kind": own["kind"], "lr": own["lr"], "updates_per_batch": own["updates_per_batch"],
             "mlp_hidden_sizes": own.get("hidden_sizes", [256, 256]), "airl_state_only": False,
@@ -358,14 +354,12 @@ def test_runs_recorded_with_the_flat_discriminator_section_pool_with_new_runs(tm
     assert learning.run_settings(_write_config(tmp_path / "changed", changed)) != same
 
 
-def test_runs_recorded_before_a_key_was_added_pool_with_runs_at_its_neutral_value(tmp_path):
+def test_runs_recorded_before_a_key_was_added_pool_with_runs_at_its_neutral_value(tmp_path, compose):
     # demos.subsample arrived after grid cells had run: a config without it must fingerprint as one
     # holding its neutral value, and a value that acts on the run must still tell runs apart
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        new = OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=["task=pointmaze"]))
+    new = OmegaConf.to_container(compose("task=pointmaze"))
     assert {"subsample", "subsample_seed"} <= set(new["demos"])
     old = {**new, "demos": {k: v for k, v in new["demos"].items() if k not in ("subsample", "subsample_seed")}}
     same = learning.run_settings(_write_config(tmp_path / "old", old))
@@ -428,37 +422,29 @@ def test_the_table_shows_the_default_settings_not_a_study_run_the_same_day(rever
     assert best[("pointmaze", "fmirl")][1] is exact[1]
 
 
-def test_a_presets_demo_subsample_is_the_default_of_demos_subsample(tmp_path):
+def test_a_presets_demo_subsample_is_the_default_of_demos_subsample(tmp_path, compose):
     # a task preset's demo_subsample reaches demos.subsample (the recipes read only the latter), the
     # schema accepts it, and a run given the same subset on the command line is the same run
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from torchrl_fmirl.training.config_schema import check_config
-
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        preset = compose(config_name="fmirl_ppo", overrides=["task=hopper", "+task.demo_subsample=20"])
-        given = compose(config_name="fmirl_ppo", overrides=["task=hopper", "demos.subsample=20"])
+    preset = compose("task=hopper", "+task.demo_subsample=20", check=True)
+    given = compose("task=hopper", "demos.subsample=20")
     assert preset.demos.subsample == 20 and given.demos.subsample == 20
-    check_config(preset, "fmirl_ppo")
     fingerprints = [learning.run_settings(_write_config(tmp_path / name, OmegaConf.to_container(cfg)))
                     for name, cfg in (("preset", preset), ("given", given))]
     assert fingerprints[0] == fingerprints[1]
 
 
-def test_the_embedded_default_trains_what_its_measured_comparison_ran():
+def test_the_embedded_default_trains_what_its_measured_comparison_ran(compose):
     # docs/results.md's comparison behind the default ran `task=hopper` with the subset, budget and
     # reward as overrides: the preset must compose to that same config (beyond its own task
     # section), or the README's numbers describe another run; and profile fast keeps 5 elsewhere
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
     measured = ["task=hopper", "demos.num_episodes=4", "demos.subsample=20", "collector.total_frames=204800",
                 "reward.offset=2", "reward.logit_clip=2"]
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        default, given = (OmegaConf.to_container(compose(config_name="fmirl_ppo", overrides=o), resolve=True)
-                          for o in ([], measured))
-        hopper = compose(config_name="fmirl_ppo", overrides=["task=hopper"])
+    default, given = (OmegaConf.to_container(compose(*o), resolve=True) for o in ([], measured))
+    hopper = compose("task=hopper")
     assert default["task"]["name"] == "hopper" and default["task"]["demo_subsample"] == 20
     default.pop("task"), given.pop("task")
     assert default == given
@@ -588,7 +574,7 @@ def test_resume_auto_skips_a_finished_run_and_leaves_others_to_train(tmp_path, m
 
     from omegaconf import OmegaConf
 
-    import torchrl_fmirl.training.run as run
+    import torchrl_fmirl.training.resume as run
 
     calls = []
     job = run.recipe_job(lambda cfg: calls.append(cfg.seed) or {"trained": True})

@@ -1,37 +1,20 @@
 """End-to-end smoke tests of recipes/fmirl_sac.py (subprocesses): the off-policy FM-IRL student
 built from the same discriminator, reward transform and regularizer as the PPO recipe."""
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-from recipe_compare import for_method
+from conftest import run_recipe
 
 pytestmark = pytest.mark.slow  # subprocess smokes: `python -m pytest -m slow` (.ci/run's second step)
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_sac.py"
-TINY = [
-    "collector.frames_per_batch=100", "sac.init_random_frames=100", "sac.utd=0.5", "sac.batch_size=64",
-    "sac.hidden_sizes=[32,32]", "sac.buffer_size=2000", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
-    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "discriminator.pretrain_steps=5",
-    "reward.num_samples=4", "fm.steps=4", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=1",
-    "checkpoint.interval_batches=2",
-]
-
-
 def run_sac(args, run_dir, timeout=300):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    cmd = [sys.executable, str(RECIPE), *for_method(TINY, args), *args]
-    if not any(a == "--resume" for a in args):
-        cmd.append(f"hydra.run.dir={run_dir}")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return proc
+    """The SAC recipe's tiny run (:data:`conftest.TINY`) with ``args``, in ``run_dir``."""
+    return run_recipe("fmirl_sac", args, run_dir, timeout=timeout)
 
 
 def check_sac_run(run_dir: Path, metric: str, frames: int) -> dict:

@@ -10,26 +10,16 @@ from pathlib import Path
 import pytest
 import torch
 
-from recipe_compare import for_method
+import conftest
+from conftest import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "fmirl_ppo.py"
-TINY = [  # pointmaze unless a test names another task (a later task= wins)
-    "task=pointmaze", "collector.frames_per_batch=256", "env.num_envs=2", "ppo.epochs=2", "ppo.num_minibatches=4",
-    "ppo.hidden_sizes=[32,32]", "discriminator.hidden_dim=32", "discriminator.num_layers=2",
-    "discriminator.updates_per_batch=2", "discriminator.batch_size=64", "reward.num_samples=4",
-    "fm.steps=4", "fm.num_generated=64", "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=2",
-]
+TINY = conftest.TINY["fmirl_ppo"]
 
 
 def run_recipe(args, run_dir, *, timeout=300, env_extra=None):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", **(env_extra or {})}
-    proc = subprocess.run(
-        [sys.executable, str(RECIPE), *for_method(TINY, args), *args, f"hydra.run.dir={run_dir}"],
-        capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return proc
+    """The PPO recipe's tiny run (:data:`conftest.TINY`) with ``args``, in ``run_dir``."""
+    return conftest.run_recipe("fmirl_ppo", args, run_dir, timeout=timeout, env_extra=env_extra)
 
 
 @pytest.fixture(scope="module")

@@ -585,19 +585,19 @@ def test_replay_buffer_save_swaps_whole_folders_and_survives_a_killed_swap(tmp_p
 def test_killed_at_random_moments_then_resumed(tmp_path):
     """kill -9 three times at random moments; each time the checkpoint loads, and the final
     metrics have every iteration exactly once."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_recipes import RECIPE, TINY
+    from conftest import RECIPE_ENV, TINY
 
+    recipe = ROOT / "recipes" / "fmirl_ppo.py"
     run_dir = tmp_path / "run"
-    args = [*TINY, "task=pointmaze", "collector.total_frames=3072", "checkpoint.interval_batches=1",
+    args = [*TINY["fmirl_ppo"], "task=pointmaze", "collector.total_frames=3072", "checkpoint.interval_batches=1",
             "logger.backend=", f"hydra.run.dir={run_dir}"]
-    env = {**os.environ, "WANDB_MODE": "offline"}
+    env = {**os.environ, **RECIPE_ENV}
     rng = random.Random(0)
     ckpt = run_dir / "checkpoint.pt"
     last_frames = 0
     for attempt in range(3):
-        cmd = ([sys.executable, str(RECIPE), *args] if attempt == 0
-               else [sys.executable, str(RECIPE), "--resume", str(run_dir)])
+        cmd = ([sys.executable, str(recipe), *args] if attempt == 0
+               else [sys.executable, str(recipe), "--resume", str(run_dir)])
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.time() + 180
         while time.time() < deadline and proc.poll() is None:
@@ -614,7 +614,7 @@ def test_killed_at_random_moments_then_resumed(tmp_path):
         if last_frames >= 3072:
             break
     if last_frames < 3072 or not (run_dir / "metrics.json").exists():  # killed before the final artefacts
-        done = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run_dir)], cwd=ROOT, env=env,
+        done = subprocess.run([sys.executable, str(recipe), "--resume", str(run_dir)], cwd=ROOT, env=env,
                               capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr[-2000:]
     history = json.loads((run_dir / "metrics.json").read_text())["history"]

@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+import conftest
 import torchrl_fmirl.training.replay_checkpoint as ckpt_mod  # the pairing's module: its save_checkpoint is patched
 from torchrl_fmirl._safe_files import UnsafeFileError
 from torchrl_fmirl.training.atomic_files import backup_path
@@ -364,14 +365,9 @@ def test_train_expert_checkpoints_of_older_versions(tmp_path):
     assert "replay buffer starts empty (--allow-empty-buffer)" in log and "done: frames=300" in log
 
 # ---------------------------------------------------------------- end to end (subprocesses)
-SAC_TINY = [
-    "task=pointmaze", "collector.frames_per_batch=100", "collector.total_frames=400", "sac.init_random_frames=100",
-    "sac.utd=0.5", "sac.batch_size=64", "sac.hidden_sizes=[32,32]", "sac.buffer_size=2000",
-    "discriminator.hidden_dim=32", "discriminator.num_layers=2", "discriminator.updates_per_batch=2",
-    "discriminator.batch_size=64", "discriminator.pretrain_steps=5", "reward.num_samples=4", "fm.steps=4",
-    "fm.pool_size=256", "eval.episodes=1", "eval.final_episodes=1", "eval.interval_frames=200",
-    "checkpoint.interval_batches=2", "threads=1", "logger.backend=csv",
-]
+# the SAC recipe's tiny run (conftest.TINY) on pointmaze, 4 batches
+SAC_TINY = [*conftest.TINY["fmirl_sac"], "task=pointmaze", "collector.total_frames=400", "eval.interval_frames=200",
+            "threads=1", "logger.backend=csv"]
 
 
 def _sac(args, root: Path):

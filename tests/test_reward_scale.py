@@ -3,28 +3,18 @@ where the paper and the authors' code differ (reduction over dimensions, tempera
 regularizer's action, the update order)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 from tensordict import TensorDict
 
+from conftest import compose_recipe
 from torchrl_fmirl import FlowMatchingDiscriminator, FMRewardTransform, components_from_config, make_student
 from torchrl_fmirl.modules.flow_path import sample_times
 from torchrl_fmirl.objectives import FMRegularizedPPOLoss
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.steps import pretrain_teacher, update_discriminator
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 PROFILES = ("paper", "reference_code", "fast")
-
-
-def compose(*overrides):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base="1.3"):
-        return hydra_compose(config_name="fmirl_ppo", overrides=list(overrides))
 
 
 def validate(cfg):
@@ -60,7 +50,7 @@ def test_reference_code_profile_is_the_authors_formula():
     batch: S = 1, t on the antithetic 100-step grid, x0 ~ N(0, I), independent draws per label,
     squared error averaged over the D inputs, no temperature, reward logit + 20; the regularizer
     takes the Gaussian mean, 1024 fresh pairs per minibatch (no pool), 0.5 x MSE."""
-    cfg = compose("profile=reference_code", "task=hopper", "discriminator.hidden_dim=64")
+    cfg = compose_recipe("profile=reference_code", "task=hopper", "discriminator.hidden_dim=64")
     validate(cfg)
     parts = components_from_config(cfg, 11, 3)
     disc, reward = parts.discriminator, parts.reward_transform
@@ -98,7 +88,7 @@ def test_drail_keeps_its_own_diffusion_settings_under_every_profile():
     """DRAIL's DDPM noise is unit-variance with no temperature whatever the FM profile says
     (the fast and paper profiles set noise_scale 0.5 and T = 0.1 for FM-IRL)."""
     for profile in PROFILES:
-        cfg = compose("method=drail", f"profile={profile}", "task=hopper")
+        cfg = compose_recipe("method=drail", f"profile={profile}", "task=hopper")
         d = components_from_config(cfg, 11, 3).discriminator
         assert (d.noise_scale, d.temperature, d.dim_reduction) == (1.0, 1.0, "mean"), profile
 
@@ -148,14 +138,14 @@ def test_rms_reward_keeps_the_sign_and_is_never_negative_with_offset_at_the_clip
 def test_fast_profile_never_pays_to_fall(task):
     """On the tasks that end when the robot falls the shipped default reward is bounded below
     by 0; catches an offset smaller than the clip, or the unnormalized logit coming back."""
-    cfg = compose(f"task={task}")
+    cfg = compose_recipe(f"task={task}")
     validate(cfg)
     r = cfg.reward
     assert r.type == "airl_positive" and r.logit_normalization == "rms" and r.offset >= r.logit_clip
 
 
 def test_survival_control_is_a_constant_reward_without_discriminator():
-    cfg = compose("method=survival", "task=hopper", "reward.offset=5")
+    cfg = compose_recipe("method=survival", "task=hopper", "reward.offset=5")
     validate(cfg)
     parts = components_from_config(cfg, 11, 3)
     obs, act = batch(8)
@@ -207,7 +197,7 @@ def test_every_shipped_profile_has_an_expert_like_generator(profile):
     overrides = [f"profile={profile}", "task=pointmaze"]
     if profile == "reference_code":
         overrides.append("discriminator.hidden_dim=256")  # 1024 wide: the same result, 10x the test time
-    err = generator_mean_error(compose(*overrides), updates=800)
+    err = generator_mean_error(compose_recipe(*overrides), updates=800)
     assert err.max() < 0.3, err
 
 
@@ -215,7 +205,8 @@ def test_every_shipped_profile_has_an_expert_like_generator(profile):
 def test_the_generator_check_fails_on_a_bce_only_teacher():
     """The same check on the paper's Eq. 5 alone (no FM term on expert data, no pre-training):
     the c = 1 samples are far from the expert (about 7 std in one dimension at this budget)."""
-    cfg = compose("profile=paper", "task=pointmaze", "discriminator.fm_bc_coeff=0", "discriminator.pretrain_steps=0")
+    cfg = compose_recipe("profile=paper", "task=pointmaze", "discriminator.fm_bc_coeff=0",
+                         "discriminator.pretrain_steps=0")
     assert generator_mean_error(cfg, updates=800).max() > 1.0
 
 
@@ -234,9 +225,9 @@ def test_an_unfitted_generator_warns_and_the_recipe_refuses_it():
         disc2.sample(4, steps=2)
     bad = ("profile=paper", "discriminator.fm_bc_coeff=0", "discriminator.pretrain_steps=0")
     with pytest.raises(ValueError, match="allow_unfitted_generator"):
-        validate(compose(*bad))
-    validate(compose(*bad, "fm.allow_unfitted_generator=true"))
-    validate(compose(*bad, "fm.coeff=0"))
+        validate(compose_recipe(*bad))
+    validate(compose_recipe(*bad, "fm.allow_unfitted_generator=true"))
+    validate(compose_recipe(*bad, "fm.coeff=0"))
 
 
 # ---------------------------------------------------------------------------------- regularizer, order
@@ -260,8 +251,8 @@ def test_regularizer_sample_action_trains_the_log_std_and_mean_does_not():
 
 
 def test_update_order_is_a_validated_choice():
-    validate(compose("update_order=paper"))
+    validate(compose_recipe("update_order=paper"))
     with pytest.raises(ValueError, match="update_order"):
-        validate(compose("update_order=sideways"))
+        validate(compose_recipe("update_order=sideways"))
     with pytest.raises(ValueError, match="AIRL"):
-        validate(compose("update_order=paper", "method=airl"))
+        validate(compose_recipe("update_order=paper", "method=airl"))

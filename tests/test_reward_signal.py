@@ -1,9 +1,6 @@
 """benchmarks/reward_signal.py: how a trained run's reward ranks the expert's action against
 others at the same state."""
 import importlib.util
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -71,16 +68,10 @@ def test_a_student_that_acts_like_the_expert_has_no_states_apart():
 @pytest.mark.slow  # subprocess smoke: a tiny recipe run, then the measure on its run directory
 @pytest.mark.parametrize("method", ["fmirl", "drail"])
 def test_measures_a_trained_run_on_its_own_config(tmp_path, method):
-    from recipe_compare import for_method
-    from test_recipes import TINY
+    from conftest import run_recipe
 
     run_dir = tmp_path / method
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    args = [*for_method(TINY, [f"method={method}"]), f"method={method}", "collector.total_frames=512",
-            f"hydra.run.dir={run_dir}"]
-    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "fmirl_ppo.py"), *args],
-                          capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    run_recipe("fmirl_ppo", [f"method={method}", "collector.total_frames=512"], run_dir)
     rows = reward_signal.main([str(run_dir), "--expert", "planner", "--states", "64", "--episodes", "1",
                                "--random-actions", "4"])
     assert [r["source"] for r in rows] == ["demonstrations", "student"]

@@ -1,4 +1,5 @@
 """FMRewardTransform and DiscountedReturnNormalization."""
+import functools
 import math
 
 import pytest
@@ -7,14 +8,14 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
-from torchrl_fmirl import DiscountedReturnNormalization, FlowMatchingDiscriminator, FMRewardTransform
+import conftest
+from torchrl_fmirl import DiscountedReturnNormalization, FMRewardTransform
 from torchrl_fmirl.testing import make_rollout, make_transitions
 
 OBS, ACT = 3, 1  # Pendulum-v1
 
 
-def make_disc(**kw):
-    return FlowMatchingDiscriminator(OBS, ACT, hidden_dim=32, num_layers=2, **kw)
+make_disc = functools.partial(conftest.make_disc, OBS, ACT)
 
 
 def seeded(fn, seed=0):

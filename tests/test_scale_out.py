@@ -15,7 +15,8 @@ from torchrl_fmirl.training.task import (
 
 # ray is imported by the tests that use it (a module-level importorskip would skip the others too)
 
-TINY = ["task=pointmaze", "collector.total_frames=512", "discriminator.pretrain_steps=5", "logger.backend=csv"]
+# on top of the PPO recipe's tiny run (run_recipe puts conftest.TINY first)
+SMALL = ["task=pointmaze", "collector.total_frames=512", "discriminator.pretrain_steps=5", "logger.backend=csv"]
 # rows carry these only when an episode ended inside the batch
 CONDITIONAL = {"train/episode_return", "train/success"}
 
@@ -89,7 +90,7 @@ def test_recipe_backends_write_the_same_metrics_schema(tmp_path):
     for backend in ("direct", "process", "ray"):
         run_dir = tmp_path / backend
         extra = [f"collector.backend={backend}"] + ([] if backend == "direct" else ["collector.num_workers=2"])
-        run_recipe(TINY + extra, run_dir)
+        run_recipe(SMALL + extra, run_dir)
         metrics = check_run_dir(run_dir, "success")
         assert metrics["summary"]["frames"] == 512
         assert [r["frames"] for r in metrics["history"] if "time/fps" in r] == [256, 512]
@@ -128,7 +129,7 @@ def test_cuda_components_match_cpu():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_recipe_on_cuda(tmp_path):
     run_dir = tmp_path / "cuda"
-    run_recipe(TINY + ["device=cuda"], run_dir)
+    run_recipe(SMALL + ["device=cuda"], run_dir)
     check_run_dir(run_dir, "success")
 
 

@@ -181,17 +181,14 @@ def _saturated_discriminator_updates(flush: bool, count_denormals: bool):
     nonzero denormal entries and of gradients seen in the backward through the modules' outputs."""
     import functools
 
-    from hydra import compose, initialize_config_dir
-
+    from conftest import compose_recipe
     from torchrl_fmirl import components_from_config
     from torchrl_fmirl.data import load_demonstrations
     from torchrl_fmirl.training.steps import sample_rows, update_discriminator
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        # the paper's logit scale (T = 0.1, summed squared errors): the separated batches saturate the sigmoid
-        cfg = compose("fmirl_ppo", overrides=["task=hopper", "discriminator.temperature=0.1",
-                                              "discriminator.dim_reduction=sum",
-                                              "discriminator.time_sampling=stratified"])
+    # the paper's logit scale (T = 0.1, summed squared errors): the separated batches saturate the sigmoid
+    cfg = compose_recipe("task=hopper", "discriminator.temperature=0.1", "discriminator.dim_reduction=sum",
+                         "discriminator.time_sampling=stratified")
     demos = load_demonstrations("hopper")[:4096]
     with _float_mode(flush):
         torch.manual_seed(0)
