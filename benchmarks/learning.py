@@ -450,7 +450,7 @@ NOT_SETTINGS = ("seed", "resume", "device", "compile", "threads", "logger", "che
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool
 NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0, "demos.fraction": None,
-                     "demos.fraction_seed": 0, "protocol": "ours"}
+                     "demos.fraction_seed": 0, "protocol": "ours", "network.time_embedding": "sinusoidal"}
 # keys that act only where another is set (the subset's seed without a subset): left out while it is null
 ACTS_ONLY_WITH = {"demos.subsample_seed": "demos.subsample", "demos.fraction_seed": "demos.fraction"}
 
@@ -580,10 +580,10 @@ def budget_overrides(method: Method, budget: str) -> list[str]:
 
 
 @functools.cache
-def _default_config(task: str, method: str, budget: str) -> str:
-    """The config a grid cell of (task, method, budget) composes with no ``--extra``, as JSON
-    (unresolved, like ``hydra/config.yaml``), and its config-group choices under
-    ``"__choices__"``; cached: composing takes a fraction of a second."""
+def _default_config(task: str, method: str, budget: str, extras: tuple[str, ...] = ()) -> str:
+    """The config a grid cell of (task, method, budget) composes with ``--extra extras`` (none: the
+    cell's default), as JSON (unresolved, like ``hydra/config.yaml``), and its config-group
+    choices under ``"__choices__"``; cached: composing takes a fraction of a second."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -591,36 +591,38 @@ def _default_config(task: str, method: str, budget: str) -> str:
 
     m = METHODS[method]
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        cfg = compose(Path(m.recipe).stem, overrides=[*m.overrides, f"task={task}", *budget_overrides(m, budget)],
-                      return_hydra_config=True)
+        cfg = compose(Path(m.recipe).stem, overrides=[*m.overrides, f"task={task}", *budget_overrides(m, budget),
+                                                      *extras], return_hydra_config=True)
     choices = OmegaConf.to_container(cfg.hydra.runtime.choices, resolve=False)
     raw = OmegaConf.to_container(cfg, resolve=False)
     raw.pop("hydra", None)
     return json.dumps({**raw, "__choices__": choices})
 
 
-_DEFAULT_FAILURES: set[tuple[str, str, str]] = set()
+_DEFAULT_FAILURES: set[tuple[str, str, str, tuple[str, ...]]] = set()
 
 
-def default_config(task: str, method: str, budget: str) -> dict | None:
+def default_config(task: str, method: str, budget: str, extras: tuple[str, ...] = ()) -> dict | None:
     """:func:`_default_config` as a dict; ``None`` (with a warning, once) when the current recipes
     cannot compose it, e.g. a task or budget recorded by an older grid."""
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     try:
-        return json.loads(_default_config(task, method, budget))
+        return json.loads(_default_config(task, method, budget, tuple(extras)))
     except (HydraException, OmegaConfBaseException, ValueError) as err:
-        if (task, method, budget) not in _DEFAULT_FAILURES:
-            _DEFAULT_FAILURES.add((task, method, budget))
-            print(f"warning: no default config for {task}/{method}/{budget}: {type(err).__name__}: {err}",
+        if (task, method, budget, tuple(extras)) not in _DEFAULT_FAILURES:
+            _DEFAULT_FAILURES.add((task, method, budget, tuple(extras)))
+            print(f"warning: no default config for {task}/{method}/{budget}"
+                  + (f" with {' '.join(extras)}" if extras else "") + f": {type(err).__name__}: {err}",
                   file=sys.stderr)
         return None
 
 
-def default_fingerprint(task: str, method: str, budget: str) -> str | None:
-    """:func:`settings_fingerprint` of :func:`default_config` (``None`` where that is)."""
-    cfg = default_config(task, method, budget)
+def default_fingerprint(task: str, method: str, budget: str, extras: tuple[str, ...] = ()) -> str | None:
+    """:func:`settings_fingerprint` of :func:`default_config` (``None`` where that is): with
+    ``extras``, the fingerprint the runs of that cell with ``--extra extras`` record."""
+    cfg = default_config(task, method, budget, extras)
     if cfg is None:
         return None
     cfg.pop("__choices__")

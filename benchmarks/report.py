@@ -4,10 +4,14 @@ the interquartile mean (IQM) of normalized scores with stratified-bootstrap inte
 probability that FM-IRL improves on each baseline and performance profiles (rliable, Agarwal et
 al. 2021, "Deep RL at the edge of the statistical precipice"). Written into ``docs/results.md``
 between ``<!-- report:start -->`` and ``<!-- report:end -->`` (appended if missing) and into
-``docs/img/report_iqm_<protocol>.png`` / ``report_profile_<protocol>.png``.
+``docs/img/report_iqm_<protocol>.png`` / ``report_profile_<protocol>.png``. Also the table of the
+comparison behind the embedded default (``python recipes/fmirl_ppo.py``), between
+``<!-- embedded-default:start -->`` and ``<!-- embedded-default:end -->`` (never appended: it sits
+inside that hand-written section): per method of :data:`EMBEDDED_COMPARISON`, the final row whose
+settings fingerprint is the one the comparison's overrides compose to (:func:`embedded_row`).
 
-    python benchmarks/report.py            # the section and plots from docs/results.json
-    python benchmarks/report.py --check    # exit 1 unless the committed section traces to the committed rows
+    python benchmarks/report.py            # the sections and plots from docs/results.json
+    python benchmarks/report.py --check    # exit 1 unless the committed sections trace to the committed rows
     python benchmarks/learning.py report   # the same as the first; `learning.py aggregate` also runs it
 
 What is reported: the ``current`` final rows (per protocol, task and method the entry that
@@ -77,8 +81,12 @@ from learning import (  # noqa: E402  (benchmarks/ is a folder of scripts, not a
     METHODS,
     PAPER_TASK_LABELS,
     ROOT,
+    budget_name,
     command_protocol,
+    default_config,
+    default_fingerprint,
     fmt,
+    mean_std,
     write_section,
 )
 
@@ -587,12 +595,177 @@ def report_section(rows: list[dict], img_dir: Path, img_rel: str, command: str) 
 
 
 def write_report(json_path: Path, md_path: Path, img_dir: Path, command: str = "python benchmarks/report.py") -> str:
-    """Compute the section from ``json_path``, write it into ``md_path``; return it."""
+    """Compute the section from ``json_path``, write it into ``md_path``; return it. The embedded
+    default's table is rewritten too where ``md_path`` has its markers: it sits inside a
+    hand-written section, so a file without them gets none appended."""
     rows = json.loads(json_path.read_text()) if json_path.exists() else []
     img_rel = Path(os.path.relpath(img_dir, md_path.parent)).as_posix()
     section = report_section(rows, img_dir, img_rel, command)
     write_section(md_path, section, START, END)
+    if embedded_section_of(md_path.read_text()) is not None:
+        write_section(md_path, embedded_section(rows), EMBEDDED_START, EMBEDDED_END)
     return section
+
+
+# ---------------------------------------------------------------------------------- the embedded default
+EMBEDDED_START, EMBEDDED_END = "<!-- embedded-default:start -->", "<!-- embedded-default:end -->"
+H_EMBEDDED = "| method | per seed | mean ± std (n) | 95 % CI |"
+EMBEDDED_TASK, EMBEDDED_FRAMES = "hopper", 204800
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """One method of the comparison behind the embedded default: the ``--extra`` overrides its grid
+    cells ran with, and its label in the table, where ``{dotted.key}`` stands for that key's value
+    in the config those overrides compose to (the label's numbers are then the runs' settings)."""
+
+    overrides: tuple[str, ...]
+    label: str
+
+
+_SUBSET = ("demos.num_episodes=4", "demos.subsample=20", "eval.final_episodes=50")
+_REWARD = ("reward.offset=2", "reward.logit_clip=2")
+# The grid commands of docs/results.md's section "The embedded default": `learning.py run --tasks
+# hopper --frames 204800 --extra ...` with these overrides (FP has no reward section; its
+# interval of 15,000 steps evaluates once, at the end). `task=hopper_200_pairs` composes to the same
+# config as each of them beyond its task section and how a run is measured (tests/test_report.py::
+# test_the_comparison_the_table_selects_is_what_the_embedded_default_trains),
+# so the rows carrying the fingerprint these overrides compose to are runs of what
+# `python recipes/fmirl_ppo.py` trains. Derived, not typed in: a recipe change that alters what the
+# comparison's command would train changes the fingerprint, and the table then names no row.
+EMBEDDED_COMPARISON: dict[str, Comparison] = {
+    "fmirl": Comparison((*_SUBSET, *_REWARD), "FM-IRL (β = {fm.coeff}, the default)"),
+    "gail": Comparison((*_SUBSET, *_REWARD), "GAIL"),
+    "drail": Comparison((*_SUBSET, *_REWARD), "DRAIL"),
+    "fp": Comparison((*_SUBSET, "eval.interval_steps=15000"),
+                     "FP (behaviour cloning, {train.steps} steps; `python recipes/bc.py`)"),
+    "fmirl_beta0": Comparison((*_SUBSET, *_REWARD), "FM-IRL β = {fm.coeff} (no regularizer)"),
+    "survival": Comparison((*_SUBSET, *_REWARD),
+                           "survival bonus (control: constant reward {reward.offset}, no discriminator)"),
+}
+
+
+def embedded_budget(method: str) -> str:
+    """The grid cell's budget part of ``method`` in the comparison (BC: its default steps)."""
+    return budget_name(METHODS[method], EMBEDDED_FRAMES, None)
+
+
+def embedded_fingerprint(method: str) -> str | None:
+    """The settings fingerprint the comparison's runs of ``method`` record: ``learning.py``'s, of the
+    config its grid cell composes to with today's recipes; ``None`` where it does not compose."""
+    spec = EMBEDDED_COMPARISON[method]
+    return default_fingerprint(EMBEDDED_TASK, method, embedded_budget(method), spec.overrides)
+
+
+def embedded_label(method: str) -> str:
+    """:attr:`Comparison.label` with each ``{dotted.key}`` replaced by its composed value."""
+    from omegaconf import OmegaConf
+
+    spec = EMBEDDED_COMPARISON[method]
+    cfg = default_config(EMBEDDED_TASK, method, embedded_budget(method), spec.overrides)
+    if cfg is None:
+        return METHODS[method].label
+    cfg.pop("__choices__")
+    composed = OmegaConf.create(cfg)
+    return re.sub(r"\{([\w.]+)\}", lambda m: f"{OmegaConf.select(composed, m.group(1)):,g}", spec.label)
+
+
+def embedded_row(rows: list[dict], method: str) -> dict | None:
+    """The final row of ``method``'s entry in the comparison: its task, budget and settings
+    fingerprint; ``None`` where results.json has none. The settings must be equal, not equal up to
+    :func:`learning.with_env_entries`' ``+env`` suffix: such runs were built with another env than
+    the default builds today."""
+    settings = embedded_fingerprint(method)
+    found = [r for r in rows if r.get("kind", "final") in (None, "final") and r.get("runs")
+             and r.get("task") == EMBEDDED_TASK and r.get("method") == method
+             and r.get("budget_name") == embedded_budget(method) and settings is not None
+             and r.get("settings") == settings]
+    if len(found) > 1:  # learning.py merges the rows of one entry into one: the file was edited by hand
+        raise ValueError(f"results.json has {len(found)} final rows of {EMBEDDED_TASK}/{method} with settings "
+                         f"{settings}: one entry, one row")
+    return found[0] if found else None
+
+
+def embedded_section(rows: list[dict]) -> str:
+    """The embedded default's table, between its markers, from ``rows`` (results.json's) alone."""
+    lines, fingerprints = [EMBEDDED_START], []
+    table = [H_EMBEDDED, "|" + "---|" * 4]
+    for method in EMBEDDED_COMPARISON:
+        fingerprints.append(f"{METHODS[method].label} `{embedded_fingerprint(method) or '—'}`")
+        row = embedded_row(rows, method)
+        if row is None:
+            table.append(f"| {embedded_label(method)} | no row of results.json has these settings | — | — |")
+            continue
+        runs = sorted(row["runs"], key=lambda r: r["seed"])
+        scores = [float(r["score"]) for r in runs]
+        f, (mean, std) = formatter(row["metric"]), mean_std(scores)
+        per_seed = ", ".join(f"s{r['seed']}: {f(score)}" for r, score in zip(runs, scores))
+        table.append(f"| {embedded_label(method)} | {per_seed} | **{f(mean)} ± {f(std)}** (n={len(runs)}) | "
+                     f"{ci_text(t_interval(scores), f)} |")
+    lines += [f"Generated by `python benchmarks/report.py` from the final rows of `docs/results.json` with task "
+              f"`{EMBEDDED_TASK}` and the settings fingerprint that the comparison's overrides compose to "
+              f"(`EMBEDDED_COMPARISON` in `benchmarks/report.py`): {', '.join(fingerprints)}. Mean ± population "
+              "std over the seeds; 95 % CI: Student t over the seeds (`t_interval`), none for one seed.", "",
+              *table, "", EMBEDDED_END]  # the blank line: the end marker is no table row
+    return "\n".join(lines)
+
+
+def embedded_section_of(md_text: str) -> str | None:
+    """The embedded default's section of a results.md text (``None`` when it has none)."""
+    if EMBEDDED_START not in md_text or EMBEDDED_END not in md_text:
+        return None
+    return EMBEDDED_START + md_text.split(EMBEDDED_START, 1)[1].split(EMBEDDED_END, 1)[0] + EMBEDDED_END
+
+
+def embedded_check(md_text: str, rows: list[dict]) -> list[str]:
+    """Every problem (empty: none) with the embedded default's section of ``md_text`` as a record
+    of ``rows``: missing, not what :func:`embedded_section` writes from them, a method of the
+    comparison without a row, or a number that numpy and scipy, recomputing it on their own from
+    the selected row's runs, do not give at its printed precision (a wrong statistic in the
+    renderer passes the first test, not this one)."""
+    from scipy import stats
+
+    section = embedded_section_of(md_text)
+    if section is None:
+        return [f"no embedded-default section ({EMBEDDED_START} ... {EMBEDDED_END})"]
+    problems = []
+    if section != embedded_section(rows):
+        problems.append("the embedded default's table is not what results.json's rows give (rerun "
+                        "python benchmarks/report.py)")
+    lines = [line for line in section.splitlines() if line.startswith("|") and line != H_EMBEDDED
+             and not line.startswith("|---")]
+    if len(lines) != len(EMBEDDED_COMPARISON):
+        problems.append(f"the embedded default's table has {len(lines)} rows, the comparison "
+                        f"{len(EMBEDDED_COMPARISON)} methods")
+    for method, line in zip(EMBEDDED_COMPARISON, lines):
+        row = embedded_row(rows, method)
+        if row is None:
+            problems.append(f"{method}: no final row of results.json has the comparison's settings "
+                            f"{embedded_fingerprint(method)}")
+            continue
+        runs = sorted(row["runs"], key=lambda r: r["seed"])
+        scores = np.array([float(r["score"]) for r in runs])
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        per_seed, spread, ci_cell = (cells + ["", "", ""])[1:4]
+        printed = re.findall(r"s(\d+): (-?[\d.]+)", per_seed)
+        if [int(seed) for seed, _ in printed] != [r["seed"] for r in runs] or not all(
+                _derivable(value, [score]) for (_, value), score in zip(printed, scores)):
+            problems.append(f"{line!r}: the per-seed scores are not the {method} row's runs")
+        m = re.fullmatch(r"\*\*(-?[\d.]+) ± ([\d.]+)\*\* \(n=(\d+)\)", spread)
+        if not m or not _derivable(m[1], [float(np.mean(scores))]) or not _derivable(
+                m[2], [float(np.std(scores))]) or int(m[3]) != len(scores):
+            problems.append(f"{line!r}: mean ± std (n) is not that of the {method} row's runs")
+        if len(scores) < 2:
+            ci_ok = ci_cell == "no CI (n=1)"
+        else:
+            sem = float(stats.sem(scores))
+            want = ([float(np.mean(scores))] * 2 if sem == 0 else  # scipy's interval of a zero scale is nan
+                    list(stats.t.interval(CONFIDENCE, len(scores) - 1, loc=np.mean(scores), scale=sem)))
+            tokens = NUMBER.findall(ci_cell)
+            ci_ok = len(tokens) == 2 and all(_derivable(t, [w]) for t, w in zip(tokens, want))
+        if not ci_ok:
+            problems.append(f"{line!r}: the 95 % CI is not the Student-t interval of the {method} row's runs")
+    return problems
 
 
 # ---------------------------------------------------------------------------------- traceability
@@ -794,11 +967,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     json_path, md_path, img_dir = Path(args.results_json), Path(args.results_md), Path(args.img_dir)
     if args.check:
-        section = section_of(md_path.read_text()) if md_path.exists() else None
+        md_text = md_path.read_text() if md_path.exists() else ""
+        section = section_of(md_text)
         rows = json.loads(json_path.read_text()) if json_path.exists() else []
         problems = ["no report section"] if section is None else trace_check(section, rows)
-        print("\n".join(problems) or f"{display_path(md_path)}: every number of the report traces to "
-              f"{display_path(json_path)}")
+        problems += embedded_check(md_text, rows)
+        print("\n".join(problems) or f"{display_path(md_path)}: every number of the report and of the embedded "
+              f"default's table traces to {display_path(json_path)}")
         return 1 if problems else 0
     defaults = build_parser().parse_args([])
     command = " ".join(["python benchmarks/report.py"] + [
@@ -810,6 +985,8 @@ def main(argv: list[str] | None = None) -> int:
         if line.startswith(("Tasks:", "Left out:", "Without a normalized")) or line.startswith("### "):
             print(line)
     print(f"statistics: {display_path(md_path)} (section {START} ... {END}), plots in {display_path(img_dir)}")
+    if embedded_section_of(md_path.read_text()) is not None:
+        print(f"the embedded default's table: {display_path(md_path)} (section {EMBEDDED_START} ... {EMBEDDED_END})")
     return 0
 
 

@@ -4,7 +4,10 @@ A synthetic results.json (3 tasks x 4 standard methods x 3 seeds, an extra seed,
 task only, ablations, a protocol=paper pair, non-current, legacy and at_frames rows, runs recorded
 with and without their normalization anchors) is reported into tmp_path, and every printed
 statistic is recomputed here by hand; :func:`report.trace_check` is run on it, on a report with
-a planted wrong statistic, and on the committed docs/results.md + docs/results.json."""
+a planted wrong statistic, and on the committed docs/results.md + docs/results.json. The embedded
+default's table likewise: synthetic rows at the fingerprints of its comparison plus one of another
+reward offset, :func:`report.embedded_check` on planted faults and on the committed pair, and the
+comparison's overrides against the preset they stand for."""
 import importlib.util
 import json
 import math
@@ -421,3 +424,149 @@ def test_aggregate_recomputes_the_anchor_of_a_run_from_its_demonstrations(tmp_pa
     assert (runs[1]["demo_score"], runs[1]["demo_anchor"]) == (1234.0, "subset")
     assert (runs[2]["demo_score"], runs[2]["demo_anchor"]) == (whole, None)
     assert torch.isfinite(torch.tensor(runs[0]["demo_score"]))
+
+
+# ---------------------------------------------------------------------------------- the embedded default
+EMBEDDED_SCORES = {"fmirl": [3100.0, 3020.0, 3180.0, 3150.0], "gail": [3000.0, 1500.0, 2500.0],
+                   "drail": [2800.0, 300.0, 2900.0], "fp": [290.0, 70.0, 350.0], "fmirl_beta0": [3150.0, 3090.0],
+                   "survival": [1000.0]}
+# the comparison's FM-IRL cell at profile fast's offset of 5: same task, method and budget, other settings
+OTHER_OFFSET = tuple(o.replace("reward.offset=2", "reward.offset=5")
+                     for o in report.EMBEDDED_COMPARISON["fmirl"].overrides)
+EMBEDDED_MD = ("# Measured results\n\n## The embedded default\n\nprose above\n\n"
+               f"{report.EMBEDDED_START}\n{report.EMBEDDED_END}\n\n- a bullet below\n")
+
+
+def other_offset_fingerprint() -> str:
+    return report.default_fingerprint("hopper", "fmirl", report.embedded_budget("fmirl"), OTHER_OFFSET)
+
+
+def embedded_rows() -> list[dict]:
+    """The comparison's rows, at the fingerprints its overrides compose to (not current: the
+    learning table shows other entries, as in results.json), and one FM-IRL row of the same
+    task, method and budget at reward.offset=5, whose scores are far from the comparison's."""
+    rows = []
+    for method, scores in EMBEDDED_SCORES.items():
+        runs = [_run("hopper", method, seed, score) for seed, score in enumerate(scores)]
+        rows.append({**_row("hopper", method, runs, current=False), "frames": 204800,
+                     "budget_name": report.embedded_budget(method), "settings": report.embedded_fingerprint(method)})
+    other = other_offset_fingerprint()
+    assert other is not None and other != report.embedded_fingerprint("fmirl")
+    runs = [_run("hopper", "fmirl", seed, score) for seed, score in enumerate([10.0, 20.0])]
+    rows.append({**_row("hopper", "fmirl", runs, current=False), "frames": 204800, "budget_name": "frames204800",
+                 "settings": other})
+    return rows
+
+
+def write_embedded(tmp_path: Path, rows: list[dict], md: str = EMBEDDED_MD) -> list[str]:
+    """``python benchmarks/report.py`` on ``rows`` and ``md``; the CLI arguments for ``--check``."""
+    docs = tmp_path / "docs"
+    docs.mkdir(exist_ok=True)
+    (docs / "results.json").write_text(json.dumps(rows))
+    (docs / "results.md").write_text(md)
+    args = ["--results-json", str(docs / "results.json"), "--results-md", str(docs / "results.md"),
+            "--img-dir", str(docs / "img")]
+    assert report.main(args) == 0
+    return args
+
+
+def embedded_table(md: str) -> dict[str, list[str]]:
+    """Method -> the cells of its row of the embedded default's table (rows in the comparison's order)."""
+    lines = table(report.embedded_section_of(md), report.H_EMBEDDED)
+    assert len(lines) == len(report.EMBEDDED_COMPARISON)
+    return dict(zip(report.EMBEDDED_COMPARISON, lines))
+
+
+def test_the_embedded_default_table_holds_the_rows_of_its_comparison_only(tmp_path):
+    """Catches a row of the same task, method and budget but another fingerprint (reward.offset=5)
+    in the table, statistics other than the per-seed scores, population std and Student-t CI of the
+    comparison's rows, a label whose numbers are not the composed config's, and a rewrite that
+    touches the hand-written text around the markers."""
+    rows = embedded_rows()
+    args = write_embedded(tmp_path, rows)
+    md = (tmp_path / "docs" / "results.md").read_text()
+    head, tail = EMBEDDED_MD.split(report.EMBEDDED_START + "\n" + report.EMBEDDED_END)
+    assert md.startswith(head) and tail in md.split(report.EMBEDDED_END)[1]
+    cells = embedded_table(md)
+    for method, scores in EMBEDDED_SCORES.items():
+        label, per_seed, spread, ci = cells[method]
+        assert per_seed == ", ".join(f"s{seed}: {score:.1f}" for seed, score in enumerate(scores)), method
+        assert spread == f"**{np.mean(scores):.1f} ± {np.std(scores):.1f}** (n={len(scores)})", method
+        if len(scores) == 1:
+            assert ci == "no CI (n=1)"
+        else:
+            assert all(close(got, want) for got, want in zip(interval_tokens(ci), t_ci(scores))), (method, ci)
+    assert cells["fmirl"][0] == "FM-IRL (β = 2, the default)" and cells["fmirl_beta0"][0].startswith("FM-IRL β = 0 ")
+    assert "15,000 steps" in cells["fp"][0] and "constant reward 2," in cells["survival"][0]
+    assert other_offset_fingerprint() not in report.embedded_section_of(md)
+    assert report.embedded_check(md, rows) == [] and report.main(["--check", *args]) == 0
+    assert report.main(args) == 0 and (tmp_path / "docs" / "results.md").read_text() == md  # a rerun: no change
+
+
+@pytest.mark.parametrize("planted", ["another fingerprint", "wrong CI", "rows changed", "edited cell", "no markers"])
+def test_the_embedded_default_check_flags_a_table_the_rows_do_not_give(tmp_path, monkeypatch, planted):
+    """``--check`` fails on a table that selected the offset-5 row (a selection not by the
+    comparison's fingerprint), on a wrong CI even where the check's own rendering shares the bug
+    (the check recomputes it with scipy), on rows that changed after the table was written, on a
+    hand-edited cell, and on a results.md that lost the markers."""
+    rows, md = embedded_rows(), EMBEDDED_MD
+    if planted == "another fingerprint":
+        derived, other = report.embedded_fingerprint, other_offset_fingerprint()
+        monkeypatch.setattr(report, "embedded_fingerprint", lambda m: other if m == "fmirl" else derived(m))
+    if planted == "wrong CI":
+        monkeypatch.setattr(report, "t_interval", _wrong_ci)
+    if planted == "no markers":
+        md = md.replace(report.EMBEDDED_START, "").replace(report.EMBEDDED_END, "")
+    args = write_embedded(tmp_path, rows, md)
+    md_path, json_path = tmp_path / "docs" / "results.md", tmp_path / "docs" / "results.json"
+    if planted == "another fingerprint":
+        assert embedded_table(md_path.read_text())["fmirl"][1] == "s0: 10.0, s1: 20.0"  # the plant took
+        monkeypatch.undo()
+    if planted == "rows changed":
+        rows[0]["runs"][1]["score"] += 1.0
+        json_path.write_text(json.dumps(rows))
+    if planted == "edited cell":
+        md_path.write_text(md_path.read_text().replace("s1: 3020.0", "s1: 3021.0"))
+    if planted == "no markers":
+        assert report.embedded_section_of(md_path.read_text()) is None  # never appended
+    problems = report.embedded_check(md_path.read_text(), rows)
+    assert problems, f"a table with {planted} passed the check"
+    if planted == "wrong CI":
+        assert all("95 % CI" in p for p in problems), problems  # the rendering agrees with itself
+    assert report.main(["--check", *args]) == 1
+
+
+def composed(recipe: str, overrides: list[str]) -> dict:
+    """A recipe config composed with ``overrides`` and resolved, as a dict."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    import torchrl_fmirl.training  # noqa: F401  (registers the discriminator config groups the recipes use)
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        return OmegaConf.to_container(compose(recipe, overrides=overrides), resolve=True)
+
+
+def test_the_comparison_the_table_selects_is_what_the_embedded_default_trains():
+    """Catches EMBEDDED_COMPARISON drifting from ``task=hopper_200_pairs``: for every method of it,
+    the preset (the recipes' default task) composes to the config that ``task=hopper`` with the
+    comparison's budget and overrides does, beyond the task section and the measurement-only keys
+    (50 final evaluation episodes, FP's evaluation interval)."""
+    for method, spec in report.EMBEDDED_COMPARISON.items():
+        m = learning.METHODS[method]
+        settings = [o for o in spec.overrides if o.split("=", 1)[0] not in learning.MEASUREMENT_KEYS]
+        budget = learning.budget_overrides(m, report.embedded_budget(method))
+        preset, measured = (composed(Path(m.recipe).stem, [*m.overrides, *o])
+                            for o in ([], ["task=hopper", *budget, *settings]))
+        assert preset["task"]["name"] == measured["task"]["name"] == "hopper", method
+        preset.pop("task"), measured.pop("task")
+        assert preset == measured, method
+
+
+def test_the_committed_embedded_default_table_is_generated_from_the_committed_rows():
+    """On the repository's files: docs/results.md's embedded-default table is what
+    ``python benchmarks/report.py`` writes from docs/results.json, every method of the comparison
+    has its row there, and each number recomputes from it."""
+    md = (ROOT / "docs" / "results.md").read_text()
+    problems = report.embedded_check(md, json.loads((ROOT / "docs" / "results.json").read_text()))
+    assert problems == [], "\n".join(problems)
