@@ -40,8 +40,7 @@ paper, learning curves and a JSON record.
 - ``--extra key=value`` is passed to every cell; ``--extra m1,m2:key=value`` only to the cells of
   methods m1, m2 (the recipes have different config keys: ``ppo.*`` does not exist in bc.py's).
 - A cell whose ``metrics.json`` exists is skipped; one with a ``checkpoint.pt`` but no
-  ``metrics.json`` is resumed (``--resume RUN_DIR`` of the recipe, or for bc.py the same command
-  again: it resumes from the run directory's checkpoint); other cells start fresh. A failed cell
+  ``metrics.json`` is resumed (``--resume RUN_DIR`` of the recipe); other cells start fresh. A failed cell
   is recorded (``cell.json``: status, return code, output tail) and the grid goes on; rerunning
   the same command retries it. The exit status is 1 if any cell failed.
 - Cells run strictly one at a time (a lock file ``OUT/.grid.lock`` refuses a second runner on the
@@ -117,14 +116,12 @@ class Method:
     """One row of the grid: which recipe runs it, with which fixed overrides.
 
     budget: ``frames`` (``collector.total_frames`` of an RL recipe) or ``steps`` (``train.steps``
-    of the demonstrations-only BC recipe). resume: ``flag`` (``recipe --resume RUN_DIR``) or
-    ``rerun`` (the same command again resumes from the run directory's checkpoint)."""
+    of the demonstrations-only BC recipe). A killed cell continues with ``recipe --resume RUN_DIR``."""
 
     label: str
     recipe: str
     overrides: tuple[str, ...] = ()
     budget: str = "frames"
-    resume: str = "flag"
 
 
 METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then the others
@@ -133,8 +130,8 @@ METHODS: dict[str, Method] = {  # in the row order of the paper's Table 3, then 
     "wail": Method("WAIL", "recipes/fmirl_ppo.py", ("method=wail",)),
     "vail": Method("VAIL", "recipes/fmirl_ppo.py", ("method=vail",)),
     "airl": Method("AIRL", "recipes/fmirl_ppo.py", ("method=airl",)),
-    "dp": Method("DP", "recipes/bc.py", ("policy=dp",), budget="steps", resume="rerun"),
-    "fp": Method("FP", "recipes/bc.py", ("policy=fp",), budget="steps", resume="rerun"),
+    "dp": Method("DP", "recipes/bc.py", ("policy=dp",), budget="steps"),
+    "fp": Method("FP", "recipes/bc.py", ("policy=fp",), budget="steps"),
     "fmirl": Method("FM-IRL", "recipes/fmirl_ppo.py", ("method=fmirl",)),
     "fmirl_sac": Method("FM-IRL-SAC", "recipes/fmirl_sac.py", ("method=fmirl",)),
     "fmirl_beta0": Method("FM-IRL β=0", "recipes/fmirl_ppo.py",
@@ -231,7 +228,7 @@ def cell_command(run_dir: Path, task: str, method: str, seed: int, frames: int |
     if (run_dir / "metrics.json").exists():
         return [], "skip"
     script = str(ROOT / m.recipe)
-    if (run_dir / "checkpoint.pt").exists() and m.resume == "flag":
+    if (run_dir / "checkpoint.pt").exists():
         return [sys.executable, script, "--resume", for_recipe(run_dir)], "resume"
     budget = []
     if m.budget == "frames" and frames is not None:
@@ -240,7 +237,7 @@ def cell_command(run_dir: Path, task: str, method: str, seed: int, frames: int |
         budget = [f"train.steps={bc_steps}"]
     argv = [sys.executable, script, *m.overrides, f"task={task}", f"seed={seed}", *budget, *extras,
             f"hydra.run.dir={for_recipe(run_dir)}"]
-    return argv, "resume" if (run_dir / "checkpoint.pt").exists() else "fresh"
+    return argv, "fresh"
 
 
 class GridLock:
@@ -1182,7 +1179,7 @@ def aggregate(args: argparse.Namespace) -> int:
           f"{', '.join(map(str, outs))}" + ("" if args.only_out else f" and {len(runs) - len(fresh)} recorded in "
                                              f"{json_path.name}") + ")")
     # the statistics section is a function of results.json: regenerated with it, so that it never
-    # describes other rows than the file beside it (tests/test_report.py checks the committed pair)
+    # describes other rows than the file beside it (tests/benchmarks/test_report.py checks the committed pair)
     if importlib.util.find_spec("rliable") is None:
         print("statistics: rliable is not installed (pip install -e '.[bench]'): run python benchmarks/report.py "
               "once it is", file=sys.stderr)

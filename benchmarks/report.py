@@ -8,7 +8,10 @@ between ``<!-- report:start -->`` and ``<!-- report:end -->`` (appended if missi
 comparison behind the embedded default (``python recipes/fmirl_ppo.py``), between
 ``<!-- embedded-default:start -->`` and ``<!-- embedded-default:end -->`` (never appended: it sits
 inside that hand-written section): per method of :data:`EMBEDDED_COMPARISON`, the final row whose
-settings fingerprint is the one the comparison's overrides compose to (:func:`embedded_row`).
+settings fingerprint is the one the comparison's overrides compose to (:func:`embedded_row`). And
+the README's summary of that comparison (the methods of :data:`SUMMARY_LABELS`, from the same rows),
+between ``<!-- embedded-default-summary:start -->`` and ``<!-- embedded-default-summary:end -->``:
+rewritten where the README has those markers, which ``--check`` requires (the README carries it).
 
     python benchmarks/report.py            # the sections and plots from docs/results.json
     python benchmarks/report.py --check    # exit 1 unless the committed sections trace to the committed rows
@@ -42,7 +45,9 @@ Rules, and why:
   without U or with D = U has no normalized score and is left out of the across-task statistics.
 - **Across tasks**: over the tasks with a normalized score and the standard methods present on
   every one of them (a method missing on a task is named and left out rather than scored on
-  fewer tasks: the IQM of another task set is another number). rliable needs one
+  fewer tasks: the IQM of another task set is another number), leaving out a task still in
+  progress (:func:`tasks_in_progress`: its smallest entry has fewer seeds than
+  ``min(CLAIM_SEEDS, the most any task's smallest entry has)``). rliable needs one
   (runs × tasks) matrix per method with as many runs on every task: each entry contributes its
   first n seeds in seed order, n the fewest seeds any entry of the aggregate has (the same n
   for every method, so that each IQM pools as many runs); the seeds left out are listed.
@@ -57,7 +62,7 @@ Rules, and why:
 
 :func:`trace_check` recomputes every number of the section's tables from the rows on its own
 (scipy and rliable directly, not the functions that wrote them) and lists each cell it cannot
-derive: ``--check`` and ``tests/test_report.py`` run it on the committed pair.
+derive: ``--check`` and ``tests/benchmarks/test_report.py`` run it on the committed pair.
 """
 from __future__ import annotations
 
@@ -98,6 +103,9 @@ FMIRL = "fmirl"
 PROTOCOLS = {"ours": "the task presets' demonstration sets (`protocol=ours`, the default)",
              "paper": "the FM-IRL authors' demonstration amounts (`protocol=paper`)"}
 CONFIDENCE = 0.95
+# the seeds a claim needs: a task whose entries have fewer, while another task's have more, is a grid
+# in progress and stays out of the across-task statistics (it would cut every method's n to its own)
+CLAIM_SEEDS = 5
 BOOTSTRAP_REPS = 2000
 BOOTSTRAP_SEED = 0
 PROFILE_POINTS = 101
@@ -291,7 +299,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
     """P(X > Y) + ½ P(X = Y) per task over all pairs of runs, averaged over tasks: rliable's
     ``metrics.probability_of_improvement`` (its Mann-Whitney U / (n_x n_y)) vectorized, which the
     bootstrap calls thousands of times (scipy's mannwhitneyu takes ~2 ms a call);
-    tests/test_report.py checks the two agree."""
+    tests/benchmarks/test_report.py checks the two agree."""
     gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
     eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
     return float(np.mean(gt + 0.5 * eq))
@@ -336,6 +344,7 @@ class Aggregate:
     methods: list[str]
     left_out: dict[str, list[str]]  # method -> the tasks it has (not all)
     tasks_without_norm: list[str]
+    in_progress: dict[str, int]  # task -> the fewest seeds of its entries, below the aggregate's threshold
     n: int
     dropped: dict[tuple[str, str], tuple[int, ...]]  # (task, method) -> seeds not used
     matrices: dict[str, np.ndarray]
@@ -355,6 +364,15 @@ def score_matrices(stats: dict[tuple[str, str], TaskStats], tasks: list[str],
     return n, dropped, matrices
 
 
+def tasks_in_progress(standard: dict[tuple[str, str], TaskStats], tasks: list[str]) -> dict[str, int]:
+    """The tasks left out as grids in progress, with the fewest seeds of their entries: those below
+    ``min(CLAIM_SEEDS, the largest such count over the tasks)``. Tasks that all have as many seeds
+    (e.g. 3 each) all stay; once one task reaches :data:`CLAIM_SEEDS`, a task with fewer waits."""
+    fewest = {t: min(len(s.entry.seeds) for (tt, _), s in standard.items() if tt == t) for t in tasks}
+    threshold = min(CLAIM_SEEDS, max(fewest.values(), default=0))
+    return {t: k for t, k in fewest.items() if k < threshold}
+
+
 def aggregate(stats: dict[tuple[str, str], TaskStats]) -> Aggregate | None:
     """IQMs, P(FM-IRL > baseline) and IQM differences over the tasks with normalized scores and
     the standard methods on all of them; ``None`` when no method is on every such task."""
@@ -362,13 +380,15 @@ def aggregate(stats: dict[tuple[str, str], TaskStats]) -> Aggregate | None:
     all_tasks = task_order({t for t, _ in standard})
     no_norm = [t for t in all_tasks if any(s.normalized is None for (tt, _), s in standard.items() if tt == t)]
     tasks = [t for t in all_tasks if t not in no_norm]
+    in_progress = tasks_in_progress(standard, tasks)
+    tasks = [t for t in tasks if t not in in_progress]
     present = {m: [t for t in tasks if (t, m) in standard] for m in method_order({m for _, m in standard})}
     methods = [m for m, ts in present.items() if tasks and len(ts) == len(tasks)]
     if not methods:
         return None
     n, dropped, matrices = score_matrices(standard, tasks, methods)
-    result = Aggregate(tasks, methods, {m: ts for m, ts in present.items() if m not in methods}, no_norm, n,
-                       dropped, matrices, {m: bootstrap(matrices[m], iqm) for m in methods}, {}, {})
+    result = Aggregate(tasks, methods, {m: ts for m, ts in present.items() if m not in methods}, no_norm,
+                       in_progress, n, dropped, matrices, {m: bootstrap(matrices[m], iqm) for m in methods}, {}, {})
     if FMIRL in methods:
         for b in methods:
             if b != FMIRL:
@@ -530,6 +550,11 @@ def across_tasks_text(agg: Aggregate, protocol: str, img_dir: Path, img_rel: str
              f"{', '.join(METHODS[m].label for m in agg.methods)}; {agg.n} run(s) per task and method ({seeds})."]
     for m, ts in agg.left_out.items():
         lines.append(f"Left out: {METHODS[m].label} (only on {', '.join(task_label(t) for t in ts) or 'no task'}).")
+    if agg.in_progress:
+        lines.append("In progress, left out until every entry has "
+                     f"{min(CLAIM_SEEDS, agg.n)} seeds: " + ", ".join(
+                         f"{task_label(t)} ({k} seed(s) in its smallest entry)" for t, k in agg.in_progress.items())
+                     + ".")
     if agg.tasks_without_norm:
         lines.append(f"Without a normalized score (no untrained or demonstration anchor): "
                      f"{', '.join(task_label(t) for t in agg.tasks_without_norm)}.")
@@ -553,6 +578,13 @@ def across_tasks_text(agg: Aggregate, protocol: str, img_dir: Path, img_rel: str
         agg, protocol, img_dir / f"report_profile_{protocol}.png")
     return lines + ["", f"![IQM, protocol={protocol}]({img_rel}/{iqm_png.name})",
                     f"![performance profiles, protocol={protocol}]({img_rel}/{profile_png.name})", ""]
+
+
+def marked(text: str, start: str, end: str) -> str | None:
+    """The part of ``text`` from ``start`` to ``end``, markers included (``None`` without both)."""
+    if start not in text or end not in text:
+        return None
+    return start + text.split(start, 1)[1].split(end, 1)[0] + end
 
 
 def display_path(path: Path) -> str:
@@ -581,7 +613,9 @@ def report_section(rows: list[dict], img_dir: Path, img_rel: str, command: str) 
              "curve at frame 0; FP and DP have no untrained student and use the task's U), D the demonstrations' "
              "score (the runs' `demo_score`: the mean of the episodes each run trained on; where no run of the task "
              "records that, the whole set's mean; before `demo_score`: the set's metadata.json).",
-             "- Across tasks: tasks with a normalized score and the standard methods present on all of them; "
+             "- Across tasks: tasks with a normalized score and the standard methods present on all of them, "
+             f"leaving out a task in progress (an entry with fewer than min({CLAIM_SEEDS}, the most any task's "
+             "smallest entry has) seeds); "
              "each entry's first n seeds in seed order, n the fewest seeds of any entry (rliable needs equal "
              f"runs per task), listed where seeds are left out; IQM and P(improvement) with stratified-bootstrap "
              f"95 % CIs (rliable, percentile, {BOOTSTRAP_REPS} replicates, `np.random.seed({BOOTSTRAP_SEED})` "
@@ -594,16 +628,20 @@ def report_section(rows: list[dict], img_dir: Path, img_rel: str, command: str) 
     return "\n".join(lines)
 
 
-def write_report(json_path: Path, md_path: Path, img_dir: Path, command: str = "python benchmarks/report.py") -> str:
+def write_report(json_path: Path, md_path: Path, img_dir: Path, command: str = "python benchmarks/report.py",
+                 readme: Path | None = None) -> str:
     """Compute the section from ``json_path``, write it into ``md_path``; return it. The embedded
-    default's table is rewritten too where ``md_path`` has its markers: it sits inside a
-    hand-written section, so a file without them gets none appended."""
+    default's table is rewritten too where ``md_path`` has its markers, and its summary where
+    ``readme`` has its own: both sit inside hand-written text, so a file without them gets none
+    appended."""
     rows = json.loads(json_path.read_text()) if json_path.exists() else []
     img_rel = Path(os.path.relpath(img_dir, md_path.parent)).as_posix()
     section = report_section(rows, img_dir, img_rel, command)
     write_section(md_path, section, START, END)
     if embedded_section_of(md_path.read_text()) is not None:
         write_section(md_path, embedded_section(rows), EMBEDDED_START, EMBEDDED_END)
+    if has_summary(readme):
+        write_section(readme, summary_section(rows), SUMMARY_START, SUMMARY_END)
     return section
 
 
@@ -628,7 +666,7 @@ _REWARD = ("reward.offset=2", "reward.logit_clip=2")
 # The grid commands of docs/results.md's section "The embedded default": `learning.py run --tasks
 # hopper --frames 204800 --extra ...` with these overrides (FP has no reward section; its
 # interval of 15,000 steps evaluates once, at the end). `task=hopper_200_pairs` composes to the same
-# config as each of them beyond its task section and how a run is measured (tests/test_report.py::
+# config as each of them beyond its task section and how a run is measured (tests/benchmarks/test_report.py::
 # test_the_comparison_the_table_selects_is_what_the_embedded_default_trains),
 # so the rows carrying the fingerprint these overrides compose to are runs of what
 # `python recipes/fmirl_ppo.py` trains. Derived, not typed in: a recipe change that alters what the
@@ -712,9 +750,7 @@ def embedded_section(rows: list[dict]) -> str:
 
 def embedded_section_of(md_text: str) -> str | None:
     """The embedded default's section of a results.md text (``None`` when it has none)."""
-    if EMBEDDED_START not in md_text or EMBEDDED_END not in md_text:
-        return None
-    return EMBEDDED_START + md_text.split(EMBEDDED_START, 1)[1].split(EMBEDDED_END, 1)[0] + EMBEDDED_END
+    return marked(md_text, EMBEDDED_START, EMBEDDED_END)
 
 
 def embedded_check(md_text: str, rows: list[dict]) -> list[str]:
@@ -768,15 +804,69 @@ def embedded_check(md_text: str, rows: list[dict]) -> list[str]:
     return problems
 
 
+# ---------------------------------------------------------------------------------- the README's summary
+SUMMARY_START = "<!-- embedded-default-summary:start -->"
+SUMMARY_END = "<!-- embedded-default-summary:end -->"
+H_SUMMARY = "| method | mean | 95 % CI |"
+# The paper's methods of the comparison, labelled for a reader who has not met FP yet; the controls
+# (β = 0, survival) answer a question of docs/results.md's and stay in its table.
+SUMMARY_LABELS = {"fmirl": "FM-IRL", "gail": "GAIL", "drail": "DRAIL",
+                  "fp": "behaviour cloning (`python recipes/bc.py`)"}
+
+
+def whole(value: float) -> str:
+    """A return as the README prints it: a whole number with thousands separators."""
+    return f"{value:,.0f}"
+
+
+def summary_section(rows: list[dict]) -> str:
+    """The README's table, between its markers: mean and 95 % CI of each method of
+    :data:`SUMMARY_LABELS` over the runs of the row :func:`embedded_row` selects for it, the
+    numbers of docs/results.md's table (which :func:`embedded_check` recomputes) rounded."""
+    table = [SUMMARY_START, H_SUMMARY, "|" + "---|" * 3]
+    for method, label in SUMMARY_LABELS.items():
+        row = embedded_row(rows, method)
+        if row is None:
+            table.append(f"| {label} | no row of results.json has these settings | — |")
+            continue
+        scores = [float(r["score"]) for r in row["runs"]]
+        table.append(f"| {label} | {whole(mean_std(scores)[0])} | {ci_text(t_interval(scores), whole)} |")
+    return "\n".join([*table, "", SUMMARY_END])  # the blank line: the end marker is no table row
+
+
+def summary_check(readme_text: str, rows: list[dict]) -> list[str]:
+    """Every problem (empty: none) with the README's summary: missing (the README must carry it) or
+    not what :func:`summary_section` writes from ``rows``."""
+    section = marked(readme_text, SUMMARY_START, SUMMARY_END)
+    if section is None:
+        return [f"the README has no summary of the embedded default ({SUMMARY_START} ... {SUMMARY_END})"]
+    return [] if section == summary_section(rows) else [
+        "the README's summary of the embedded default is not what results.json's rows give (rerun "
+        "python benchmarks/report.py)"]
+
+
+def has_summary(readme: Path | None) -> bool:
+    """Whether ``readme`` carries the summary's markers (a rewrite replaces what lies between them)."""
+    return readme is not None and readme.exists() and marked(readme.read_text(), SUMMARY_START, SUMMARY_END) is not None
+
+
+def readme_of(args: argparse.Namespace) -> Path | None:
+    """``--readme``; without it the repository's README.md, whose summary is of docs/results.json's
+    rows, where ``--results-json`` is that file: a report of other rows (``learning.py aggregate``
+    into a scratch file, the tests) leaves the README alone."""
+    if args.readme:
+        return Path(args.readme)
+    default_json = Path(build_parser().get_default("results_json"))
+    return ROOT / "README.md" if Path(args.results_json).resolve() == default_json.resolve() else None
+
+
 # ---------------------------------------------------------------------------------- traceability
 NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?")
 
 
 def section_of(md_text: str) -> str | None:
     """The report section of a results.md text (``None`` when it has none)."""
-    if START not in md_text or END not in md_text:
-        return None
-    return START + md_text.split(START, 1)[1].split(END, 1)[0] + END
+    return marked(md_text, START, END)
 
 
 def _derivable(token: str, candidates: Sequence[float]) -> bool:
@@ -860,6 +950,8 @@ def _expected(rows: list[dict]) -> dict[tuple, tuple[list[float], str | None]]:
                 out[("separation", protocol, task)] = ([*f, *g], f"{METHODS[b[1]].label}|{v}")
         std = {k: v for k, v in norm.items() if k[1] in STANDARD}
         tasks = [t for t in task_order({t for t, _ in std}) if all(v is not None for k, v in std.items() if k[0] == t)]
+        smallest = {t: min(len(v) for k, v in std.items() if k[0] == t) for t in tasks}  # a grid in progress waits
+        tasks = [t for t in tasks if smallest[t] >= min(CLAIM_SEEDS, max(smallest.values()))]
         methods = [m for m in STANDARD if tasks and all((t, m) in std for t in tasks)]
         if not methods:
             continue
@@ -958,35 +1050,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results-json", default=str(ROOT / "docs" / "results.json"))
     p.add_argument("--results-md", default=str(ROOT / "docs" / "results.md"))
     p.add_argument("--img-dir", default=str(ROOT / "docs" / "img"))
+    p.add_argument("--readme", help="the file with the embedded default's summary (default: README.md, where "
+                                    "--results-json is docs/results.json; no README for other rows)")
     p.add_argument("--check", action="store_true",
-                   help="write nothing: exit 1 unless the section of --results-md traces to --results-json")
+                   help="write nothing: exit 1 unless the sections of --results-md and the README's summary "
+                        "trace to --results-json")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     json_path, md_path, img_dir = Path(args.results_json), Path(args.results_md), Path(args.img_dir)
+    readme = readme_of(args)
     if args.check:
         md_text = md_path.read_text() if md_path.exists() else ""
         section = section_of(md_text)
         rows = json.loads(json_path.read_text()) if json_path.exists() else []
         problems = ["no report section"] if section is None else trace_check(section, rows)
         problems += embedded_check(md_text, rows)
+        if readme is not None:
+            problems += summary_check(readme.read_text() if readme.exists() else "", rows)
         print("\n".join(problems) or f"{display_path(md_path)}: every number of the report and of the embedded "
-              f"default's table traces to {display_path(json_path)}")
+              f"default's table traces to {display_path(json_path)}"
+              + (f", and so does {display_path(readme)}'s summary" if readme is not None else ""))
         return 1 if problems else 0
     defaults = build_parser().parse_args([])
     command = " ".join(["python benchmarks/report.py"] + [
         f"--{name.replace('_', '-')} {display_path(Path(getattr(args, name)))}"
         for name in ("results_json", "results_md", "img_dir")
         if Path(getattr(args, name)).resolve() != Path(getattr(defaults, name)).resolve()])
-    section = write_report(json_path, md_path, img_dir, command)
+    section = write_report(json_path, md_path, img_dir, command, readme)
     for line in section.splitlines():
         if line.startswith(("Tasks:", "Left out:", "Without a normalized")) or line.startswith("### "):
             print(line)
     print(f"statistics: {display_path(md_path)} (section {START} ... {END}), plots in {display_path(img_dir)}")
     if embedded_section_of(md_path.read_text()) is not None:
         print(f"the embedded default's table: {display_path(md_path)} (section {EMBEDDED_START} ... {EMBEDDED_END})")
+    if has_summary(readme):
+        print(f"its summary: {display_path(readme)} (section {SUMMARY_START} ... {SUMMARY_END})")
     return 0
 
 

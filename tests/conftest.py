@@ -107,6 +107,53 @@ def run_recipe(recipe: str, args: list[str], run_dir: Path | None = None, *, tin
     return proc
 
 
+def check_run_dir(run_dir: Path, metric: str) -> dict:
+    """The artefacts of a finished PPO-recipe run in ``run_dir`` (checkpoint, exported student, metrics with
+    the env record, the demonstrations' digest and the untrained evaluation); returns its metrics.json."""
+    import json
+
+    for name in ("checkpoint.pt", "student.pt2", "metrics.json", "learning_curve.png", "hydra/config.yaml"):
+        assert (run_dir / name).exists(), name
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    final = metrics["summary"]["final"]
+    assert f"eval/{metric}_mean" in final
+    from torchrl_fmirl.envs import env_settings, task_spec
+
+    # the env as built, defaults included (no knobs given here): what tells a later default change apart
+    task = metrics["summary"]["task"]
+    assert metrics["summary"]["env"] == {"gym_id": task_spec(task).gym_id, "knobs": {},
+                                         "settings": json.loads(json.dumps(env_settings(task)))}
+    demos = metrics["summary"]["demos"]  # which files it trained on: the set's manifest digest
+    assert len(demos["manifest_sha256"]) == 64 and demos["name"]
+    assert metrics["history"][-1]["frames"] >= 512
+    assert metrics["history"][0]["frames"] == 0 and f"eval/{metric}_mean" in metrics["history"][0]  # untrained
+    row = metrics["history"][1]
+    for key in ("train/loss_objective", "train/loss_fm_regularization", "disc/d_expert", "disc/accuracy_agent",
+                "time/fps", "train/learned_reward_mean"):
+        assert key in row, key
+    # the exported student loads with plain torch and acts on raw observations
+    student = torch.export.load(str(run_dir / "student.pt2")).module()
+    obs_dim = torch.load(run_dir / "checkpoint.pt", weights_only=True)["discriminator"]["observation_loc"].shape[0]
+    act = student(torch.zeros(5, obs_dim))
+    assert act.shape[0] == 5 and torch.isfinite(act).all()
+    return metrics
+
+
+def load_benchmark(script: str, name: str | None = None):
+    """``benchmarks/<script>.py`` as a module (the folder is scripts, not a package), registered in
+    ``sys.modules`` under ``name`` (default ``<script>_benchmark``) so that every test module that
+    loads it shares one copy (and its dataclasses pickle)."""
+    import importlib.util
+
+    name = name or f"{script}_benchmark"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{script}.py")
+    module = sys.modules.setdefault(name, importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(module)
+    return module
+
+
 def make_disc(observation_dim: int, action_dim: int, **kwargs):
     """A small FM teacher for unit tests (a 32-unit, 2-layer field unless ``kwargs`` say otherwise;
     the other keyword arguments go to :class:`~torchrl_fmirl.FlowMatchingDiscriminator`)."""

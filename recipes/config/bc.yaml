@@ -12,8 +12,9 @@ defaults:
 
 policy: fp                   # fp | dp
 seed: 0
-resume: auto                 # auto: rerunning the same hydra.run.dir continues its run from the checkpoint and
-                             # skips one that finished (metrics.json) | never: a directory holding a run is refused
+resume: never                # never: a run directory that already holds a run is refused (continue it with
+                             # --resume RUN_DIR) | auto: continue the run there from its checkpoint, skip one
+                             # that finished (metrics.json), else start: a sweep rerun after a kill
 threads: 1                   # torch intra-op threads (small MLPs: 1 is fastest on a busy CPU; null: torch's default)
 
 env:
@@ -52,7 +53,7 @@ eval:
   deterministic: true        # true: initial noise fixed to zeros (FP ODE from 0; DP DDIM from 0); false: sample
 
 speed:                       # throughput switches (benchmarks/speed.py --sections bc); each computes what its plain
-                             # path does (tests/test_bc_update.py)
+                             # path does (tests/training/test_bc_update.py)
   fused_bc: true             # the demonstrations normalized once into plain tensors, minibatch rows gathered by index,
                              # the same draws and loss (training/bc_update.py); false: the loss module on TensorDict rows
   fused_adam: true           # torch's fused Adam kernel (one kernel for all tensors); false: per tensor

@@ -25,8 +25,8 @@ resume: never                # never: a run directory that already holds a run i
                              # that finished (metrics.json), else start: a sweep rerun after a kill
 device: cpu                  # cpu | cuda | cuda:N | auto: student, critic, discriminator and
                              # generator (the FM distance and the ODE run batched there)
-compile: false               # torch.compile the discriminator's vector field (measured no faster on one CPU thread:
-                             # 16 updates 0.30 vs 0.33 s, the pool 0.30 vs 0.24 s; the PPO's compile: speed.compile_ppo)
+compile: false               # torch.compile the discriminator's vector field (slower on one CPU thread: docs/results.md,
+                             # "FM passes", tried and not kept; the PPO's compile: speed.compile_ppo)
 update_order: authors        # authors: discriminator -> relabel -> PPO (their code) | paper: relabel with the
                              # previous discriminator -> PPO -> discriminator (Algorithm 1's listing)
 threads: 1                   # torch intra-op threads; 1 is as fast for these small networks and
@@ -76,8 +76,8 @@ fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 
                              # 0: a fresh ODE solve per minibatch (the authors' code, slow on CPU);
                              # `epoch`: num_generated x ppo.num_minibatches, one epoch's draws, so a
                              # pair is reused about as often as a rollout transition (10x at 10
-                             # epochs) and the ODE solve scales with what is drawn (16384 pairs x 40
-                             # steps cost ~2.5 s per iteration on one thread, 2048 ~0.25 s)
+                             # epochs) and the ODE solve scales with what is drawn (its cost per
+                             # iteration: benchmarks/fm_passes.py)
 
 eval:
   interval_frames: ${task.eval_interval}
@@ -101,26 +101,27 @@ hydra:
     chdir: false
 
 speed:                       # throughput switches (benchmarks/speed.py); each computes what its plain path does
-                             # (tests/test_speed_equivalence.py)
+                             # (tests/training/test_speed_equivalence.py)
   env_backend: lean          # how the env.num_envs copies are batched, all with the same transitions for the same seed:
                              # serial (a SerialEnv of GymEnvs + torchrl transforms) | vector (gymnasium's SyncVectorEnv
-                             # under one GymWrapper, ~1.4x serial's frames/s) | lean (one EnvBase doing the transforms'
-                             # work inline, envs/lean.py, ~2x serial)
+                             # under one GymWrapper) | lean (one EnvBase doing the transforms' work inline, envs/lean.py;
+                             # the fastest of the three, benchmarks/speed.py)
   lean_policy: true          # the collector runs the student's Gaussian on tensors (the same actions; no tensordict
                              # modules or distribution object per step); false: the ProbabilisticActor
   fused_ppo: true            # PPO epochs on plain tensors (ppo.minibatch_sampler: slice): one actor pass for the minibatch
                              # and the regularizer's generated states, no tensordict per minibatch; false: the loss module
   fused_adam: true           # the PPO optimizer as torch's fused Adam kernel (one kernel for all tensors); false: per tensor
   flush_denormal: true       # torch.set_flush_denormal: float32 below 1.2e-38 counts as 0 (a saturated discriminator's
-                             # backward runs on denormals: ~4x slower updates at T = 0.1); false: IEEE denormals
+                             # backward runs on denormals, several times slower at T = 0.1); false: IEEE denormals
   compile_ppo: auto          # torch.compile the fused PPO loss and its backward, static minibatch shapes: true | false |
-                             # auto (on from 500k collector frames: the compile takes 10-40 s, each update gains ~0.3 ms)
-  # the FM discriminator's passes (FastPath in torchrl_fmirl/modules/discriminator.py; tests/test_fm_fast_path.py;
-  # benchmarks/fm_passes.py, Hopper, one thread, 4,096 frames: reward 2.1x, generator pool 1.15x, updates 1.15x)
+                             # auto (on from 500k collector frames, where the time it saves exceeds the compile's:
+                             # docs/results.md, "Speed")
+  # the FM discriminator's passes (FastPath in torchrl_fmirl/modules/discriminator.py; tests/modules/test_fm_fast_path.py;
+  # their gains: benchmarks/fm_passes.py, docs/results.md "FM passes")
   fm_time_grid: true         # antithetic t: embed the fm_num_steps-point time grid once and gather, not one MLP pass per row
   fm_shared_first_linear: true  # common random numbers: the first block's Linear once for both labels (W e_c per label)
   fm_inference_kernels: true # reward and generator (no autograd): residual stream updated in place; the ODE's input bias,
                              # time and label embedding of every step precomputed in one batch
   fm_chunk_rows: 4096        # reward: network rows per pass inside a chunk of draws (the draws stay per
                              # discriminator.max_chunk_rows, so values do not change); 0: one pass per chunk of draws
-  fused_adam_discriminator: true  # the discriminator's Adam as torch's fused kernel (16 updates: Adam 31 -> 8 ms)
+  fused_adam_discriminator: true  # the discriminator's Adam as torch's fused kernel (docs/results.md "FM passes")

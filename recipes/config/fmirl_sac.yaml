@@ -16,7 +16,7 @@ reward:
   num_samples: 1             # S of the reward: a replay transition is relabelled afresh each time it is
                              # drawn (~batch_size x utd draws over a run), so its reward is averaged over
                              # draws anyway; S = 1 is unbiased for the airl rewards (linear in the logit),
-                             # and S = 10 costs ~40 % of a SAC step (docs/results.md, "Off-policy student")
+                             # and S = 10 costs a large share of a SAC step (docs/results.md, "Off-policy student")
 fm:
   pool_size: 16384           # pairs per iteration's pool (0: batch_size x 16); the PPO recipe's
                              # `epoch` (its fast profile) counts PPO minibatches, so SAC sets a number

@@ -71,7 +71,7 @@ def from_minari(dataset_id: str) -> TensorDictBase:
     Read here rather than through torchrl's ``MinariExperienceReplay(load_from_local_minari=True)``:
     torchrl 0.15 fills the episodes into a TensorDict and then stores it with ``memmap_like``, which
     writes a contentless copy, so every field of its storage reads back 0 (with minari 0.5.4, for
-    any dataset; ``tests/test_data.py::test_torchrl_minari_reader_round_trips_a_written_set``
+    any dataset; ``tests/data/test_data.py::test_torchrl_minari_reader_round_trips_a_written_set``
     fails until torchrl stores the data, the sign to read through it instead).
     """
     minari = require_optional("minari", "minari", "from_minari")

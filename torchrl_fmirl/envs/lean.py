@@ -19,7 +19,7 @@ same entries with the same arithmetic:
 
 Its specs are copied from that stack, seeding follows ``SerialEnv``'s chain (copy ``i`` gets the
 ``i``-th seed of ``seed, seed_generator(seed), ...``), finished copies are reset unseeded, so for the
-same seed and actions it gives exactly the stack's transitions (``tests/test_speed_equivalence.py``).
+same seed and actions it gives exactly the stack's transitions (``tests/training/test_speed_equivalence.py``).
 """
 from __future__ import annotations
 

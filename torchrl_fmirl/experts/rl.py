@@ -324,7 +324,7 @@ class FastSACUpdate:
     critics. It computes what ``SACLoss`` computes (L2 TD(0) critic loss summed over the Q-nets,
     ``alpha * log_prob - min_k Q_k`` actor loss, ``-log_alpha * (log_prob + target_entropy)``),
     draws the same random numbers in the same order (the next-state noise first, then the current
-    one), and agrees with it to rounding (``tests/test_sac_fast_path.py``). Not implemented (the
+    one), and agrees with it to rounding (``tests/experts/test_sac_fast_path.py``). Not implemented (the
     step falls back to the torchrl path): priority weights, loss masks, ``steps_to_next_obs``; the
     ``td_error`` priority is not written into the batch.
 

@@ -69,7 +69,7 @@ def logit_from_distances(dist_agent: torch.Tensor, dist_expert: torch.Tensor, te
 class FastPath:
     """How :class:`FlowMatchingDiscriminator` evaluates its network: each switch computes the same
     distances, logits and samples as the plain path (all off) up to float rounding
-    (``tests/test_fm_fast_path.py``); the recipes set them from their ``speed:`` section
+    (``tests/modules/test_fm_fast_path.py``); the recipes set them from their ``speed:`` section
     (:meth:`FlowMatchingDiscriminator.configure_speed`, keys ``fm_<name>``).
 
     - ``time_grid``: with antithetic times (at most ``fm_num_steps`` distinct ``t``) the time

@@ -2,8 +2,10 @@
 learnable log-std, and an MLP value network."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import torch
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
@@ -80,12 +82,48 @@ def make_student(
     return actor, critic
 
 
-def student_mean_network(actor: ProbabilisticActor) -> nn.Module:
-    """The plain ``nn.Module`` mapping the actor's input to the Gaussian mean (the
-    deterministic action), e.g. for export; shares parameters with ``actor``."""
+def student_mean_and_scale(actor: nn.Module) -> nn.Sequential | None:
+    """The ``nn.Sequential(mean network, AddStateIndependentNormalScale)`` of a :func:`make_student`
+    actor, mapping its input to ``(loc, scale)`` (shares parameters with ``actor``); ``None`` for
+    an actor without one."""
     for module in actor.modules():
         if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(
             module[1], AddStateIndependentNormalScale
         ):
-            return module[0]
-    raise ValueError("actor was not built by make_student: no (mean network, log-std) pair found.")
+            return module
+    return None
+
+
+def student_mean_network(actor: ProbabilisticActor) -> nn.Module:
+    """The plain ``nn.Module`` mapping the actor's input to the Gaussian mean (the
+    deterministic action), e.g. for export; shares parameters with ``actor``."""
+    pair = student_mean_and_scale(actor)
+    if pair is None:
+        raise ValueError("actor was not built by make_student: no (mean network, log-std) pair found.")
+    return pair[0]
+
+
+def plain_gaussian_student(actor: nn.Module) -> str | None:
+    """``None`` when ``actor`` is :func:`make_student`'s Gaussian (a mean network with a
+    state-independent scale under ``IndependentNormal`` without ``tanh_loc``): the policy the
+    hand-fused collection and PPO code compute on plain tensors; else the reason it is not."""
+    if student_mean_and_scale(actor) is None:
+        return "the actor is not make_student's (MLP mean + state-independent scale)"
+    modules = getattr(actor, "module", None)
+    prob = modules[-1] if isinstance(modules, (nn.Sequential, nn.ModuleList)) and len(modules) else None
+    if getattr(prob, "distribution_class", None) is not IndependentNormal or \
+            getattr(prob, "distribution_kwargs", {}).get("tanh_loc", False):
+        return "the actor's distribution is not IndependentNormal without tanh_loc"
+    return None
+
+
+LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def gaussian_log_prob(action: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor,
+                      log_scale: torch.Tensor | None = None) -> torch.Tensor:
+    """``log N(action; loc, scale)`` summed over the last dimension: ``IndependentNormal``'s
+    ``log_prob`` written out for plain tensors (``log_scale``: ``scale.log()`` when the caller has it)."""
+    if log_scale is None:
+        log_scale = scale.log()
+    return (-((action - loc) ** 2) / (2 * scale.pow(2)) - log_scale - LOG_SQRT_2PI).sum(-1)

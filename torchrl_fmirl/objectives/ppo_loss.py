@@ -1,6 +1,7 @@
 """``FMRegularizedPPOLoss``: ClipPPOLoss plus the FM regularizer of Eq. 11."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -87,4 +88,7 @@ class FMRegularizedPPOLoss(FMRegularizerMixin, ClipPPOLoss):
         **kwargs,
     ):
         super().__init__(actor_network, critic_network, **kwargs)
+        # ClipPPOLoss keeps a per-head entropy map only in a private attribute: recorded here, in public,
+        # for the code that must know which entropy term it computes (the fused PPO update)
+        self.per_head_entropy_coeff = isinstance(kwargs.get("entropy_coeff"), Mapping)
         self._init_fm_regularizer(fm_coeff, generator, num_generated, fm_reduction, generator_keys, fm_action)

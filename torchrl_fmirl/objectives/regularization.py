@@ -4,7 +4,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -247,12 +247,23 @@ class GeneratedPairPool:
 
     @torch.no_grad()
     def refresh(self) -> TensorDictBase:
+        """Generate a new pool (``size`` pairs, one batched solve) and return it."""
         self._pool = self.sample_fn(self.size)
         return self._pool
 
-    def __call__(self, num: int) -> TensorDictBase:
+    @property
+    def pairs(self) -> TensorDictBase | None:
+        """The current pool: ``None`` before the first :meth:`refresh` or draw."""
+        return self._pool
+
+    def indices(self, num: int) -> torch.Tensor:
+        """The pool rows of one draw of ``num`` pairs (generating the pool first if there is none):
+        the draw :meth:`__call__` serves, for a caller that indexes the pool's tensors itself."""
         if self._pool is None:
             self.refresh()
-        # refresh() has set the pool
-        idx = torch.randint(self._pool.shape[0], (num,), device=self._pool.device)  # type: ignore[union-attr]
-        return self._pool[idx]  # type: ignore[index]
+        pool = cast(TensorDictBase, self._pool)
+        return torch.randint(pool.shape[0], (num,), device=pool.device)
+
+    def __call__(self, num: int) -> TensorDictBase:
+        idx = self.indices(num)
+        return cast(TensorDictBase, self._pool)[idx]

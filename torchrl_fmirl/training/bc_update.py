@@ -1,7 +1,7 @@
 """The behaviour-cloning gradient step of ``recipes/bc.py`` (FP and DP), plain or fast.
 
 Both paths draw the same minibatch rows and the same noise from torch's global generator, in the
-same order, and compute the same loss (``tests/test_bc_update.py``):
+same order, and compute the same loss (``tests/training/test_bc_update.py``):
 
 - plain (``speed.fused_bc: false``): the loss module on a TensorDict minibatch of the raw
   demonstrations, normalized per minibatch by the policy;

@@ -96,6 +96,8 @@ RESUME_MUTABLE = (
     "ppo.lr", "discriminator.lr", "sac.lr", "optim.lr", "ppo.epochs", "optim.epochs", "ppo.max_grad_norm",
     "optim.max_grad_norm", "collector.total_frames", "eval.interval_frames", "eval.episodes", "eval.final_episodes",
     "checkpoint.interval_batches", "threads", "device", "compile", "logger.backend", "resume",
+    # recipes/bc.py's budget and intervals, counted in gradient steps (a larger train.steps extends the run)
+    "train.steps", "eval.interval_steps", "checkpoint.interval_steps",
 )
 
 

@@ -13,17 +13,15 @@ actor's forward was 27 % of a collector step, the mean network itself 5 %.
 from __future__ import annotations
 
 import logging
-import math
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from torchrl_fmirl.modules.student import gaussian_log_prob, plain_gaussian_student, student_mean_and_scale
+
 __all__ = ["LeanGaussianPolicy", "collector_policy"]
-
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
-
 
 class LeanGaussianPolicy(TensorDictModuleBase):
     """The collection-time forward of a :func:`~torchrl_fmirl.make_student` actor (see the module
@@ -31,17 +29,11 @@ class LeanGaussianPolicy(TensorDictModuleBase):
 
     def __init__(self, actor):
         super().__init__()
-        from torchrl.modules import IndependentNormal
-
-        from torchrl_fmirl.training.ppo_update import _mean_and_scale
-
-        net = _mean_and_scale(actor)
-        prob = actor.module[-1] if hasattr(actor, "module") else None
-        if net is None or getattr(prob, "distribution_class", None) is not IndependentNormal or \
-                prob.distribution_kwargs.get("tanh_loc", False):
-            raise ValueError("LeanGaussianPolicy needs make_student's actor (MLP mean, state-independent scale, "
-                             "IndependentNormal without tanh_loc)")
-        self.net = net
+        why = plain_gaussian_student(actor)
+        if why is not None:
+            raise ValueError(f"LeanGaussianPolicy needs make_student's actor: {why}")
+        self.net = student_mean_and_scale(actor)
+        prob = actor.module[-1]
         self.in_keys = list(actor.module[0].in_keys)
         self.out_keys = ["loc", "scale", *prob.out_keys]  # action, action_log_prob
         self._action_key, self._log_prob_key = prob.out_keys[0], prob.out_keys[1]
@@ -55,7 +47,7 @@ class LeanGaussianPolicy(TensorDictModuleBase):
                 action = torch.normal(loc, scale)
         else:  # DETERMINISTIC / MODE / MEAN: the Gaussian's mean
             action = loc
-        log_prob = (-((action - loc) ** 2) / (2 * scale.pow(2)) - scale.log() - _LOG_SQRT_2PI).sum(-1)
+        log_prob = gaussian_log_prob(action, loc, scale)
         tensordict.set("loc", loc)
         tensordict.set("scale", scale)
         tensordict.set(self._action_key, action)

@@ -245,7 +245,7 @@ ANY_NUMBER = Float()
 # eval.episodes=1000000000, discriminator.lr=1e30) is refused up front with the key's name instead
 # of failing later in numpy, the allocator or an endless loop. The bounds are constants, not read
 # from the machine (os.cpu_count(), free memory), so a config valid on one machine is valid on all.
-# Each sits well above every value in recipes/config/** and the docs (tests/test_config_bounds.py
+# Each sits well above every value in recipes/config/** and the docs (tests/training/test_config_bounds.py
 # checks all shipped presets).
 MAX_SEED = 2**31 - 1
 """np.random.seed takes [0, 2**32 - 1] (torch: 2**64 - 1); the recipes also seed the eval env with

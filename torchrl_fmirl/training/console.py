@@ -47,10 +47,11 @@ def log_beside_bar(bar, message: str, logger: logging.Logger = log) -> None:
         logger.info(message)
 
 
-def progress_line(row: dict, total_frames: int, metric: str) -> str:
-    """One line per evaluation: frames, speed, the eval score and the discriminator's D on expert
-    and agent data (where the run has one), elapsed time."""
-    parts = [f"frames {row['frames']:,}/{total_frames:,}"]
+def progress_line(row: dict, total: int, metric: str, key: str = "frames", unit: str = "frames") -> str:
+    """One line per evaluation: the run's count (``row[key]`` of ``total`` ``unit``: frames, or a BC
+    run's gradient steps), speed, the eval score and the discriminator's D on expert and agent data
+    (where the run has one), elapsed time."""
+    parts = [f"{unit} {row[key]:,}/{total:,}"]
     if "time/fps" in row:
         parts.append(f"{row['time/fps']:,.0f} fps")
     key = f"eval/{metric}_mean"

@@ -22,7 +22,7 @@ Everything is stored as tensors (arrays as raw bytes with their dtype), ints, fl
 JSON string, so :func:`~torchrl_fmirl.training.checkpoint.load_checkpoint` reads it with
 ``weights_only=True``. Restoring into a freshly built env of the same task and config
 (:func:`set_env_state`, :func:`set_collector_state`) continues exactly where the saved one
-was (``tests/test_exact_resume.py``).
+was (``tests/training/test_exact_resume.py``).
 """
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ that compute the same losses.
 Same draws as the plain path: each epoch's ``torch.randperm``, then per minibatch the pool's
 ``torch.randint`` (and, with ``fm.action: sample``, the reparameterization noise) in the same order,
 all eager (inductor's own RNG never runs), so on a fixed seed both paths see the same minibatches and
-generated pairs; ``tests/test_speed_equivalence.py`` checks the losses and parameters.
+generated pairs; ``tests/training/test_speed_equivalence.py`` checks the losses and parameters.
 
 The fused path needs the actor of :func:`~torchrl_fmirl.make_student` (an MLP mean, a
 state-independent scale, ``IndependentNormal`` without ``tanh_loc``) and a loss without clipped
@@ -29,15 +29,15 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import cast
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale
-from torchrl.modules import IndependentNormal
 from torchrl.objectives import AUTO_LOSS_MASK_KEYS
 
 from torchrl_fmirl._compile import CompiledOrEager
 from torchrl_fmirl._validation import check_finite
+from torchrl_fmirl.modules.student import gaussian_log_prob, plain_gaussian_student, student_mean_and_scale
 from torchrl_fmirl.objectives.regularization import GeneratedPairPool, fm_regularization
 
 __all__ = ["LOGGED", "FusedPPOUpdate", "apply_speed_settings", "fused_supported", "make_ppo_update", "minibatches",
@@ -47,7 +47,6 @@ __all__ = ["LOGGED", "FusedPPOUpdate", "apply_speed_settings", "fused_supported"
 LOGGED = ("loss_objective", "loss_critic", "loss_entropy", "loss_fm_regularization", "entropy", "kl_approx",
           "clip_fraction")
 _LOSS_ORDER = ("loss_objective", "loss_entropy", "loss_critic", "loss_fm_regularization")  # ClipPPOLoss's td order
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
 
 def minibatches(flat: TensorDictBase, minibatch: int):
@@ -58,24 +57,11 @@ def minibatches(flat: TensorDictBase, minibatch: int):
         yield flat[perm[start:start + minibatch]]
 
 
-def _mean_and_scale(actor) -> torch.nn.Module | None:
-    """The ``nn.Sequential(mean MLP, AddStateIndependentNormalScale)`` of a make_student actor."""
-    for module in actor.modules():
-        if isinstance(module, torch.nn.Sequential) and len(module) == 2 and isinstance(
-                module[1], AddStateIndependentNormalScale):
-            return module
-    return None
-
-
 def fused_supported(ppo_loss) -> str | None:
     """``None`` when :class:`FusedPPOUpdate` computes exactly what ``ppo_loss`` does, else the reason."""
-    actor = ppo_loss.actor_network
-    if _mean_and_scale(actor) is None:
-        return "the actor is not make_student's (MLP mean + state-independent scale)"
-    prob = actor.module[-1] if hasattr(actor, "module") else None
-    if getattr(prob, "distribution_class", None) is not IndependentNormal or \
-            prob.distribution_kwargs.get("tanh_loc", False):
-        return "the actor's distribution is not IndependentNormal without tanh_loc"
+    why = plain_gaussian_student(ppo_loss.actor_network)
+    if why is not None:
+        return why
     if not hasattr(ppo_loss.critic_network, "module"):
         return "the critic is not a ValueOperator"
     checks = {
@@ -84,8 +70,9 @@ def fused_supported(ppo_loss) -> str | None:
         "max_importance_ratio": getattr(ppo_loss, "max_importance_ratio", None) is not None,
         "advantage_norm": getattr(ppo_loss, "advantage_norm", None) is not None,
         "normalize_advantage_exclude_dims": bool(getattr(ppo_loss, "normalize_advantage_exclude_dims", ())),
-        "entropy coefficient map": getattr(ppo_loss, "_entropy_coeff_map", None) is not None,
-        "asymmetric clip": bool(getattr(ppo_loss, "_asymmetric_clip", False)),
+        "entropy coefficient map": bool(getattr(ppo_loss, "per_head_entropy_coeff", False)),
+        # an asymmetric (low, high) clip_epsilon lives in these buffers instead of clip_epsilon
+        "asymmetric clip": any(name == "clip_epsilon_low" for name, _ in ppo_loss.named_buffers(recurse=False)),
         "loss_critic_type != l2": getattr(ppo_loss, "loss_critic_type", "l2") != "l2",
         "reduction != mean": getattr(ppo_loss, "reduction", "mean") != "mean",
         "separate_losses": bool(getattr(ppo_loss, "separate_losses", False)),
@@ -135,7 +122,7 @@ class FusedPPOUpdate:
             raise ValueError(f"FusedPPOUpdate: {why}; use the plain path")
         self.loss, self.optimizer, self.max_grad_norm = ppo_loss, optimizer, float(max_grad_norm)
         self.total_loss = total_loss
-        self.actor_net = _mean_and_scale(ppo_loss.actor_network)
+        self.actor_net = student_mean_and_scale(ppo_loss.actor_network)
         self.critic_net = ppo_loss.critic_network.module
         self.params = [p for g in optimizer.param_groups for p in g["params"]]
         self.clip_params = list(ppo_loss.parameters())  # the plain path clips over these, in this order
@@ -162,9 +149,8 @@ class FusedPPOUpdate:
         x = obs if gen_obs is None else torch.cat([obs, gen_obs], 0)
         loc_all, scale_all = self.actor_net(x)  # one actor pass: PPO rows, then generated rows
         loc, scale = loc_all[:n], scale_all[:n]
-        var = scale.pow(2)
         log_scale = scale.log()
-        log_prob = (-((action - loc) ** 2) / (2 * var) - log_scale - _LOG_SQRT_2PI).sum(-1)
+        log_prob = gaussian_log_prob(action, loc, scale, log_scale)
         log_weight = (log_prob - old_log_prob).unsqueeze(-1)
         kl_approx = (old_log_prob - log_prob).unsqueeze(-1)
         gain1 = log_weight.exp() * advantage
@@ -217,10 +203,8 @@ class FusedPPOUpdate:
         gen = self.loss.generator
         okey, akey = self.loss.generator_keys
         if isinstance(gen, GeneratedPairPool):
-            if gen._pool is None:
-                gen.refresh()
-            pool = gen._pool
-            idx = torch.randint(pool.shape[0], (num,), device=pool.device)
+            idx = gen.indices(num)  # the rows the plain path's gen(num) draws, from the same RNG
+            pool = cast(TensorDictBase, gen.pairs)
             obs, act = pool.get(okey)[idx], pool.get(akey)[idx]
         else:
             if gen is None:
@@ -245,9 +229,9 @@ class FusedPPOUpdate:
     def check_pool(self) -> None:
         """After a pool refresh: its pairs must be finite (the plain path checks each draw)."""
         gen = self.loss.generator
-        if self.fm_on and isinstance(gen, GeneratedPairPool) and gen._pool is not None:
-            check_finite(gen._pool.get(self.loss.generator_keys[0]), "generated observation")
-            check_finite(gen._pool.get(self.loss.generator_keys[1]), "generated action")
+        if self.fm_on and isinstance(gen, GeneratedPairPool) and gen.pairs is not None:
+            check_finite(gen.pairs.get(self.loss.generator_keys[0]), "generated observation")
+            check_finite(gen.pairs.get(self.loss.generator_keys[1]), "generated action")
 
     def update(self, data: dict, idx: torch.Tensor) -> torch.Tensor:
         """One minibatch update on rows ``idx`` of ``data`` (:meth:`tensors`); returns the 7 logged values."""
@@ -323,7 +307,7 @@ def apply_speed_settings(cfg) -> dict:
     and the backward through it then runs on denormal numbers, which the CPU handles far slower
     than normal ones: measured here at the paper's logit scale (T = 0.1), 16 FM-discriminator
     updates took 1.1-1.4 s instead of 0.25-0.38 s. The losses and parameters agree to float rounding
-    (``tests/test_speed_equivalence.py``)."""
+    (``tests/training/test_speed_equivalence.py``)."""
     from omegaconf import OmegaConf
 
     flush = bool(OmegaConf.select(cfg, "speed.flush_denormal", default=False))

@@ -2,7 +2,7 @@
 a resumed run may change (:func:`settings_changes`), whether a finished run covers the budget a
 config asks for (:func:`reached_budget`), and :func:`recipe_job`, the recipes' Hydra entry that
 skips the finished jobs of a rerun sweep under ``resume=auto``. :class:`~torchrl_fmirl.training.run.TrainingRun`
-refuses a checkpoint whose settings changed; recipes/bc.py reads the same records.
+refuses a checkpoint whose settings changed, for the RL recipes and recipes/bc.py alike.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from torchrl_fmirl.training.console import console_logging, log
 
 def completed_run(run_dir: str | os.PathLike) -> dict | None:
     """The summary of the finished run in ``run_dir`` (its ``metrics.json``, written last by
-    :meth:`TrainingRun.finish` and by recipes/bc.py), or ``None`` when it has not finished."""
+    :meth:`TrainingRun.finish`), or ``None`` when it has not finished."""
     path = Path(run_dir) / "metrics.json"
     if not path.is_file():
         return None
@@ -76,7 +76,7 @@ def recipe_job(train: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any
     ``resume=auto``, a run directory whose run finished (:func:`completed_run`) at this config's
     budget (:func:`reached_budget`) is skipped and its recorded summary returned, so that
     rerunning a killed sweep runs only what is left (the unfinished jobs continue from their
-    checkpoints: ``TrainingRun`` resumes under ``auto``, recipes/bc.py always)."""
+    checkpoints: ``TrainingRun`` resumes under ``auto``)."""
 
     @functools.wraps(train)
     def job(cfg: DictConfig) -> Any:

@@ -5,7 +5,8 @@ and demonstrations are in :mod:`~torchrl_fmirl.training.task`, the collectors in
 :mod:`~torchrl_fmirl.training.collectors`, the non-finite-loss guard in
 :mod:`~torchrl_fmirl.training.guard`, what resuming may change in
 :mod:`~torchrl_fmirl.training.resume`, the command line in :mod:`~torchrl_fmirl.training.cli`,
-the console in :mod:`~torchrl_fmirl.training.console`.
+the console in :mod:`~torchrl_fmirl.training.console`, frames or steps in
+:mod:`~torchrl_fmirl.training.counting`, the final artefacts in :mod:`~torchrl_fmirl.training.run_end`.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tqdm import tqdm
 
-from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path, write_bytes_atomic
+from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path
 from torchrl_fmirl.training.checkpoint import (
     load_checkpoint_with_fallback,
     rng_state,
@@ -33,33 +34,31 @@ from torchrl_fmirl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_fmirl.training.cli import from_cli, reproducing_command
+from torchrl_fmirl.training.cli import RESUME_MUTABLE, from_cli
 from torchrl_fmirl.training.collectors import make_collector
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.console import (
     console_logging,
-    final_line,
     log,
     log_beside_bar,
     progress_line,
     resume_env_line,
 )
+from torchrl_fmirl.training.counting import FRAMES, RunCount
 from torchrl_fmirl.training.env_state import collector_state, env_state, set_collector_state, set_env_state
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.guard import NonFiniteLossError, guarded_total_loss, non_finite_entries
 from torchrl_fmirl.training.loggers import (
     RowLogger,
-    close_logger,
-    log_run_artifacts,
     logger_options,
     make_logger,
-    plot_learning_curve,
     truncate_csv_logs,
 )
 from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
 from torchrl_fmirl.training.resume import run_settings_record, settings_changes
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
-from torchrl_fmirl.training.task import env_change_refusal, run_env_settings, task_demonstration_record
+from torchrl_fmirl.training.run_end import finish_run
+from torchrl_fmirl.training.task import env_change_refusal, run_env_settings
 
 
 def seed_everything(seed: int) -> None:
@@ -123,9 +122,12 @@ class TrainingRun:
             continue with an empty buffer (a warning) instead of raising
             :class:`~torchrl_fmirl.training.checkpoint.ReplayBufferMismatchError`; ``None``: as
             the command line asked (``--resume RUN_DIR --allow-empty-buffer``).
+        count: what the run counts (:mod:`~torchrl_fmirl.training.counting`): ``FRAMES`` (the RL
+            recipes) or ``STEPS`` (recipes/bc.py: gradient steps, ``train.steps``), and with it the
+            layout of its history rows, checkpoints and summary.
 
-    Attributes ``frames``, ``iteration``, ``history`` (list of logged rows) are restored by
-    :meth:`resume`.
+    Attributes ``counter`` (frames or steps; ``frames`` reads it too), ``iteration``,
+    ``history`` (list of logged rows) are restored by :meth:`resume`.
 
     Exact resume (direct collector backend): each checkpoint also holds the state of the
     collector's envs and its pending step (:func:`~torchrl_fmirl.training.env_state.collector_state`)
@@ -137,9 +139,11 @@ class TrainingRun:
     def __init__(self, cfg: DictConfig, run_dir: Path, *, script: str, state: dict[str, Any], eval_env,
                  policy, demo_score: float | None = None, demo_anchor: str | None = None,
                  allow_resume: bool | None = None, replay_buffer=None,
-                 replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None):
+                 replay_buffer_dir: str | os.PathLike | None = None, allow_empty_buffer: bool | None = None,
+                 count: RunCount = FRAMES):
         console_logging()
-        reserved = {"frames", "iteration", "history", "rng", "collector", "eval_env", "config",
+        self.count = count
+        reserved = {count.key, "iteration", "history", "rng", "collector", "eval_env", "config",
                     "replay_buffer", "env"} & set(state)
         if reserved:
             raise ValueError(f"TrainingRun: state names {sorted(reserved)} are reserved for the run's counters")
@@ -171,21 +175,26 @@ class TrainingRun:
         self._config_record = json.dumps(run_settings_record(cfg), sort_keys=True)
         self.demo_score = demo_score
         self.demo_anchor = demo_anchor
-        self.frames, self.iteration = 0, 0
+        self.counter, self.iteration = 0, 0
         self.history: list[dict] = []
+        self.train_s, self.eval_s = 0.0, 0.0  # time training and evaluating (STEPS rows record them)
         self.ckpt_path = self.run_dir / "checkpoint.pt"
         self.logger = make_logger(cfg.logger.backend, self.run_dir, cfg.logger.exp_name, cfg.logger.project,
                                   cast(dict, OmegaConf.to_container(cfg, resolve=True)), **logger_options(cfg))
         self._rows = RowLogger(self.logger, cfg.logger.backend, self.run_dir)  # one call per row; no resends
-        self._last_good = (0, 0)
         self._collector = None  # the direct backend's collector, whose state goes into checkpoints
         self._collectors: list = []  # every collector made here, shut down by finish()
         self._bar = None  # the progress bar of the loop (start() to finish())
         self._resumed_rng = None  # the checkpoint's RNG states, put back again right before the loop
         self._resumed_collector = None  # the checkpoint's collector state, for make_collector
         self.resumed = False
-        self.next_eval = cfg.eval.interval_frames
-        self._t_start, self._start_frames, self._elapsed_before = time.time(), 0, 0.0
+        self.next_eval = count.interval(cfg)
+        self._t_start, self._start_count, self._elapsed_before = time.time(), 0, 0.0
+
+    @property
+    def frames(self) -> int:
+        """The counter of a frame-counted run (the RL recipes' name for it)."""
+        return self.counter
 
     # ------------------------------------------------------------------ checkpoints
     def resume(self) -> bool:
@@ -208,7 +217,8 @@ class TrainingRun:
         if not self.allow_resume:
             raise RuntimeError(f"run directory {self.run_dir} holds a checkpoint; continue it with "
                                f"--resume {self.run_dir}")
-        ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames", "iteration", "history", "rng"),
+        key = self.count.key
+        ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=(key, "iteration", "history", "rng"),
                                                    set_aside_unusable=True, **self.identity)
         refusal = env_change_refusal(f"--resume {self.run_dir}", ckpt.get("env"), self.env_record)
         if refusal:
@@ -239,23 +249,31 @@ class TrainingRun:
                         log.info(f"resume: {name} lr {changed['lr'][0]:g} -> {changed['lr'][1]:g} (from the config)")
             else:
                 obj.load_state_dict(ckpt[name])
-        self.frames, self.iteration, self.history = ckpt["frames"], ckpt["iteration"], ckpt["history"]
+        self.counter, self.iteration, self.history = ckpt[key], ckpt["iteration"], ckpt["history"]
         set_rng_state(ckpt["rng"])
         if ckpt.get("eval_env") and self.eval_env is not None:
             set_env_state(self.eval_env, ckpt["eval_env"])
         self._resumed_rng, self._resumed_collector = ckpt["rng"], ckpt.get("collector") or None
         self.resumed = True
-        dropped = truncate_csv_logs(self.run_dir, self.frames)
-        log.info(f"resumed {self.run_dir} at frame {self.frames} (iteration {self.iteration}) from {used.name}"
+        dropped = truncate_csv_logs(self.run_dir, self.counter)
+        log.info(f"resumed {self.run_dir} at {self._at()} from {used.name}"
               + (f"; replay buffer: {len(self.replay_buffer)} transitions from {buffer_from.name}"
                  if buffer_from else "")
               + (f"; dropped {dropped} CSV row(s) logged after that checkpoint" if dropped else ""))
         return True
 
+    def _at(self, counter: int | None = None, iteration: int | None = None, between: str = " (iteration ",
+            after: str = ")") -> str:
+        """Where the run is, for messages: ``frame 512 (iteration 4)`` / ``step 40``."""
+        at = f"{self.count.label} {self.counter if counter is None else counter}"
+        if self.count.checkpoint_per_iteration:
+            at += f"{between}{self.iteration if iteration is None else iteration}{after}"
+        return at
+
     def _state(self, frames: int | None = None, iteration: int | None = None) -> dict:
         state = {
             **{name: obj.state_dict() if obj is not None else {} for name, obj in self.state.items()},
-            "frames": self.frames if frames is None else frames,
+            self.count.key: self.counter if frames is None else frames,
             "iteration": self.iteration if iteration is None else iteration,
             "history": self.history, "rng": rng_state(), "env": self.env_record,
             "config": self._config_record,
@@ -274,12 +292,15 @@ class TrainingRun:
     def checkpoint(self, frames: int | None = None, iteration: int | None = None) -> None:
         """Write ``checkpoint.pt`` (the previous one kept as ``checkpoint.prev.pt``), with the
         ``replay_buffer`` (if any) saved first as its pair. A state holding NaN/inf is never
-        written over them: :class:`NonFiniteLossError` instead."""
+        written over them: :class:`NonFiniteLossError` instead. ``frames``: the counter to record
+        (frames or steps), by default the run's."""
         state = self._state(frames, iteration)
         bad = [n for name in self.state for n in non_finite_entries(state[name], name)]
         if bad:
+            where = (f"iteration {self.iteration}" if self.count.checkpoint_per_iteration
+                     else f"{self.count.label} {self.counter}")
             raise NonFiniteLossError(
-                f"the state at iteration {self.iteration} holds NaN ({', '.join(bad[:5])}"
+                f"the state at {where} holds NaN ({', '.join(bad[:5])}"
                 f"{', ...' if len(bad) > 5 else ''}); {self._keep_last_good(state)}")
         try:
             if self.replay_buffer is not None:
@@ -295,7 +316,7 @@ class TrainingRun:
     def _lr_key(self, what: str | None) -> str:
         """The learning-rate key of the optimizer behind ``what`` (``discriminator``, ``sac``,
         ``ppo``, ...) in this run's config, for the NaN guard's advice; the student's otherwise."""
-        present = [k for k in ("discriminator.lr", "sac.lr", "ppo.lr", "optim.lr")
+        present = [k for k in ("discriminator.lr", "sac.lr", "ppo.lr", "optim.lr", "train.lr")
                    if OmegaConf.select(self.cfg, k, default=None) is not None]
         own = f"{what}.lr" if what else None
         student = next((k for k in present if k != "discriminator.lr"), None)
@@ -315,11 +336,15 @@ class TrainingRun:
             dumped = f"the non-finite state could not be dumped ({err})"
         if self.ckpt_path.exists():
             try:
-                ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=("frames",), **self.identity)
-                good = (f"the last good checkpoint {used} (frame {ckpt['frames']}, iteration "
-                        f"{ckpt.get('iteration')}) was not written over; resume from it with --resume "
-                        f"{self.run_dir} after fixing the cause (e.g. a lower learning rate: "
-                        f"--resume {self.run_dir} {self._lr_key(what)}=...)")
+                key = self.count.key
+                ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=(key,), **self.identity)
+                lr = self._lr_key(what)
+                # a key --resume does not change (BC's train.lr) takes a new run
+                fix = (f"e.g. a lower learning rate: --resume {self.run_dir} {lr}=..." if lr in RESUME_MUTABLE
+                       else f"a lower {lr} takes a new run: --resume keeps the run's {lr}")
+                at = self._at(ckpt[key], ckpt.get("iteration"), between=", iteration ", after="")
+                good = (f"the last good checkpoint {used} ({at}) was not written over; resume from it with "
+                        f"--resume {self.run_dir} after fixing the cause ({fix})")
             except Exception as err:  # noqa: BLE001
                 good = f"no usable checkpoint to fall back on ({err})"
         else:
@@ -354,27 +379,30 @@ class TrainingRun:
         return collector
 
     def start(self) -> None:
-        """Call once before the loop: logs the untrained policy's score on a fresh run and
-        starts the clocks."""
-        if self.frames == 0:
+        """Call once before the loop: logs the untrained policy's score on a fresh run (a count
+        with an ``untrained_row``) and starts the clocks."""
+        key = self.count.key
+        if self.counter == 0 and self.count.untrained_row:
             if not self.history:
-                self.history.append({"frames": 0, "iteration": 0})
+                self.history.append({key: 0, "iteration": 0})
             self.history[0].update({"time/elapsed_s": 0.0, **self.evaluate(self.cfg.eval.episodes)})
             self._log(self.history[0], 0)
-        interval = self.cfg.eval.interval_frames
-        self.next_eval = (self.frames // interval + 1) * interval
+        interval = self.count.interval(self.cfg)
+        self.next_eval = (self.counter // interval + 1) * interval
         if self._resumed_rng is not None:  # the RNGs as the checkpoint left them, right before the loop
             set_rng_state(self._resumed_rng)
             self._resumed_rng = None
-        self._t_start, self._start_frames = time.time(), self.frames
-        self._elapsed_before = self.history[-1].get("time/elapsed_s", 0.0) if self.history else 0.0
+        self._t_start, self._start_count = time.time(), self.counter
+        last = self.history[-1] if self.history else {}
+        self._elapsed_before = last.get("time/elapsed_s", 0.0)
+        self.train_s, self.eval_s = last.get("time/train_s", 0.0), last.get("time/eval_s", 0.0)
         # on a terminal only (disable=None); elsewhere each evaluation logs a progress line
-        self._bar = tqdm(total=self.cfg.collector.total_frames, initial=self.frames, unit="frames",
+        self._bar = tqdm(total=self.count.total(self.cfg), initial=self.counter, unit=self.count.unit,
                          dynamic_ncols=True, disable=None)
 
     @property
     def done(self) -> bool:
-        return self.frames >= self.cfg.collector.total_frames
+        return self.counter >= self.count.total(self.cfg)
 
     def _keep_threads(self) -> None:
         # torchrl's SerialEnv.close() (the collector calls it around its last batch) resets torch
@@ -382,43 +410,59 @@ class TrainingRun:
         if self.cfg.get("threads") and torch.get_num_threads() != int(self.cfg.threads):
             torch.set_num_threads(int(self.cfg.threads))
 
-    def begin_iteration(self, num_frames: int) -> dict:
-        """Count a new batch of ``num_frames``; returns the iteration's row to fill. A
-        non-finite loss in this iteration saves the state as it was before the batch."""
+    def begin_iteration(self, num: int) -> dict:
+        """Count a new batch of ``num`` frames (or ``num`` gradient steps); returns the iteration's
+        row to fill. A non-finite loss in this iteration leaves the last good checkpoint as it is."""
         self._keep_threads()
-        self._last_good = (self.frames, self.iteration)
         self.iteration += 1
-        self.frames += num_frames
+        self.counter += num
         self._t_iter = time.time()
-        return {"frames": self.frames, "iteration": self.iteration}
+        if self.count.checkpoint_per_iteration:
+            return {self.count.key: self.counter, "iteration": self.iteration}
+        return {self.count.key: self.counter}
 
     def total_loss(self, losses: TensorDictBase, what: str):
         return guarded_total_loss(losses, what, self.iteration, functools.partial(self._keep_last_good, what=what))
+
+    def check_finite(self, loss: torch.Tensor, what: str, at: int | None = None) -> None:
+        """The NaN guard for a recipe's own scalar loss (``what``: ``loss_bc``) at counter ``at``
+        (by default the run's): a NaN/inf stops the run as :meth:`total_loss` does, the live state
+        dumped to ``checkpoint.nonfinite.pt`` and the last good checkpoint named, not written over."""
+        if not torch.isfinite(loss).all():
+            where = self._keep_last_good(self._state(at), what=what.removeprefix("loss_"))
+            raise NonFiniteLossError(f"{what} = {float(loss.detach())} at {self._at(at)}; {where}")
 
     def end_iteration(self, row: dict, show: Mapping[str, str] | None = None) -> dict:
         """Add timing, evaluate when due, log, checkpoint when due, advance the progress bar;
         returns ``row``. The bar shows fps and the last evaluation, plus ``show``'s entries
         (label → key of ``row``, e.g. ``{"D_exp": "disc/d_expert"}``)."""
         now = time.time()
-        row["time/iteration_s"] = now - self._t_iter
-        row["time/fps"] = (self.frames - self._start_frames) / max(1e-9, now - self._t_start)
-        row["time/elapsed_s"] = self._elapsed_before + now - self._t_start
-        evaluated = self.frames >= self.next_eval or self.done
+        split = self.count.time_keys == "split"
+        if split:
+            self.train_s += now - self._t_iter
+        else:
+            row["time/iteration_s"] = now - self._t_iter
+            row["time/fps"] = (self.counter - self._start_count) / max(1e-9, now - self._t_start)
+            row["time/elapsed_s"] = self._elapsed_before + now - self._t_start
+        evaluated = self.counter >= self.next_eval or self.done
         if evaluated:
             row.update(self.evaluate(self.cfg.eval.episodes if not self.done else self.cfg.eval.final_episodes))
-            interval = self.cfg.eval.interval_frames
-            self.next_eval = (self.frames // interval + 1) * interval
+            interval = self.count.interval(self.cfg)
+            self.next_eval = (self.counter // interval + 1) * interval
+        if split:
+            row.update({"time/train_s": self.train_s, "time/eval_s": self.eval_s})
         self.history.append(row)
         if evaluated:  # a progress bar needs a terminal; this line reaches logs and batch jobs too
-            log_beside_bar(self._bar, progress_line(row, self.cfg.collector.total_frames, self.metric))
-        self._log(row, self.frames)
-        if self.iteration % self.cfg.checkpoint.interval_batches == 0 or self.done:
+            log_beside_bar(self._bar, progress_line(row, self.count.total(self.cfg), self.metric, key=self.count.key,
+                                                    unit=self.count.unit))
+        self._log(row, self.counter)
+        if self.count.checkpoint_due(self.cfg, self.counter, self.iteration) or self.done:
             self.checkpoint()
         if self._bar is not None and not self._bar.disable:  # no terminal: nothing to show
-            self._bar.update(self.frames - self._bar.n)
+            self._bar.update(self.counter - self._bar.n)
             extra = {label: f"{row.get(key, float('nan')):.3g}" for label, key in (show or {}).items()}
-            self._bar.set_postfix({"fps": f"{row['time/fps']:.0f}", f"eval_{self.metric}": f"{self.last_eval:.3g}",
-                                   **extra})
+            fps = {"fps": f"{row['time/fps']:.0f}"} if "time/fps" in row else {}
+            self._bar.set_postfix({**fps, f"eval_{self.metric}": f"{self.last_eval:.3g}", **extra})
         return row
 
     @property
@@ -427,24 +471,30 @@ class TrainingRun:
         return next((r[key] for r in reversed(self.history) if key in r), float("nan"))
 
     def evaluate(self, episodes: int) -> dict:
-        res = evaluate_policy(self.eval_env, self.policy, episodes, max_steps=self.cfg.task.max_episode_steps)
+        """``eval/*`` of ``episodes`` episodes (``eval.deterministic``: false samples the actions)."""
+        t0 = time.time()
+        deterministic = OmegaConf.select(self.cfg, "eval.deterministic", default=None)
+        res = evaluate_policy(self.eval_env, self.policy, episodes, max_steps=self.cfg.task.max_episode_steps,
+                              **({} if deterministic is None else {"deterministic": bool(deterministic)}))
+        self.eval_s += time.time() - t0
         out = {f"eval/{k}": v for k, v in res.items()}
-        if self.demo_score is not None:
+        if self.demo_score is not None and self.count.demo_column:
             out[f"eval/demo_{self.metric}"] = self.demo_score
         return out
 
     def _log(self, values: dict, step: int) -> None:
         """Log a row (:class:`~torchrl_fmirl.training.loggers.RowLogger`: what an earlier process of a
         resumed run sent to wandb or tensorboard is not sent again)."""
+        if not self.count.logs_counter:
+            values = {k: v for k, v in values.items() if k != self.count.key}
         self._rows.log(values, step)
 
     # ------------------------------------------------------------------ the end
-    def finish(self, title: str, student=None, extra_summary: dict | None = None) -> dict:
-        """Write ``student.pt2`` (if ``student`` is given: a module mapping raw observations to
-        actions), ``learning_curve.png`` and ``metrics.json`` (its ``summary`` updated with
-        ``extra_summary``); print the final scores."""
-        from torchrl_fmirl.training.export import export_student
-
+    def finish(self, title: str, student=None, extra_summary: dict | None = None, *, student_name: str = "student",
+               formats: tuple[str, ...] = (".pt2", ".safetensors")) -> dict:
+        """The run's final artefacts and line (:func:`~torchrl_fmirl.training.run_end.finish_run`):
+        ``<student_name><format>`` of ``student``, ``learning_curve.png``, ``metrics.json`` (its
+        ``summary`` updated with ``extra_summary``); returns the summary."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
@@ -452,32 +502,4 @@ class TrainingRun:
             collector.shutdown()
         self._collectors.clear()
         self._keep_threads()
-
-        final = {k: v for k, v in self.history[-1].items() if k.startswith("eval/")} if self.history else {}
-        if not final:
-            final = self.evaluate(self.cfg.eval.final_episodes)
-        if student is not None:  # the program (torch.export) and the weights with their architecture (no code)
-            export_student(student, self.run_dir / "student.pt2")
-            export_student(student, self.run_dir / "student.safetensors")
-        plot_learning_curve(self.history, self.run_dir / "learning_curve.png", self.metric, title=title)
-        untrained = self.history[0].get(f"eval/{self.metric}_mean") if self.history else None
-        summary = {
-            "algorithm": self.cfg.algorithm, "task": self.cfg.task.name, "seed": self.cfg.seed,
-            "frames": self.frames, "metric": self.metric, "final": final, "demo_score": self.demo_score,
-            "demo_anchor": self.demo_anchor, "demos": task_demonstration_record(self.cfg),
-            "untrained_score": untrained,
-            "minutes": self.history[-1].get("time/elapsed_s", 0.0) / 60 if self.history else 0.0,
-            "command": reproducing_command(self.script), "env": self.env_record,
-            **(extra_summary or {}),
-        }
-        write_bytes_atomic(self.run_dir / "metrics.json",
-                           json.dumps({"summary": summary, "history": self.history}, indent=1).encode())
-        log_run_artifacts(self.logger, f"{self.cfg.logger.exp_name}-student",
-                          [self.run_dir / "student.pt2", self.run_dir / "student.safetensors",
-                           self.run_dir / "metrics.json"])
-        close_logger(self.logger)
-        log.info(final_line(final, self.metric, self.cfg.eval.final_episodes, untrained, self.demo_score))
-        log.info(f"run directory: {self.run_dir}")
-        return summary
-
-
+        return finish_run(self, title, student, extra_summary, student_name=student_name, formats=formats)

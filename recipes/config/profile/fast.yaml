@@ -5,7 +5,7 @@
 #  - the logit on the authors' scale: squared errors averaged over the D inputs and no
 #    temperature (T = 1). At the paper's sum and T = 0.1 the logit is 10 D times larger, the
 #    BCE saturates and outweighs the FM term tenfold, and the c = 1 generator drifts away from
-#    the demonstrations (tests/test_reward_scale.py);
+#    the demonstrations (tests/training/test_reward_scale.py);
 #  - the reward is the logit divided by its running root-mean-square, clipped to +-5
 #    (reward.logit_normalization=rms): the same for any D and T, sign kept; on Hopper/Walker2d
 #    (airl_positive) the offset equals the clip, so no step is ever paid below 0 (a negative
@@ -14,13 +14,12 @@
 #    agent step sits near -1, so at 5 the reward is mostly survival bonus (task/hopper_200_pairs
 #    sets 2, where that decided the comparison; on the full-demonstration tasks 2 is not yet
 #    measured to be better, docs/results.md, "the size of the survival offset");
-#  - t on the authors' antithetic 100-step grid (tests/test_reward_scale.py's
-#    `generator_mean_error(cfg, updates=400)`: with stratified t the generator's mean ended
-#    0.30-0.37 expert std off, with antithetic t 0.13);
+#  - t on the authors' antithetic 100-step grid (its generator's mean ends closer to the expert's
+#    than with stratified t: tests/training/test_reward_scale.py's `generator_mean_error`);
 #  - the teacher is pre-trained on the demonstrations (FM loss, c = 1) and keeps the authors'
 #    expert FM term, so the generator of the regularizer is expert-like from the first update;
 #  - discriminator lr 1e-3 (the authors' value for maze/pick/hand/ant) and 16 updates per batch;
-#  - S = 10 for the reward (S = 100 costs ~3.5 s per 4096-frame batch on one thread); with
+#  - S = 10 for the reward (S = 100 costs ten times the reward's passes on a CPU); with
 #    common random numbers the S = 10 estimate is far less noisy than independent draws;
 #  - 40 generator ODE steps (the authors' value) and student lr 3e-4;
 #  - the regularizer on the Gaussian mean (the authors') and as many generated pairs per PPO

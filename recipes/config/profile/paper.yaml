@@ -7,7 +7,7 @@
 # demonstrations (adding any f(x) to both distances leaves every logit unchanged), so the
 # teacher is pre-trained on them with the FM loss (Eq. 27, c = 1) and keeps that term in every
 # update with weight 1 / T = 10, which balances the BCE's 1 / T gain on the same errors (on the
-# 5-D toy of tests/test_reward_scale.py, `generator_mean_error(cfg, updates=400)`: weight 1 leaves
+# 5-D toy of tests/training/test_reward_scale.py, `generator_mean_error(cfg, updates=400)`: weight 1 leaves
 # the generator's mean 0.62 expert std off, weight 10 0.17). The BCE-only reading: discriminator.fm_bc_coeff=0
 # discriminator.pretrain_steps=0 fm.allow_unfitted_generator=true.
 update_order: paper

@@ -16,4 +16,4 @@ hidden_sizes: [256, 256]
 log_std_init: 0.0
 minibatch_sampler: slice   # slice: a random permutation of the batch cut into num_minibatches
                            # slices per epoch | replay_buffer: torchrl ReplayBuffer with
-                           # SamplerWithoutReplacement (the same draws, ~0.5 ms more per minibatch)
+                           # SamplerWithoutReplacement (the same draws, slower per minibatch)
