@@ -62,10 +62,30 @@ def test_importing_the_package_loads_nothing_but_its_version():
             "from torchrl_fmirl import FMRewardTransform, components_from_config\n"
             "from torchrl_fmirl.transforms import FMRewardTransform as direct\n"
             "assert FMRewardTransform is direct and torchrl_fmirl.components_from_config is components_from_config\n"
+            "import torchrl_fmirl.modules\n"
+            "assert torchrl_fmirl.modules.FlowMatchingDiscriminator is torchrl_fmirl.FlowMatchingDiscriminator\n"
             "try:\n    torchrl_fmirl.not_a_name\nexcept AttributeError as e:\n    print('ok', e)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.startswith("ok"), proc.stderr[-2000:]
     assert "not_a_name" in proc.stdout
+
+
+def test_a_bare_import_reaches_the_subpackages_as_attributes():
+    """``import torchrl_fmirl`` then ``torchrl_fmirl.objectives.X``, as when the root imported the
+    subpackages eagerly: each subpackage loads on first access, and every folder of the package is one."""
+    import subprocess
+    from pathlib import Path
+
+    import torchrl_fmirl
+
+    folders = sorted(p.parent.name for p in Path(torchrl_fmirl.__file__).parent.glob("*/__init__.py"))
+    assert sorted(torchrl_fmirl._SUBPACKAGES) == folders
+    code = ("import sys, torchrl_fmirl\nassert 'torchrl_fmirl.objectives' not in sys.modules\n"
+            "loss = torchrl_fmirl.objectives.FlowMatchingDiscriminatorLoss\n"
+            "assert loss is torchrl_fmirl.FlowMatchingDiscriminatorLoss and 'objectives' in dir(torchrl_fmirl)\n"
+            "print('ok')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
 
 
 def test_the_root_exports_exactly_its_lazy_names():

@@ -63,17 +63,25 @@ _LAZY = {
 }
 
 
+# the subpackages, reachable as attributes after a bare `import torchrl_fmirl` (`torchrl_fmirl.modules.X`),
+# as they were when the root imported them eagerly
+_SUBPACKAGES = ("baselines", "data", "envs", "experts", "modules", "objectives", "testing", "training", "transforms")
+
+
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'torchrl_fmirl' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    if name in _SUBPACKAGES:
+        value = importlib.import_module(f"{__name__}.{name}")  # importing it binds it here too
+    else:
+        module = _LAZY.get(name)
+        if module is None:
+            raise AttributeError(f"module 'torchrl_fmirl' has no attribute {name!r}")
+        value = getattr(importlib.import_module(module), name)
     globals()[name] = value  # later lookups skip this hook
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBPACKAGES))
 
 
 # literal, for the static readers (mypy, ruff, the API reference); a test holds it equal to _LAZY
