@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 __all__ = ["Spec", "Int", "Float", "Bool", "Str", "Label", "Choice", "Nullable", "OneOf", "List", "Device",
-           "POS_INT", "NONNEG_INT", "POS", "NONNEG", "UNIT", "SIZES", "ANY_NUMBER", "fail",
+           "spec_field", "POS_INT", "NONNEG_INT", "POS", "NONNEG", "UNIT", "SIZES", "ANY_NUMBER", "fail",
            # bounded specs (the reasons are next to their definitions)
            "MAX_SEED", "MAX_THREADS", "MAX_WORKERS", "MAX_ENVS", "MAX_FRAMES", "MAX_BATCH_FRAMES", "MAX_EPISODES",
            "MAX_EPISODE_STEPS", "MAX_DEMO_COUNT", "MAX_GRAD_STEPS", "MAX_EPOCHS", "MAX_UPDATES", "MAX_ODE_STEPS",
@@ -21,6 +21,20 @@ __all__ = ["Spec", "Int", "Float", "Bool", "Str", "Label", "Choice", "Nullable",
            "GRAD_STEPS", "NONNEG_GRAD_STEPS", "EPOCHS", "UPDATES", "ODE_STEPS", "SAMPLES", "WIDTH", "LAYERS",
            "MINIBATCH", "POOL", "NONNEG_POOL", "BUFFER", "LR", "ADAM_EPS", "COEFF", "OFFSET", "MAGNITUDE",
            "GRAD_NORM", "LOG_STD", "UTD", "NOISE_SCALE", "TEMPERATURE", "CLIP_EPSILON", "BOUNDED_SIZES"]
+
+
+def spec_field(default, spec: Spec, *, resume_mutable: bool = False):
+    """A config dataclass field with its range check and its resume contract: ``spec`` (e.g.
+    ``POS_INT`` or ``Choice(("a", "b"))``) in the field's metadata, which
+    :func:`~torchrl_fmirl.training.config_schema.check_config` applies, and ``resume_mutable``:
+    whether ``--resume <run dir> key=value`` may change the key (the checkpoint would otherwise
+    silently win over it, so every other key given with ``--resume`` is refused). Every field of
+    a config section has one."""
+    metadata = {"spec": spec, "resume_mutable": resume_mutable}
+    if isinstance(default, list):
+        value = list(default)
+        return field(default_factory=lambda: list(value), metadata=metadata)
+    return field(default=default, metadata=metadata)
 
 
 class Spec:

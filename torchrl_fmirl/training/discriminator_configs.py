@@ -18,7 +18,7 @@ the FM discriminator come from ``recipes/config/discriminator_profile/fm_<profil
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 from torchrl_fmirl.training.config_specs import (
     COEFF,
@@ -40,6 +40,7 @@ from torchrl_fmirl.training.config_specs import (
     List,
     Nullable,
     Spec,
+    spec_field,
 )
 
 __all__ = [
@@ -49,25 +50,14 @@ __all__ = [
 ]
 
 
-def spec_field(default, spec: Spec):
-    """A dataclass field with its range check: ``spec`` (a :mod:`~torchrl_fmirl.training.config_specs`
-    spec, e.g. ``POS_INT`` or ``Choice(("a", "b"))``) in the field's metadata, which
-    :func:`~torchrl_fmirl.training.config_schema.check_config` applies. Every field of a kind's
-    config has one."""
-    if isinstance(default, list):
-        value = list(default)
-        return field(default_factory=lambda: list(value), metadata={"spec": spec})
-    return field(default=default, metadata={"spec": spec})
-
-
 @dataclass
 class DiscriminatorConfig:
     """Keys every kind has: the adversarial training of the discriminator."""
 
     kind: str = "fm"
     """Which discriminator this section configures; set by the group option, not changed by hand."""
-    lr: float = spec_field(1e-4, LR)
-    """Adam learning rate."""
+    lr: float = spec_field(1e-4, LR, resume_mutable=True)
+    """Adam learning rate (``--resume`` may change it)."""
     adam_betas: list[float] = spec_field([0.9, 0.999], List(Float(0, 1, hi_open=True), length=2))
     """Adam betas."""
     batch_size: int = spec_field(256, MINIBATCH)
