@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_fmirl.training.atomic_files import backup_path
+from torchrl_fmirl.training.recipe_configs import resume_mutable_keys
 from torchrl_fmirl.training.run_dir import acquire_run_lock, holds_a_run, request_resume
 
 
@@ -89,16 +90,6 @@ def recipe_help(recipe: str, config_dir: str | os.PathLike, argv: Sequence[str] 
 _FROM_CLI = False  # set by recipe_cli: a config error ends the command with one line, not a traceback
 
 
-# overrides a resumed run applies (read from the config after the checkpoint is loaded, or put
-# back over the loaded optimizer state); any other key given with --resume is refused, because
-# the checkpoint (weights, loss-module buffers, RNG) would silently win over it
-RESUME_MUTABLE = (
-    "ppo.lr", "discriminator.lr", "sac.lr", "optim.lr", "ppo.epochs", "optim.epochs", "ppo.max_grad_norm",
-    "optim.max_grad_norm", "collector.total_frames", "eval.interval_frames", "eval.episodes", "eval.final_episodes",
-    "checkpoint.interval_batches", "threads", "device", "compile", "logger.backend", "resume",
-    # recipes/bc.py's budget and intervals, counted in gradient steps (a larger train.steps extends the run)
-    "train.steps", "eval.interval_steps", "checkpoint.interval_steps",
-)
 
 
 _OVERRIDE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*)=(.*)$", re.S)
@@ -218,8 +209,9 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
     - The run's ``hydra/overrides.yaml`` is read as YAML data (no tags) and each entry must be a
       plain ``key=value`` of a key in the recipe's schema (:mod:`config_schema`); the composed
       config is then validated by the recipe like any other. Nothing is instantiated from it.
-    - Overrides given with ``--resume`` are applied if their key is in :data:`RESUME_MUTABLE`
-      (learning rates included: the optimizers take them over their loaded state), accepted
+    - Overrides given with ``--resume`` are applied if their key is ``--resume``-mutable
+      (:func:`~torchrl_fmirl.training.recipe_configs.resume_mutable_keys`: the config fields flagged
+      ``resume_mutable``; learning rates included: the optimizers take them over their loaded state), accepted
       if they repeat the run's value, and refused with a message otherwise. A group choice
       (``task=...``) must name an option of the recipes' configs or of the ``--config-dir`` named
       on this command line (:func:`check_group_choice`).
@@ -322,10 +314,11 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
             previous.append(o)
     saved_values = dict(o.split("=", 1) for o in previous)
     saved_cfg = None
+    mutable = resume_mutable_keys()
     for o in rest[1:]:
         key, value = _parse_override(o, recipe, "the command line")
         check_group_choice(key, value, recipe, "the command line", choice_dirs)
-        if key in RESUME_MUTABLE or saved_values.get(key) == value:
+        if key in mutable or saved_values.get(key) == value:
             continue
         if saved_cfg is None and (run_dir / "hydra" / "config.yaml").exists():
             saved_cfg = yaml.safe_load((run_dir / "hydra" / "config.yaml").read_text()) or {}
@@ -336,7 +329,7 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
             continue  # repeats the run's value
         raise SystemExit(
             f"--resume: override {o!r} refused: a resumed run takes {key} from its checkpoint and config, so it "
-            f"would be recorded but not applied. Keys that can change on resume: {', '.join(RESUME_MUTABLE)}; "
+            f"would be recorded but not applied. Keys that can change on resume: {', '.join(mutable)}; "
             "start a new run for anything else")
     request_resume(run_dir, allow_empty_buffer=empty_buffer)
     flags = ["--config-dir", config_dir] if config_dir is not None else []

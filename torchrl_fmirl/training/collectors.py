@@ -8,8 +8,7 @@ import torch
 from torchrl.collectors import Collector
 
 from torchrl_fmirl._validation import require_optional
-
-COLLECTOR_BACKENDS = ("direct", "process", "ray")
+from torchrl_fmirl.training.config_sections import COLLECTOR_BACKENDS
 
 
 def make_collector(

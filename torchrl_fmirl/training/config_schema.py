@@ -9,9 +9,10 @@ know, a value of the wrong type (``ppo.epochs=1.5``, ``ppo.lr=abc``), or a value
 reasons are in :mod:`~torchrl_fmirl.training.config_specs`), plus the cross-key checks no single
 type can say (``collector.total_frames`` below one batch, ``sac.buffer_size`` below
 ``sac.batch_size``, a generated-pair draw larger than ``fm.pool_size``). Each error is one line
-that names the key. Sections named in :data:`FREE_SECTIONS` (``env.knobs``, ``speed``) take any
-scalar values. ``is_known_key`` lets ``--resume`` check a run directory's saved overrides
-against the same schema.
+that names the key. The keys, their types and ranges are the fields of each recipe's config class
+(the classes of :mod:`~torchrl_fmirl.training.recipe_configs`, one typed definition per key); the sections of
+:data:`FREE_SECTIONS` (``env.knobs``) take any scalar values. ``is_known_key`` lets ``--resume`` check a run
+directory's saved overrides against the same schema.
 """
 from __future__ import annotations
 
@@ -21,221 +22,14 @@ from typing import Any, NoReturn
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from torchrl_fmirl.training.collectors import COLLECTOR_BACKENDS
 from torchrl_fmirl.training.components import check_generator_fitted
-from torchrl_fmirl.training.config_specs import (
-    ADAM_EPS,
-    BATCH_FRAMES,
-    BUFFER,
-    CLIP_EPSILON,
-    COEFF,
-    DEMO_COUNT,
-    ENVS,
-    EPISODE_STEPS,
-    EPISODES,
-    EPOCHS,
-    FRAMES,
-    GRAD_NORM,
-    GRAD_STEPS,
-    LAYERS,
-    LOG_STD,
-    LR,
-    MAGNITUDE,
-    MAX_FRAMES,
-    MAX_POOL,
-    MINIBATCH,
-    NONNEG_POOL,
-    ODE_STEPS,
-    OFFSET,
-    POOL,
-    SAMPLES,
-    SEED,
-    SIZES,
-    THREADS,
-    UNIT,
-    UTD,
-    WIDTH,
-    WORKERS,
-    Bool,
-    Choice,
-    Device,
-    Float,
-    Int,
-    Label,
-    List,
-    Nullable,
-    OneOf,
-    Spec,
-    Str,
-    _one_line,
-    fail,
-)
+from torchrl_fmirl.training.config_specs import MAX_POOL, Spec, _one_line, fail
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
-from torchrl_fmirl.training.loggers import LOGGER_BACKENDS
+from torchrl_fmirl.training.recipe_configs import RECIPE_CONFIGS, free_sections, optional_keys, recipe_specs
 
 __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SECTIONS", "GROUPS"]
 
 
-# ---------------------------------------------------------------- shared sections
-# every numeric key has an upper bound (config_specs.py, "physical bounds", says why each)
-COMMON = {
-    "seed": SEED,
-    "resume": Choice(("never", "auto")),
-    "threads": Nullable(THREADS),
-    "logger.backend": Nullable(Choice(LOGGER_BACKENDS)),
-    "logger.project": Str(),
-    "logger.exp_name": Str(),
-    "logger.mode": Choice(("auto", "online", "offline", "disabled")),
-    "logger.group": Nullable(Str()),
-    "logger.tags": List(Str(), min_len=0),
-    "demos.name": Str(),
-    "demos.num_transitions": Nullable(DEMO_COUNT),
-    "demos.num_episodes": Nullable(DEMO_COUNT),
-    "demos.subsample": Nullable(EPISODE_STEPS),  # a stride within an episode
-    "demos.subsample_seed": SEED,
-    "demos.coverage": Nullable(Float(0, 1, lo_open=True)),
-    "demos.coverage_seed": SEED,
-    "demos.fraction": Nullable(Float(0, 1, lo_open=True)),
-    "demos.fraction_seed": SEED,  # protocol=paper: ${seed}
-    "protocol": Choice(("ours", "paper")),
-    "task.name": Str(),
-    "task.metric": Choice(("success", "return")),
-    "task.num_envs": ENVS,
-    "task.frames_per_batch": BATCH_FRAMES,
-    "task.total_frames": FRAMES,
-    "task.eval_interval": FRAMES,
-    "task.max_episode_steps": EPISODE_STEPS,
-    "task.demo_episodes": Nullable(DEMO_COUNT),
-    "task.demo_subsample": Nullable(EPISODE_STEPS),
-    "task.fast.reward_offset": OFFSET,
-    "task.fast.logit_clip": MAGNITUDE,
-    "task.reference_code.disc_lr": LR,
-    "task.reference_code.reward_type": Str(),
-    "task.reference_code.num_generated": POOL,
-    "task.paper_scale.total_frames": FRAMES,
-    "task.paper_scale.num_envs": ENVS,
-    "task.paper_scale.frames_per_batch": BATCH_FRAMES,
-    "task.paper_protocol.demo_episodes": Nullable(DEMO_COUNT),
-    "task.paper_protocol.demo_transitions": Nullable(DEMO_COUNT),
-    "task.paper_protocol.coverage": Nullable(Float(0, 1, lo_open=True)),
-    "task.paper_protocol.fraction": Nullable(Float(0, 1, lo_open=True)),
-    "task.paper_protocol.demos": Nullable(Str()),
-}
-COLLECTOR = {
-    "device": Device(),
-    "env.num_envs": ENVS,
-    "collector.total_frames": FRAMES,
-    "collector.frames_per_batch": BATCH_FRAMES,
-    "collector.backend": Choice(COLLECTOR_BACKENDS),
-    "collector.num_workers": WORKERS,
-    "eval.interval_frames": FRAMES,
-    "eval.episodes": EPISODES,
-    "eval.final_episodes": EPISODES,
-    "checkpoint.interval_batches": FRAMES,  # a count of batches: no more batches than frames
-}
-FMIRL_PPO = {
-    **COMMON, **COLLECTOR,
-    "algorithm": Label(),  # set by the method group; the grid labels ablations (fmirl_beta0)
-    "compile": Bool(),
-    "update_order": Choice(("authors", "paper")),
-    "reward.type": Choice(("airl", "gail", "airl_positive", "raw", "wail", "airl_f", "airl_g", "constant")),
-    "reward.num_samples": SAMPLES,
-    "reward.offset": OFFSET,
-    "reward.logit_normalization": Choice(("none", "rms")),
-    "reward.logit_clip": MAGNITUDE,
-    "reward.logit_momentum": Float(0, 1, lo_open=True),
-    "reward.normalize": Bool(),
-    "reward.clip": Nullable(MAGNITUDE),
-    "fm.coeff": COEFF,
-    "fm.num_generated": OneOf((Choice(("minibatch",)), POOL)),
-    "fm.steps": ODE_STEPS,
-    "fm.solver": Choice(("euler", "midpoint")),
-    "fm.reduction": Choice(("sum", "mean")),
-    "fm.action": Choice(("mean", "sample")),
-    "fm.allow_unfitted_generator": Bool(),
-    "fm.pool_size": OneOf((Choice(("epoch",)), NONNEG_POOL)),
-    "ppo.lr": LR,
-    "ppo.anneal_lr": Bool(),
-    "ppo.adam_eps": ADAM_EPS,
-    "ppo.epochs": EPOCHS,
-    "ppo.num_minibatches": BATCH_FRAMES,  # and <= collector.frames_per_batch (_cross_checks)
-    "ppo.gamma": UNIT,
-    "ppo.lmbda": UNIT,
-    "ppo.clip_epsilon": CLIP_EPSILON,
-    "ppo.entropy_coeff": COEFF,
-    "ppo.critic_coeff": COEFF,
-    "ppo.max_grad_norm": GRAD_NORM,
-    "ppo.hidden_sizes": SIZES,
-    "ppo.log_std_init": LOG_STD,
-    "ppo.minibatch_sampler": Choice(("slice", "replay_buffer")),
-}
-FMIRL_SAC = {
-    **{k: v for k, v in FMIRL_PPO.items() if not k.startswith("ppo.")},
-    "fm.pool_size": NONNEG_POOL,  # a number of pairs (0: sac.batch_size x 16); no `epoch` without PPO epochs
-    "sac.lr": LR,
-    "sac.gamma": UNIT,
-    "sac.tau": Float(0, 1, lo_open=True),
-    "sac.batch_size": MINIBATCH,  # and <= sac.buffer_size, fm.pool_size (_cross_checks)
-    "sac.buffer_size": BUFFER,
-    "sac.utd": UTD,
-    "sac.init_random_frames": Int(0, MAX_FRAMES),
-    "sac.alpha_init": MAGNITUDE,
-    "sac.hidden_sizes": SIZES,
-}
-BC = {
-    **COMMON,
-    "policy": Choice(("fp", "dp")),
-    "network.hidden_dim": WIDTH,
-    "network.num_layers": LAYERS,
-    "network.num_time_frequencies": WIDTH,  # the embedding's first Linear is 2 x this wide
-    "network.time_embedding": Choice(("sinusoidal", "two_feature")),
-    "fp.steps": ODE_STEPS,
-    "dp.num_steps": ODE_STEPS,
-    "dp.schedule": Choice(("cosine", "linear")),
-    "dp.clip_sample": Bool(),
-    "train.steps": GRAD_STEPS,
-    "train.batch_size": MINIBATCH,
-    "train.lr": LR,
-    "train.lr_schedule": Choice(("cosine", "linear", "constant")),
-    "train.weight_decay": COEFF,  # Adam's L2 weight (coupled)
-    "train.max_grad_norm": Nullable(GRAD_NORM),
-    "eval.interval_steps": GRAD_STEPS,
-    "eval.episodes": EPISODES,
-    "eval.final_episodes": EPISODES,
-    "eval.num_envs": ENVS,
-    "eval.deterministic": Bool(),
-    "export": Bool(),
-    "checkpoint.interval_steps": GRAD_STEPS,
-}
-FM_POLICY_RL = {
-    **COMMON, **COLLECTOR,
-    "algorithm": Choice(("fm_ppo", "fm_a2c", "fpo")),
-    "reward": OneOf((Choice((True,)), Choice(("true", "learned", "True", "Learned")))),
-    "normalization": Choice(("demos", "none")),
-    "policy.steps": ODE_STEPS,
-    "policy.hidden_dim": WIDTH,
-    "policy.num_layers": LAYERS,
-    "policy.num_time_frequencies": WIDTH,
-    "critic.hidden_sizes": SIZES,
-    "optim.lr": LR,
-    "optim.adam_eps": ADAM_EPS,
-    "optim.epochs": EPOCHS,
-    "optim.num_minibatches": BATCH_FRAMES,  # and <= collector.frames_per_batch (_cross_checks)
-    "optim.max_grad_norm": GRAD_NORM,
-    "optim.gamma": UNIT,
-    "optim.lmbda": UNIT,
-    "optim.critic_coeff": COEFF,
-    "fm_ppo.clip_epsilon": Float(0, 1, lo_open=True, hi_open=True),
-    "fm_ppo.entropy_coeff": COEFF,
-    "fm_ppo.trace_estimator": Choice(("hutchinson", "exact")),
-    "fm_ppo.num_probes": SAMPLES,
-    "fpo.clip_epsilon": Float(0, 1, lo_open=True, hi_open=True),
-    "fpo.num_samples": SAMPLES,
-    "fpo.cfm_reduction": Choice(("mean", "sum")),
-    "learned_reward.type": Choice(("airl", "gail", "airl_positive", "raw")),
-    "learned_reward.num_samples": SAMPLES,
-    "learned_reward.offset": OFFSET,
-}
 # the recipes whose `discriminator` section may be any kind of DISCRIMINATOR_CONFIGS (read when a
 # config is checked, so kinds registered with components.register_discriminator_kind count); its
 # keys are those of the kind's dataclass (discriminator_configs.py)
@@ -250,22 +44,20 @@ def discriminator_kinds(recipe: str) -> tuple[str, ...]:
     return ("fm",) if recipe in FM_ONLY_RECIPES else ()
 
 
-SCHEMAS: dict[str, dict[str, Spec]] = {
-    "fmirl_ppo": FMIRL_PPO, "fmirl_sac": FMIRL_SAC, "bc": BC, "fm_policy_rl": FM_POLICY_RL,
-}
-# sections whose keys are free (task knobs; the speed options another module reads): scalar
-# values only (bool, str, int, finite float, null), not validated further
-FREE_SECTIONS = ("env.knobs", "speed", "fm_a2c")
+SCHEMAS: dict[str, dict[str, Spec]] = {recipe: recipe_specs(recipe) for recipe in RECIPE_CONFIGS}
+"""Each recipe's keys and their specs, from its config class (config_sections.py), but the
+``discriminator`` section's (:func:`recipe_schema` adds the selected kind's)."""
+# sections whose keys are free (task knobs): scalar values only (bool, str, int, finite float, null),
+# not validated further; the task says which knobs it knows
+FREE_SECTIONS: dict[str, tuple[str, ...]] = {recipe: free_sections(recipe) for recipe in RECIPE_CONFIGS}
 # what the error says a free section must be when it is given a scalar (env.knobs=5)
 FREE_SECTION_VALUES = {
     "env.knobs": "a mapping of task knob names to values, given as +env.knobs.noise_scale=1.5 or "
                  "'+env.knobs={noise_scale:1.5}' ({} for none)",
-    "speed": "a mapping of speed switches (speed.<name>=<value>)",
     "fm_a2c": "a mapping ({}: FM-A2C has no settings of its own)",
 }
-# task-preset keys a user's own preset may leave out (see docs/recipe.md, "Your own task")
-OPTIONAL_TASK_KEYS = ("task.reference_code", "task.paper_scale", "task.demo_episodes", "task.demo_subsample",
-                      "task.fast", "task.paper_protocol")
+# keys a config may leave out (a user's own task preset's optional parts; docs/recipe.md, "Your own task")
+OPTIONAL_KEYS: dict[str, frozenset[str]] = {recipe: frozenset(optional_keys(recipe)) for recipe in RECIPE_CONFIGS}
 # config groups a command line (or a saved overrides.yaml) may select, per recipe
 GROUPS = {
     "fmirl_ppo": ("task", "protocol", "profile", "scale", "method", "discriminator", "student"),
@@ -275,8 +67,8 @@ GROUPS = {
 }
 
 
-def _free_section(key: str) -> str | None:
-    return next((s for s in FREE_SECTIONS if key == s or key.startswith(s + ".")), None)
+def _free_section(recipe: str, key: str) -> str | None:
+    return next((s for s in FREE_SECTIONS[recipe] if key == s or key.startswith(s + ".")), None)
 
 
 def is_known_key(recipe: str, key: str) -> bool:
@@ -285,7 +77,7 @@ def is_known_key(recipe: str, key: str) -> bool:
     schema = SCHEMAS[recipe]
     if key.startswith("discriminator.") and discriminator_kinds(recipe):
         return any(key in discriminator_specs(kind) for kind in discriminator_kinds(recipe))
-    return key in schema or key in GROUPS.get(recipe, ()) or _free_section(key) is not None
+    return key in schema or key in GROUPS.get(recipe, ()) or _free_section(recipe, key) is not None
 
 
 def recipe_schema(recipe: str, data: Mapping, section_kind: str | None = None) -> dict[str, Spec]:
@@ -363,7 +155,7 @@ def check_config(cfg, recipe: str) -> None:
     # top-level keys first: an error in `seed` is reported as `seed`, not as the key interpolating it
     # (protocol=paper's demos.fraction_seed: ${seed})
     for key, value in sorted(_leaves(data), key=lambda leaf: "." in leaf[0]):
-        section = _free_section(key)
+        section = _free_section(recipe, key)
         if section is not None:
             if isinstance(value, Mapping):
                 continue
@@ -376,7 +168,7 @@ def check_config(cfg, recipe: str) -> None:
             _unknown_key(schema, data, key, value, recipe)
         spec.check(key, value)
         seen.add(key)
-    missing = sorted(k for k in schema if k not in seen and not k.startswith(OPTIONAL_TASK_KEYS))
+    missing = sorted(k for k in schema if k not in seen and k not in OPTIONAL_KEYS[recipe])
     if missing:
         raise ValueError(f"config: missing key(s) {missing} for recipes/{recipe}.py")
     _cross_checks(data, recipe)
@@ -394,9 +186,15 @@ def _unknown_key(schema: Mapping[str, Spec], data: Mapping, key: str, value, rec
         parent = ".".join(parts[:i])
         if parent in schema:
             schema[parent].check(parent, _get(data, parent))
+    kind = data.get("discriminator", {}).get("kind") if isinstance(data.get("discriminator"), Mapping) else None
+    if key.startswith("discriminator.") and isinstance(kind, str) and kind in DISCRIMINATOR_CONFIGS:
+        where = f"{DISCRIMINATOR_CONFIGS[kind].__name__}, torchrl_fmirl/training/discriminator_configs.py"
+    else:
+        where = f"{RECIPE_CONFIGS[recipe].__name__}, torchrl_fmirl/training/recipe_configs.py"
     raise ValueError(
         f"config: unknown key {key!r} (value {_one_line(repr(value))}); the schema of recipes/{recipe}.py "
-        "(torchrl_fmirl/training/config_schema.py) has no such key: add it there with its type and range")
+        f"({where}) has no such key: add a field to its section's config class with its type and range "
+        "(spec_field)")
 
 
 def _get(data, key):

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 __all__ = ["Spec", "Int", "Float", "Bool", "Str", "Label", "Choice", "Nullable", "OneOf", "List", "Device",
-           "spec_field", "POS_INT", "NONNEG_INT", "POS", "NONNEG", "UNIT", "SIZES", "ANY_NUMBER", "fail",
+           "spec_field", "BOOL_OR_AUTO", "POS_INT", "NONNEG_INT", "POS", "NONNEG", "UNIT", "SIZES", "ANY_NUMBER",
+           "fail",
            # bounded specs (the reasons are next to their definitions)
            "MAX_SEED", "MAX_THREADS", "MAX_WORKERS", "MAX_ENVS", "MAX_FRAMES", "MAX_BATCH_FRAMES", "MAX_EPISODES",
            "MAX_EPISODE_STEPS", "MAX_DEMO_COUNT", "MAX_GRAD_STEPS", "MAX_EPOCHS", "MAX_UPDATES", "MAX_ODE_STEPS",
@@ -150,6 +151,7 @@ class Str(Spec):
 _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
+@dataclass(frozen=True)
 class Label(Spec):
     """A name that ends up in paths and logger names (``algorithm``: ``fmirl``, ``fmirl_beta0``,
     ...): letters, digits, ``_``, ``.``, ``-``, no path separators."""
@@ -252,6 +254,8 @@ class Device(Spec):
 POS_INT, NONNEG_INT = Int(1), Int(0)
 POS, NONNEG = Float(0, lo_open=True), Float(0)
 UNIT = Float(0, 1)
+BOOL_OR_AUTO = OneOf((Bool(), Choice(("auto",))))
+"""A switch that may also be ``auto`` (the recipe decides from the run's size)."""
 ANY_NUMBER = Float()
 
 # ---------------------------------------------------------------- physical bounds

@@ -9,9 +9,9 @@ from typing import TextIO
 from torchrl.record.loggers import Logger, get_logger
 
 from torchrl_fmirl._validation import require_optional
+from torchrl_fmirl.training.config_sections import LOGGER_BACKENDS
 
 # logger.backend: torchrl's loggers of that name ("" or null: none)
-LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "")
 
 
 def make_logger(backend: str | None, run_dir: str | os.PathLike, exp_name: str, project: str = "torchrl_fmirl",

@@ -16,8 +16,8 @@ from typing import Any, cast
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_fmirl.training.cli import RESUME_MUTABLE
 from torchrl_fmirl.training.console import console_logging, log
+from torchrl_fmirl.training.recipe_configs import resume_mutable_keys
 
 
 def completed_run(run_dir: str | os.PathLike) -> dict | None:
@@ -34,7 +34,7 @@ def completed_run(run_dir: str | os.PathLike) -> dict | None:
 
 
 # config paths a resumed run may change without changing what it learns from here on (where and how it
-# runs, logs and checkpoints; the keys --resume accepts, RESUME_MUTABLE)
+# runs, logs and checkpoints; the keys --resume accepts, resume_mutable_keys)
 _RESUME_FREE = ("hydra", "logger", "checkpoint", "resume", "threads", "device", "compile", "speed", "export",
                 "collector.backend", "collector.num_workers")
 
@@ -46,11 +46,13 @@ def run_settings_record(cfg: DictConfig) -> dict:
 
 def settings_changes(before: Mapping, after: Mapping, prefix: str = "") -> list[str]:
     """``key: old -> new`` for every leaf that differs between two settings records, leaving out
-    :data:`_RESUME_FREE` and the ``--resume``-mutable keys (``RESUME_MUTABLE``)."""
+    :data:`_RESUME_FREE` and the ``--resume``-mutable keys
+    (:func:`~torchrl_fmirl.training.recipe_configs.resume_mutable_keys`)."""
     out = []
+    mutable = resume_mutable_keys()
     for key in sorted(set(before) | set(after)):
         path = f"{prefix}{key}"
-        if path in RESUME_MUTABLE or any(path == k or path.startswith(k + ".") for k in _RESUME_FREE):
+        if path in mutable or any(path == k or path.startswith(k + ".") for k in _RESUME_FREE):
             continue
         a, b = before.get(key), after.get(key)
         if isinstance(a, Mapping) and isinstance(b, Mapping):

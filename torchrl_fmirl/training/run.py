@@ -34,7 +34,7 @@ from torchrl_fmirl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_fmirl.training.cli import RESUME_MUTABLE, from_cli
+from torchrl_fmirl.training.cli import from_cli
 from torchrl_fmirl.training.collectors import make_collector
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.console import (
@@ -54,6 +54,7 @@ from torchrl_fmirl.training.loggers import (
     make_logger,
     truncate_csv_logs,
 )
+from torchrl_fmirl.training.recipe_configs import resume_mutable_keys
 from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
 from torchrl_fmirl.training.resume import run_settings_record, settings_changes
 from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
@@ -340,7 +341,7 @@ class TrainingRun:
                 ckpt, used = load_checkpoint_with_fallback(self.ckpt_path, required=(key,), **self.identity)
                 lr = self._lr_key(what)
                 # a key --resume does not change (BC's train.lr) takes a new run
-                fix = (f"e.g. a lower learning rate: --resume {self.run_dir} {lr}=..." if lr in RESUME_MUTABLE
+                fix = (f"e.g. a lower learning rate: --resume {self.run_dir} {lr}=..." if lr in resume_mutable_keys()
                        else f"a lower {lr} takes a new run: --resume keeps the run's {lr}")
                 at = self._at(ckpt[key], ckpt.get("iteration"), between=", iteration ", after="")
                 good = (f"the last good checkpoint {used} ({at}) was not written over; resume from it with "
