@@ -14,13 +14,15 @@ import torch
 from hydra.core.config_store import ConfigStore
 
 from conftest import compose_recipe
+from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator
 from torchrl_fmirl.modules.gail import GAILDiscriminator
 from torchrl_fmirl.modules.wail import WAILDiscriminator
-from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss
-from torchrl_fmirl.training import components, discriminator_configs, register_discriminator_kind
+from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
+from torchrl_fmirl.training import components, discriminator_configs, discriminator_kinds, register_discriminator_kind
 from torchrl_fmirl.training.config_schema import check_config
 from torchrl_fmirl.training.config_specs import NONNEG, SIZES
-from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, spec_field
+from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, FMDiscriminatorConfig, spec_field
+from torchrl_fmirl.training.discriminator_kinds import ConfigKey
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -42,19 +44,33 @@ class TwinGAILConfig(DiscriminatorConfig):
     label_smoothing: float = spec_field(0.1, NONNEG)
 
 
+class SlimFM(FlowMatchingDiscriminator):
+    """A generative kind of the user's own."""
+
+
+@dataclass
+class SlimFMConfig(FMDiscriminatorConfig):
+    kind: str = "slim_fm"
+
+
 @pytest.fixture
-def registered():
-    """Register ``twin_gail`` for one test and put every registry back afterwards."""
-    saved = (dict(components.DISCRIMINATORS), dict(components.LOSSES), dict(components.DEFAULT_REWARD_TYPES),
-             dict(discriminator_configs.DISCRIMINATOR_CONFIGS), dict(components._REGISTERED_KEYS))
-    register_discriminator_kind("twin_gail", TwinGAILConfig, TwinGAIL, ScaledLoss)
-    yield "twin_gail"
-    for registry, before in zip((components.DISCRIMINATORS, components.LOSSES, components.DEFAULT_REWARD_TYPES,
-                                 discriminator_configs.DISCRIMINATOR_CONFIGS, components._REGISTERED_KEYS), saved):
-        registry.clear()
-        registry.update(before)
+def restore_kinds():
+    """Put the registry of kinds and Hydra's ConfigStore back after the test."""
+    saved = dict(discriminator_kinds._RECORDS)
+    yield
+    added = set(discriminator_kinds._RECORDS) - set(saved)
+    discriminator_kinds._RECORDS.clear()
+    discriminator_kinds._RECORDS.update(saved)
     for group in ("discriminator", "method"):
-        ConfigStore.instance().repo[group].pop("twin_gail.yaml", None)
+        for kind in added:
+            ConfigStore.instance().repo.get(group, {}).pop(f"{kind}.yaml", None)
+
+
+@pytest.fixture
+def registered(restore_kinds):
+    """Register ``twin_gail`` for one test."""
+    register_discriminator_kind("twin_gail", TwinGAILConfig, TwinGAIL, ScaledLoss)
+    return "twin_gail"
 
 
 def test_a_registered_kind_is_selected_checked_and_built(registered):
@@ -70,6 +86,47 @@ def test_a_registered_kind_is_selected_checked_and_built(registered):
     assert [m.out_features for m in parts.discriminator.modules() if isinstance(m, torch.nn.Linear)] == [16, 16, 1]
     assert type(parts.loss) is ScaledLoss and parts.loss.label_smoothing == 0.2
     assert not parts.generative
+
+
+def test_a_registered_kind_is_in_every_derived_view(registered):
+    # catches a per-kind table kept beside the registry (filled by the shipped kinds only)
+    record = discriminator_kinds.DISCRIMINATOR_KINDS["twin_gail"]
+    assert (record.config, record.network, record.loss, record.reward_type, record.generative) == (
+        TwinGAILConfig, TwinGAIL, ScaledLoss, "gail", False)
+    assert [k.keyword for k in record.network_keys] == ["normalize_observations", "normalize_actions", "hidden_sizes"]
+    assert [k.keyword for k in record.loss_keys] == ["gp_coeff", "label_smoothing"]
+    assert components.DISCRIMINATORS["twin_gail"] is TwinGAIL and components.LOSSES["twin_gail"] is ScaledLoss
+    assert components.DEFAULT_REWARD_TYPES["twin_gail"] == "gail"
+    assert "twin_gail" in components.KINDS and "twin_gail" not in components.GENERATIVE_KINDS
+    assert discriminator_configs.DISCRIMINATOR_CONFIGS["twin_gail"] is TwinGAILConfig
+    assert list(discriminator_configs.DISCRIMINATOR_CONFIGS)[-1] == "twin_gail"
+    assert "discriminator.label_smoothing" in discriminator_configs.discriminator_specs("twin_gail")
+    repo = ConfigStore.instance().repo
+    assert "twin_gail.yaml" in repo["method"]
+    del repo["discriminator"]["twin_gail.yaml"]
+    discriminator_configs.register_discriminator_configs()  # every registered kind's dataclass, not the shipped only
+    assert "twin_gail.yaml" in repo["discriminator"]
+    with pytest.raises(TypeError):
+        components.DISCRIMINATORS["twin_gail"] = GAILDiscriminator
+
+
+def test_a_generative_kind_with_its_keys_given(restore_kinds):
+    # catches the explicit keys (a rename, the reward section's S) not reaching the constructors, and a
+    # registered generative kind built as a non-generative one (no Monte Carlo S in its reward)
+    register_discriminator_kind(
+        "slim_fm", SlimFMConfig, SlimFM, FlowMatchingDiscriminatorLoss, reward_type="airl", generative=True,
+        network_keys=["hidden_dim", ConfigKey("num_samples", section="reward"),
+                      ConfigKey("fm_num_steps", "time_grid_size", convert=int)],
+        loss_keys=["fm_bc_coeff"], method=False)
+    assert "slim_fm" in components.GENERATIVE_KINDS
+    assert "slim_fm.yaml" not in ConfigStore.instance().repo.get("method", {})  # method=False
+    cfg = {"discriminator": {"kind": "slim_fm", "hidden_dim": 16, "time_grid_size": 7.0, "fm_bc_coeff": 2.0},
+           "reward": {"type": "airl", "num_samples": 3, "offset": 0.0}}
+    parts = components.components_from_config(cfg, 4, 2)
+    assert type(parts.discriminator) is SlimFM and parts.generative
+    assert (parts.discriminator.fm_num_steps, parts.discriminator.num_samples) == (7, 3)
+    assert parts.loss.fm_bc_coeff == 2.0 and parts.reward_transform.num_samples == 3
+    assert parts.discriminator.noise_scale == 1.0  # not among its keys: the network's own default
 
 
 def test_method_runs_a_registered_kind_as_a_baseline(registered):
@@ -125,7 +182,18 @@ def test_registration_refuses_what_it_could_not_build(registered):
         register_discriminator_kind("other", TwinGAILConfig, OtherGAIL)
     with pytest.raises(TypeError, match="discriminator must be a subclass of StateActionDiscriminator"):
         register_discriminator_kind("plain", Unchecked, dict)
+    with pytest.raises(ValueError, match="'widths' is not a parameter of OtherGAIL"):
+        register_discriminator_kind("plain_gail", Plain, OtherGAIL, network_keys=["widths"])
+    with pytest.raises(ValueError, match="Plain has no field 'sizes'"):
+        register_discriminator_kind("plain_gail", Plain, OtherGAIL, network_keys=[ConfigKey("hidden_sizes", "sizes")])
+    with pytest.raises(ValueError, match="'normalize_actions' is given twice"):
+        register_discriminator_kind("plain_gail", Plain, OtherGAIL, network_keys=["normalize_actions"])
+    with pytest.raises(ValueError, match="a generative kind's network is a FlowMatchingDiscriminator"):
+        register_discriminator_kind("plain_gail", Plain, OtherGAIL, generative=True)
+    with pytest.raises(ValueError, match="reward_type must be one of"):
+        register_discriminator_kind("plain_gail", Plain, OtherGAIL, reward_type="bogus")
     assert "stray" not in components.DISCRIMINATORS and "stray" not in discriminator_configs.DISCRIMINATOR_CONFIGS
+    assert "plain_gail" not in discriminator_kinds.DISCRIMINATOR_KINDS
 
 
 @pytest.mark.slow

@@ -1,6 +1,7 @@
 """Recipe plumbing shared by the training scripts: checkpoints, evaluation, logging, export, and
 the config-driven builders of the discriminator, its loss and reward transform
-(:mod:`torchrl_fmirl.training.components`) and their typed config sections
+(:mod:`torchrl_fmirl.training.components`), the registry of discriminator kinds they read
+(:mod:`torchrl_fmirl.training.discriminator_kinds`) and the kinds' typed config sections
 (:mod:`torchrl_fmirl.training.discriminator_configs`). The top layer of the package: nothing below imports it."""
 from torchrl_fmirl.training.atomic_files import CheckpointWriteError
 from torchrl_fmirl.training.checkpoint import (
@@ -22,7 +23,6 @@ from torchrl_fmirl.training.components import (
     discriminator_input,
     discriminator_kind,
     policy_log_prob,
-    register_discriminator_kind,
 )
 from torchrl_fmirl.training.config_schema import register_config_resolvers
 from torchrl_fmirl.training.discriminator_configs import (
@@ -35,6 +35,12 @@ from torchrl_fmirl.training.discriminator_configs import (
     VAILDiscriminatorConfig,
     WAILDiscriminatorConfig,
     register_discriminator_configs,
+)
+from torchrl_fmirl.training.discriminator_kinds import (
+    DISCRIMINATOR_KINDS,
+    ConfigKey,
+    DiscriminatorKind,
+    register_discriminator_kind,
 )
 from torchrl_fmirl.training.evaluation import evaluate_policy
 from torchrl_fmirl.training.export import (
@@ -59,6 +65,9 @@ register_config_resolvers()  # ${lower:...} of the recipes' yaml
 
 __all__ = [
     "DISCRIMINATOR_CONFIGS",
+    "DISCRIMINATOR_KINDS",
+    "ConfigKey",
+    "DiscriminatorKind",
     "register_discriminator_kind",
     "AIRLDiscriminatorConfig",
     "DiscriminatorConfig",

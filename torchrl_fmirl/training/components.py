@@ -1,5 +1,7 @@
-"""One entry point for every discriminator kind (fm | gail | drail | airl | wail | vail): the
-discriminator, its loss, its reward transform, and the mapping from the recipe's config.
+"""One entry point for every discriminator kind (fm | gail | drail | airl | wail | vail, or one
+registered): the discriminator, its loss, its reward transform, and the mapping from the recipe's
+config. What differs per kind is read off its record
+(:mod:`~torchrl_fmirl.training.discriminator_kinds`), so the code here is the same for all.
 
 It lives in ``training`` (the config-aware layer) because it ties together ``modules`` (the
 discriminators), ``objectives`` (their losses) and ``transforms`` (the reward): ``modules`` may import neither
@@ -20,171 +22,25 @@ from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import torch
-from omegaconf import DictConfig, ListConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_fmirl.modules.airl import AIRLDiscriminator
 from torchrl_fmirl.modules.base import StateActionDiscriminator
-from torchrl_fmirl.modules.discriminator import FlowMatchingDiscriminator
-from torchrl_fmirl.modules.drail import DRAILDiscriminator
-from torchrl_fmirl.modules.gail import GAILDiscriminator
-from torchrl_fmirl.modules.vail import VAILDiscriminator
-from torchrl_fmirl.modules.wail import WAILDiscriminator
-from torchrl_fmirl.objectives.adversarial_baselines import (
-    AIRLDiscriminatorLoss,
-    VAILDiscriminatorLoss,
-    WAILDiscriminatorLoss,
+from torchrl_fmirl.objectives.adversarial_baselines import AIRLDiscriminatorLoss
+from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss
+from torchrl_fmirl.training.discriminator_kinds import (  # noqa: F401  (the tables, importable from here too)
+    DEFAULT_REWARD_TYPES,
+    DISCRIMINATOR_KINDS,
+    DISCRIMINATORS,
+    GENERATIVE_KINDS,
+    KINDS,
+    LOSSES,
+    ConfigKey,
+    discriminator_kind,
+    kind_record,
+    register_discriminator_kind,
 )
-from torchrl_fmirl.objectives.discriminator_loss import AdversarialDiscriminatorLoss, FlowMatchingDiscriminatorLoss
-from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, DiscriminatorConfig
 from torchrl_fmirl.transforms.fm_reward import FMRewardTransform, RewardType
-
-# each kind's network (DRAIL's is an FM discriminator, WAIL's critic a GAIL MLP: discriminator_kind
-# takes the most specific match)
-DISCRIMINATORS: dict[str, type[StateActionDiscriminator]] = {
-    "drail": DRAILDiscriminator,
-    "fm": FlowMatchingDiscriminator,
-    "wail": WAILDiscriminator,
-    "gail": GAILDiscriminator,
-    "airl": AIRLDiscriminator,
-    "vail": VAILDiscriminator,
-}
-KINDS = ("fm", "gail", "drail", "airl", "wail", "vail")
-GENERATIVE_KINDS = ("fm", "drail")  # Monte Carlo Dist estimates and an FM/diffusion loss
-LOSSES: dict[str, type[AdversarialDiscriminatorLoss]] = {
-    "fm": FlowMatchingDiscriminatorLoss,
-    "drail": FlowMatchingDiscriminatorLoss,
-    "gail": AdversarialDiscriminatorLoss,
-    "airl": AIRLDiscriminatorLoss,
-    "wail": WAILDiscriminatorLoss,
-    "vail": VAILDiscriminatorLoss,
-}
-DEFAULT_REWARD_TYPES: dict[str, RewardType] = {"fm": "airl", "drail": "airl", "gail": "gail", "airl": "airl",
-                                                "wail": "wail", "vail": "gail"}
-# kinds added with register_discriminator_kind: which of their config's own keys go to the
-# discriminator's constructor and which to the loss's
-_REGISTERED_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {}
-
-
-def register_discriminator_kind(
-    kind: str,
-    config: type[DiscriminatorConfig],
-    discriminator: type[StateActionDiscriminator],
-    loss: type[AdversarialDiscriminatorLoss] = AdversarialDiscriminatorLoss,
-    *,
-    reward_type: RewardType = "gail",
-) -> None:
-    """Add a discriminator kind of your own to the recipes and to :func:`components_from_config`.
-
-    After the call, in ``fmirl_ppo``/``fmirl_sac``, ``method=<kind>`` runs it as the shipped
-    baselines run (``algorithm: <kind>``, ``reward.type: <reward_type>``, no regularizer) and
-    ``discriminator=<kind>`` selects only its section; the section is checked like the shipped
-    kinds' (every field's spec), and :func:`build_discriminator`,
-    :func:`build_discriminator_loss` and :func:`build_reward_transform` build it. Call it before
-    the recipe composes its config, in every process that runs or resumes such a run (e.g. a
-    script that registers, then calls the recipe's ``cli()``).
-
-    Args:
-        kind: the new kind's name (an identifier; not a kind already registered).
-        config: a :class:`DiscriminatorConfig` subclass whose ``kind`` default is ``kind``; every
-            field has a spec (:func:`~torchrl_fmirl.training.discriminator_configs.spec_field`),
-            and each field it adds is a parameter of ``discriminator``'s or of ``loss``'s
-            constructor, which receives its value.
-        discriminator: the network, a :class:`StateActionDiscriminator` subclass not registered
-            under another kind, built as ``discriminator(observation_dim, action_dim,
-            normalize_observations=..., normalize_actions=..., **its keys)``.
-        loss: its training loss, an :class:`AdversarialDiscriminatorLoss` subclass built as
-            ``loss(discriminator, gp_coeff=..., **its keys)``.
-        reward_type: the reward of ``method=<kind>``, and of :func:`build_reward_transform` when
-            given none.
-
-    A registered kind is not generative: no teacher pre-training, no Monte Carlo ``num_samples``
-    and no FM regularizer (``fm.coeff`` must be 0).
-
-    Examples:
-        >>> from dataclasses import dataclass
-        >>> from torchrl_fmirl.modules.gail import GAILDiscriminator
-        >>> from torchrl_fmirl.training.config_specs import SIZES
-        >>> from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, spec_field
-        >>> class WideGAIL(GAILDiscriminator):
-        ...     pass
-        >>> @dataclass
-        ... class WideGAILConfig(DiscriminatorConfig):
-        ...     kind: str = "wide_gail"
-        ...     hidden_sizes: list[int] = spec_field([1024, 1024], SIZES)
-        >>> register_discriminator_kind("wide_gail", WideGAILConfig, WideGAIL)
-        >>> build_discriminator("wide_gail", 4, 2, hidden_sizes=(8,)).__class__.__name__
-        'WideGAIL'
-    """
-    from hydra.core.config_store import ConfigStore
-    from omegaconf import OmegaConf
-
-    what = "register_discriminator_kind"
-    if not isinstance(kind, str) or not kind.isidentifier():
-        raise ValueError(f"{what}: kind must be an identifier, got {kind!r}.")
-    if kind in DISCRIMINATORS or kind in DISCRIMINATOR_CONFIGS:
-        raise ValueError(f"{what}: kind {kind!r} is registered already ({sorted(DISCRIMINATORS)}).")
-    checks = ((config, DiscriminatorConfig, "config"), (discriminator, StateActionDiscriminator, "discriminator"),
-              (loss, AdversarialDiscriminatorLoss, "loss"))
-    for cls, base, name in checks:
-        if not (isinstance(cls, type) and issubclass(cls, base)):
-            raise TypeError(f"{what}: {name} must be a subclass of {base.__name__}, got {cls!r}.")
-    owner = next((k for k, c in DISCRIMINATORS.items() if c is discriminator), None)
-    if owner is not None:  # one class, one kind: discriminator_kind could not tell them apart
-        raise ValueError(f"{what}: {discriminator.__name__} is the {owner!r} kind's network; subclass it.")
-    if not dataclasses.is_dataclass(config) or config().kind != kind:
-        raise ValueError(f"{what}: {config.__name__} must be a dataclass whose `kind` default is {kind!r}.")
-    OmegaConf.structured(config)  # a field type OmegaConf refuses fails here, before anything is registered
-    base_keys = {f.name for f in dataclasses.fields(DiscriminatorConfig)}
-    disc_params, disc_any = _parameters(discriminator, exclude=("observation_dim", "action_dim"))
-    loss_params, loss_any = _parameters(loss, exclude=("discriminator",))
-    if "gp_coeff" not in loss_params and not loss_any:
-        raise ValueError(f"{what}: {loss.__name__} must take gp_coeff (every kind's section has it).")
-    to_disc: list[str] = []
-    to_loss: list[str] = []
-    for f in dataclasses.fields(config):
-        if f.name != "kind" and "spec" not in f.metadata:
-            raise ValueError(f"{what}: {config.__name__}.{f.name} has no spec; declare it with "
-                             "spec_field(default, spec).")
-        if f.name in base_keys:
-            continue
-        in_disc, in_loss = f.name in disc_params, f.name in loss_params
-        if in_disc and in_loss:
-            raise ValueError(f"{what}: {config.__name__}.{f.name} is a parameter of both "
-                             f"{discriminator.__name__} and {loss.__name__}; rename one.")
-        if not (in_disc or in_loss):
-            if not (disc_any or loss_any):
-                raise ValueError(f"{what}: {config.__name__}.{f.name} is a parameter of neither "
-                                 f"{discriminator.__name__} {sorted(disc_params)} nor {loss.__name__} "
-                                 f"{sorted(loss_params)}.")
-            in_disc = disc_any  # a **kwargs constructor takes it; the network's first
-        (to_disc if in_disc else to_loss).append(f.name)
-    store = ConfigStore.instance()
-    store.store(group="discriminator", name=kind, node=config)
-    store.store(group="method", name=kind, package="_global_", node={
-        "defaults": [{"override /discriminator": kind}],
-        "algorithm": kind, "reward": {"type": reward_type}, "fm": {"coeff": 0.0},
-    })
-    DISCRIMINATORS[kind] = discriminator
-    LOSSES[kind] = loss
-    DEFAULT_REWARD_TYPES[kind] = reward_type
-    DISCRIMINATOR_CONFIGS[kind] = config
-    _REGISTERED_KEYS[kind] = (tuple(to_disc), tuple(to_loss))
-
-
-def _parameters(cls: type, exclude: tuple[str, ...]) -> tuple[set[str], bool]:
-    """The parameter names (less ``exclude``) ``cls(...)`` accepts, following ``**kwargs`` up the
-    classes' ``__init__`` chain, and whether the chain ends open (a ``**kwargs`` nothing names)."""
-    names: set[str] = set()
-    for klass in cls.__mro__:
-        if "__init__" not in vars(klass) or klass in (torch.nn.Module, object):
-            continue
-        params = list(inspect.signature(vars(klass)["__init__"]).parameters.values())[1:]
-        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - set(exclude)
-        if not any(p.kind is p.VAR_KEYWORD for p in params):
-            return names, False
-    return names, True
 
 
 class DiscriminatorComponents(NamedTuple):
@@ -197,8 +53,9 @@ class DiscriminatorComponents(NamedTuple):
 
     @property
     def generative(self) -> bool:
-        """``fm``/``drail``: has ``fm_loss`` (teacher pre-training) and a Monte Carlo estimate."""
-        return self.kind in GENERATIVE_KINDS
+        """``fm``/``drail`` (a generative kind): has ``fm_loss`` (teacher pre-training) and a Monte
+        Carlo estimate."""
+        return DISCRIMINATOR_KINDS[self.kind].generative
 
 
 def _keyword_names(*functions: Callable) -> set[str]:
@@ -214,22 +71,6 @@ def _check_options(what: str, options: Mapping[str, Any], accepted: set[str]) ->
     unknown = set(options) - accepted
     if unknown:
         raise ValueError(f"{what}: unknown options {sorted(unknown)}; accepted: {sorted(accepted)}.")
-
-
-def _check_kind(kind: str) -> None:
-    if kind not in DISCRIMINATORS:
-        raise ValueError(f"Unknown discriminator kind {kind!r}; expected one of {tuple(DISCRIMINATORS)}.")
-
-
-def discriminator_kind(discriminator: StateActionDiscriminator) -> str:
-    """The kind (``fm`` … ``vail``, or one registered) of a discriminator built here: that of
-    its most specific registered class (DRAIL's network is an FM one, WAIL's a GAIL one)."""
-    mro = type(discriminator).__mro__
-    matches = [(mro.index(cls), kind) for kind, cls in DISCRIMINATORS.items() if isinstance(discriminator, cls)]
-    if matches:
-        return min(matches)[1]
-    raise ValueError(f"{type(discriminator).__name__} is not one of the discriminators of "
-                     f"{tuple(DISCRIMINATORS)}.")
 
 
 def build_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
@@ -258,8 +99,7 @@ def build_discriminator(kind: str, observation_dim: int, action_dim: int, **opti
         >>> type(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).__name__
         'GAILDiscriminator'
     """
-    _check_kind(kind)
-    cls = DISCRIMINATORS[kind]
+    cls = kind_record(kind).network
     _check_options(f"build_discriminator({kind!r})", options,
                    _keyword_names(cls.__init__, StateActionDiscriminator.__init__) - {"observation_dim", "action_dim"})
     return cls(observation_dim, action_dim, **options)
@@ -289,7 +129,7 @@ def build_discriminator_loss(discriminator: StateActionDiscriminator, **options)
         'FlowMatchingDiscriminatorLoss'
     """
     kind = discriminator_kind(discriminator)
-    cls = LOSSES[kind]
+    cls = kind_record(kind).loss
     _check_options(f"build_discriminator_loss({kind!r})", options, _keyword_names(cls.__init__))
     return cls(discriminator, **options)
 
@@ -308,22 +148,10 @@ def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_ty
         >>> build_reward_transform(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).reward_type  # the kind's own
         'gail'
     """
-    kind = discriminator_kind(discriminator)
-    if kind not in GENERATIVE_KINDS:
+    record = kind_record(discriminator_kind(discriminator))
+    if not record.generative:
         options["num_samples"] = None
-    return FMRewardTransform(discriminator, reward_type=reward_type or DEFAULT_REWARD_TYPES[kind], **options)
-
-
-def _tuple(value):
-    return None if value is None else tuple(int(v) for v in value)
-
-
-def _plain(value):
-    """A config value as a constructor takes it: OmegaConf containers as plain ones (nested too),
-    a list as a tuple."""
-    if isinstance(value, (ListConfig, DictConfig)):
-        value = OmegaConf.to_container(value, resolve=True)
-    return tuple(value) if isinstance(value, list) else value
+    return FMRewardTransform(discriminator, reward_type=reward_type or record.reward_type, **options)
 
 
 def discriminator_section(cfg: Mapping) -> dict[str, Any]:
@@ -332,8 +160,7 @@ def discriminator_section(cfg: Mapping) -> dict[str, Any]:
     kind does not have (e.g. ``temperature`` for ``gail``)."""
     d = dict(cfg["discriminator"])
     kind = d.get("kind", "fm")
-    _check_kind(kind)
-    defaults = dataclasses.asdict(DISCRIMINATOR_CONFIGS[kind]())
+    defaults = dataclasses.asdict(kind_record(kind).config())
     _check_options(f"the {kind!r} discriminator config", d, set(defaults))
     return {**defaults, **d}
 
@@ -345,38 +172,24 @@ def config_options(cfg: Mapping, *, reward: Mapping | None = None, gamma: float 
     :func:`build_discriminator`, :func:`build_discriminator_loss` and
     :func:`build_reward_transform` for ``discriminator.kind``. The ``discriminator`` section
     holds the keys of its kind's dataclass (missing keys take its defaults, see
-    :func:`discriminator_section`). ``reward``: the reward section to use instead of
-    ``cfg["reward"]``; ``gamma``: AIRL's discount (default ``cfg["ppo"]["gamma"]``, the PPO
-    student's)."""
+    :func:`discriminator_section`); which of them each constructor takes, and under which
+    keyword, is the kind's record's ``network_keys``/``loss_keys``. ``reward``: the reward section
+    to use instead of ``cfg["reward"]``; ``gamma``: AIRL's discount (default
+    ``cfg["ppo"]["gamma"]``, the PPO student's)."""
     d, r = discriminator_section(cfg), (cfg["reward"] if reward is None else reward)
-    kind = d["kind"]
-    disc: dict[str, Any] = dict(normalize_observations=d["normalize_observations"],
-                                normalize_actions=d["normalize_actions"])
-    loss: dict[str, Any] = dict(gp_coeff=float(d["gp_coeff"]))
-    if kind in GENERATIVE_KINDS:
-        disc.update(
-            hidden_dim=d["hidden_dim"], num_layers=d["num_layers"], num_samples=r["num_samples"],
-            time_sampling=d["time_sampling"], noise_scale=d["noise_scale"], temperature=d["temperature"],
-            common_random_numbers=d["common_random_numbers"], fm_num_steps=int(d["time_grid_size"]),
-            dim_reduction=d["dim_reduction"],
-        )
-        loss.update(num_samples=d["num_samples"], fm_bc_coeff=d["fm_bc_coeff"], fm_agent_coeff=d["fm_agent_coeff"])
-    elif kind in KINDS:
-        disc["hidden_sizes"] = _tuple(d["hidden_sizes"])
-    else:  # a registered kind: its own keys as they are
-        to_disc, to_loss = _REGISTERED_KEYS[kind]
-        disc.update({k: _plain(d[k]) for k in to_disc})
-        loss.update({k: _plain(d[k]) for k in to_loss})
-    if kind == "airl":
-        disc.update(gamma=float(cfg["ppo"]["gamma"] if gamma is None else gamma), state_only=bool(d["state_only"]),
-                    shaping_hidden_sizes=_tuple(d["shaping_hidden_sizes"]))
-    if kind == "vail":
-        disc.update(latent_dim=int(d["latent_dim"]), beta_init=float(d["beta_init"]))
-        loss.update(information_constraint=float(d["information_constraint"]), beta_lr=float(d["beta_lr"]))
+    record = kind_record(d["kind"])
+
+    def value(key: ConfigKey) -> Any:
+        if key.section == "discount":
+            return key.convert(cfg["ppo"]["gamma"] if gamma is None else gamma)
+        return key.convert((d if key.section == "discriminator" else r)[key.name])
+
+    disc = {k.keyword: value(k) for k in record.network_keys}
+    loss = {k.keyword: value(k) for k in record.loss_keys}
     reward = dict(reward_type=r["type"], num_samples=r["num_samples"], offset=float(r["offset"]),
                   logit_normalization=r.get("logit_normalization", "none"), logit_clip=float(r.get("logit_clip", 5.0)),
                   logit_momentum=float(r.get("logit_momentum", 0.1)))
-    return {"kind": kind, "discriminator": disc, "loss": loss, "reward": reward}
+    return {"kind": record.name, "discriminator": disc, "loss": loss, "reward": reward}
 
 
 def check_generator_fitted(cfg: Mapping) -> None:

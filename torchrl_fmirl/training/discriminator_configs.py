@@ -11,14 +11,18 @@ rejected by Hydra when the command line is merged, and
 Every kind shares :class:`DiscriminatorConfig`'s training keys; the FM profile's values for
 the FM discriminator come from ``recipes/config/discriminator_profile/fm_<profile>.yaml``
 (the other kinds keep their own settings under every profile, apart from the shared
-``lr``/``updates_per_batch`` the profile sets for all).
+``lr``/``updates_per_batch`` the profile sets for all). Each class is one field of its kind's
+record in :mod:`~torchrl_fmirl.training.discriminator_kinds` (with the network and the loss),
+and :data:`DISCRIMINATOR_CONFIGS` is read from those records.
 
     python recipes/fmirl_ppo.py method=drail discriminator.noise_scale=1.0
     python recipes/fmirl_ppo.py method=vail discriminator.latent_dim=64
 """
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
+from typing import Any, TypeVar
 
 from torchrl_fmirl.training.config_specs import (
     COEFF,
@@ -46,8 +50,10 @@ from torchrl_fmirl.training.config_specs import (
 __all__ = [
     "DiscriminatorConfig", "FMDiscriminatorConfig", "DRAILDiscriminatorConfig", "GAILDiscriminatorConfig",
     "WAILDiscriminatorConfig", "AIRLDiscriminatorConfig", "VAILDiscriminatorConfig", "DISCRIMINATOR_CONFIGS",
-    "discriminator_specs", "register_discriminator_configs", "spec_field",
+    "KindView", "discriminator_specs", "register_discriminator_configs", "store_discriminator_config", "spec_field",
 ]
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -169,10 +175,38 @@ class VAILDiscriminatorConfig(GAILDiscriminatorConfig):
     """Initial β (a discriminator buffer, checkpointed)."""
 
 
-DISCRIMINATOR_CONFIGS: dict[str, type[DiscriminatorConfig]] = {
-    "fm": FMDiscriminatorConfig, "drail": DRAILDiscriminatorConfig, "gail": GAILDiscriminatorConfig,
-    "wail": WAILDiscriminatorConfig, "airl": AIRLDiscriminatorConfig, "vail": VAILDiscriminatorConfig,
-}
+class KindView(Mapping[str, T]):
+    """One field of each registered kind's record
+    (:data:`~torchrl_fmirl.training.discriminator_kinds.DISCRIMINATOR_KINDS`), by kind: read-only,
+    and read at each access, so a kind registered later is in it. ``where``: only the kinds whose
+    record has that flag set. It lives here, below the registry, because
+    :data:`DISCRIMINATOR_CONFIGS` is one."""
+
+    def __init__(self, field: str, where: str | None = None):
+        self._field, self._where = field, where
+
+    def _records(self) -> dict[str, Any]:
+        # imported here: the registry's module imports this one for the config classes
+        from torchrl_fmirl.training.discriminator_kinds import DISCRIMINATOR_KINDS
+
+        return {k: r for k, r in DISCRIMINATOR_KINDS.items() if self._where is None or getattr(r, self._where)}
+
+    def __getitem__(self, kind: str) -> T:
+        return getattr(self._records()[kind], self._field)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._records())
+
+    def __len__(self) -> int:
+        return len(self._records())
+
+    def __repr__(self) -> str:
+        return f"KindView({self._field!r}: {dict(self)!r})"
+
+
+DISCRIMINATOR_CONFIGS: KindView[type[DiscriminatorConfig]] = KindView("config")
+"""Each registered kind's dataclass, the shipped ones' and those of
+:func:`~torchrl_fmirl.training.discriminator_kinds.register_discriminator_kind`."""
 
 
 def discriminator_specs(kind: str, prefix: str = "discriminator.") -> dict[str, Spec]:
@@ -186,11 +220,15 @@ def discriminator_specs(kind: str, prefix: str = "discriminator.") -> dict[str, 
     return specs
 
 
-def register_discriminator_configs() -> None:
-    """Store each kind's dataclass as the option ``discriminator/<kind>`` of Hydra's ConfigStore
-    (idempotent; called when :mod:`torchrl_fmirl.training` is imported)."""
+def store_discriminator_config(kind: str, cls: type[DiscriminatorConfig]) -> None:
+    """Store ``cls`` as the option ``discriminator/<kind>`` of Hydra's ConfigStore."""
     from hydra.core.config_store import ConfigStore
 
-    store = ConfigStore.instance()
+    ConfigStore.instance().store(group="discriminator", name=kind, node=cls)
+
+
+def register_discriminator_configs() -> None:
+    """Store each registered kind's dataclass as the option ``discriminator/<kind>`` of Hydra's
+    ConfigStore (idempotent; called when :mod:`torchrl_fmirl.training` is imported)."""
     for kind, cls in DISCRIMINATOR_CONFIGS.items():
-        store.store(group="discriminator", name=kind, node=cls)
+        store_discriminator_config(kind, cls)
