@@ -41,7 +41,7 @@ from torchrl_fmirl.training.run import TrainingRun, start_recipe
 from torchrl_fmirl.training.task import DEMO_ANCHOR, task_demonstration_score, task_knobs
 
 
-def build_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
+def make_policy(cfg: DictConfig, obs_dim: int, act_dim: int, low, high):
     net = dict(hidden_dim=cfg.network.hidden_dim, num_layers=cfg.network.num_layers,
                num_time_frequencies=cfg.network.num_time_frequencies, time_embedding=cfg.network.time_embedding)
     if cfg.policy == "fp":
@@ -63,7 +63,7 @@ def train(cfg: DictConfig) -> dict:
     obs_dim, act_dim = demos["observation"].shape[-1], demos["action"].shape[-1]
     low, high = space.low.reshape(-1)[:act_dim], space.high.reshape(-1)[:act_dim]
 
-    policy = build_policy(cfg, obs_dim, act_dim, low, high)
+    policy = make_policy(cfg, obs_dim, act_dim, low, high)
     policy.module.fit_normalization(demos["observation"])  # expert statistics
     policy.module.fast_inference = bool(OmegaConf.select(cfg, "speed.inference_kernels", default=False))
     loss_fn = make_bc_loss(policy)

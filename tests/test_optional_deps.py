@@ -58,7 +58,7 @@ def test_importing_the_package_loads_nothing_but_its_version():
             "                     'omegaconf', 'matplotlib', 'wandb') if m in sys.modules]\n"
             "assert not heavy, heavy\n"
             "assert seconds < 1.0, seconds\n"
-            "assert 'build_discriminator' in dir(torchrl_fmirl) and 'FMRewardTransform' in dir(torchrl_fmirl)\n"
+            "assert 'make_discriminator' in dir(torchrl_fmirl) and 'FMRewardTransform' in dir(torchrl_fmirl)\n"
             "from torchrl_fmirl import FMRewardTransform, components_from_config\n"
             "from torchrl_fmirl.transforms import FMRewardTransform as direct\n"
             "assert FMRewardTransform is direct and torchrl_fmirl.components_from_config is components_from_config\n"

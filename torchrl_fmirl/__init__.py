@@ -5,7 +5,7 @@
 - :class:`FMRewardTransform`: writes the FM-IRL reward into TensorDicts (a torchrl ``Transform``).
 - :class:`FMRegularizedPPOLoss`: ``ClipPPOLoss`` + the FM regularizer of the student.
 - Baselines: GAIL, DRAIL, AIRL, WAIL, VAIL discriminators and losses behind one interface;
-  :func:`build_discriminator` / :func:`build_discriminator_loss` / :func:`components_from_config`
+  :func:`make_discriminator` / :func:`make_discriminator_loss` / :func:`components_from_config`
   (from :mod:`torchrl_fmirl.training.components`).
 
 The subpackages import one way only (``[tool.importlinter]`` in pyproject.toml, checked in CI);
@@ -41,10 +41,10 @@ if TYPE_CHECKING:
         WAILDiscriminatorLoss,
     )
     from torchrl_fmirl.training.components import (
-        build_discriminator,
-        build_discriminator_loss,
-        build_reward_transform,
         components_from_config,
+        make_discriminator,
+        make_discriminator_loss,
+        make_reward_transform,
     )
     from torchrl_fmirl.transforms import DiscountedReturnNormalization, FMRewardTransform
 
@@ -58,7 +58,7 @@ _LAZY = {
                      "WAILDiscriminatorLoss"), "torchrl_fmirl.objectives"),
     **dict.fromkeys(("DiscountedReturnNormalization", "FMRewardTransform"), "torchrl_fmirl.transforms"),
     # these read OmegaConf configs, the only names here that import omegaconf
-    **dict.fromkeys(("build_discriminator", "build_discriminator_loss", "build_reward_transform",
+    **dict.fromkeys(("make_discriminator", "make_discriminator_loss", "make_reward_transform",
                      "components_from_config"), "torchrl_fmirl.training.components"),
 }
 
@@ -101,9 +101,9 @@ __all__ = [
     "VAILDiscriminatorLoss",
     "WAILDiscriminator",
     "WAILDiscriminatorLoss",
-    "build_discriminator",
-    "build_discriminator_loss",
-    "build_reward_transform",
+    "make_discriminator",
+    "make_discriminator_loss",
+    "make_reward_transform",
     "components_from_config",
     "make_student",
 ]

@@ -17,10 +17,10 @@ from torchrl_fmirl import (
     VAILDiscriminatorLoss,
     WAILDiscriminator,
     WAILDiscriminatorLoss,
-    build_discriminator,
-    build_discriminator_loss,
-    build_reward_transform,
     components_from_config,
+    make_discriminator,
+    make_discriminator_loss,
+    make_reward_transform,
     make_student,
 )
 from torchrl_fmirl.modules.drail import cosine_alpha_bar
@@ -289,16 +289,16 @@ def test_vail_beta_adapts_toward_the_information_constraint():
 
 @pytest.mark.parametrize("kind", ["airl", "wail", "vail"])
 def test_new_baselines_rewards_and_losses_finite_under_extreme_weights(kind):
-    disc = build_discriminator(kind, OBS, ACT, hidden_sizes=(16,))
+    disc = make_discriminator(kind, OBS, ACT, hidden_sizes=(16,))
     with torch.no_grad():
         for p in disc.parameters():
             p.mul_(1e3)
     td = make_rollout(OBS, ACT, 2, 4, seed=0)
     td["observation"] = 1e4 * td["observation"]
-    r = build_reward_transform(disc)(td)["next", "reward"]
+    r = make_reward_transform(disc)(td)["next", "reward"]
     assert torch.isfinite(r).all()
     batch = _with_transitions(make_discriminator_batch(OBS, ACT, 16, 16, seed=0))
-    out = build_discriminator_loss(disc)(batch)
+    out = make_discriminator_loss(disc)(batch)
     assert all(torch.isfinite(v).all() for v in out.values())
 
 
@@ -392,10 +392,10 @@ def test_factory_builds_every_method_from_its_config(method):
 
 def test_factory_rejects_unknown_kinds_and_options():
     with pytest.raises(ValueError, match="kind"):
-        build_discriminator("bogus", OBS, ACT)
+        make_discriminator("bogus", OBS, ACT)
     with pytest.raises(ValueError, match="latent_dim"):
-        build_discriminator("gail", OBS, ACT, latent_dim=3)
-    disc = build_discriminator("vail", OBS, ACT, hidden_sizes=(8,), latent_dim=3)
+        make_discriminator("gail", OBS, ACT, latent_dim=3)
+    disc = make_discriminator("vail", OBS, ACT, hidden_sizes=(8,), latent_dim=3)
     with pytest.raises(ValueError, match="fm_bc_coeff"):
-        build_discriminator_loss(disc, fm_bc_coeff=1.0)
-    assert build_reward_transform(disc).reward_type == "gail"
+        make_discriminator_loss(disc, fm_bc_coeff=1.0)
+    assert make_reward_transform(disc).reward_type == "gail"

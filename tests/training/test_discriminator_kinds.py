@@ -10,7 +10,7 @@ import pytest
 
 from conftest import METHOD_KINDS, compose_recipe
 from torchrl_fmirl import modules, objectives
-from torchrl_fmirl.training.components import build_reward_transform, components_from_config, config_options
+from torchrl_fmirl.training.components import components_from_config, config_options, make_reward_transform
 from torchrl_fmirl.training.discriminator_kinds import DISCRIMINATOR_KINDS
 
 # kind: network, loss, default reward type, generative
@@ -110,7 +110,7 @@ def test_each_shipped_kind_is_built_with_its_configs_arguments(constructor_calls
         kind, network, loss, generative)
     assert parts.reward_transform.reward_type == cfg.reward.type
     assert parts.reward_transform.num_samples == (cfg.reward.num_samples if generative else None)
-    assert build_reward_transform(parts.discriminator).reward_type == reward_type  # the kind's default
+    assert make_reward_transform(parts.discriminator).reward_type == reward_type  # the kind's default
 
 
 @pytest.mark.parametrize("section, network, loss", [

@@ -14,14 +14,14 @@ from torchrl_fmirl.training.checkpoint import (
 )
 from torchrl_fmirl.training.components import (
     DiscriminatorComponents,
-    build_discriminator,
-    build_discriminator_loss,
-    build_reward_transform,
     check_generator_fitted,
     components_from_config,
     config_options,
     discriminator_input,
     discriminator_kind,
+    make_discriminator,
+    make_discriminator_loss,
+    make_reward_transform,
     policy_log_prob,
 )
 from torchrl_fmirl.training.config_schema import register_config_resolvers
@@ -98,9 +98,9 @@ __all__ = [
     "save_replay_buffer",
     "set_rng_state",
     "DiscriminatorComponents",
-    "build_discriminator",
-    "build_discriminator_loss",
-    "build_reward_transform",
+    "make_discriminator",
+    "make_discriminator_loss",
+    "make_reward_transform",
     "check_generator_fitted",
     "components_from_config",
     "config_options",

@@ -73,7 +73,7 @@ def _check_options(what: str, options: Mapping[str, Any], accepted: set[str]) ->
         raise ValueError(f"{what}: unknown options {sorted(unknown)}; accepted: {sorted(accepted)}.")
 
 
-def build_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
+def make_discriminator(kind: str, observation_dim: int, action_dim: int, **options) -> StateActionDiscriminator:
     """The discriminator of ``kind`` with the given constructor ``options``.
 
     Every kind takes ``normalize_observations``, ``normalize_actions``, ``action_low``,
@@ -93,19 +93,19 @@ def build_discriminator(kind: str, observation_dim: int, action_dim: int, **opti
     Unknown options raise a ``ValueError`` naming the accepted ones.
 
     Examples:
-        >>> from torchrl_fmirl import build_discriminator
-        >>> type(build_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)).__name__
+        >>> from torchrl_fmirl import make_discriminator
+        >>> type(make_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)).__name__
         'FlowMatchingDiscriminator'
-        >>> type(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).__name__
+        >>> type(make_discriminator("gail", 4, 2, hidden_sizes=(32,))).__name__
         'GAILDiscriminator'
     """
     cls = kind_record(kind).network
-    _check_options(f"build_discriminator({kind!r})", options,
+    _check_options(f"make_discriminator({kind!r})", options,
                    _keyword_names(cls.__init__, StateActionDiscriminator.__init__) - {"observation_dim", "action_dim"})
     return cls(observation_dim, action_dim, **options)
 
 
-def build_discriminator_loss(discriminator: StateActionDiscriminator, **options) -> AdversarialDiscriminatorLoss:
+def make_discriminator_loss(discriminator: StateActionDiscriminator, **options) -> AdversarialDiscriminatorLoss:
     """The training loss of ``discriminator`` (its kind from its class); all write
     ``loss_discriminator`` (+ ``loss_*`` terms: sum every ``loss_*`` entry to train).
 
@@ -123,18 +123,18 @@ def build_discriminator_loss(discriminator: StateActionDiscriminator, **options)
       ``beta_lr``, ``update_beta``, ``gp_coeff``.
 
     Examples:
-        >>> from torchrl_fmirl import build_discriminator, build_discriminator_loss
-        >>> disc = build_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)
-        >>> type(build_discriminator_loss(disc, fm_bc_coeff=1.0)).__name__
+        >>> from torchrl_fmirl import make_discriminator, make_discriminator_loss
+        >>> disc = make_discriminator("fm", 4, 2, hidden_dim=32, num_layers=2)
+        >>> type(make_discriminator_loss(disc, fm_bc_coeff=1.0)).__name__
         'FlowMatchingDiscriminatorLoss'
     """
     kind = discriminator_kind(discriminator)
     cls = kind_record(kind).loss
-    _check_options(f"build_discriminator_loss({kind!r})", options, _keyword_names(cls.__init__))
+    _check_options(f"make_discriminator_loss({kind!r})", options, _keyword_names(cls.__init__))
     return cls(discriminator, **options)
 
 
-def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_type: RewardType | None = None,
+def make_reward_transform(discriminator: StateActionDiscriminator, *, reward_type: RewardType | None = None,
                            **options) -> FMRewardTransform:
     """:class:`FMRewardTransform` for ``discriminator``; ``reward_type=None`` takes the kind's
     default (fm/drail/airl ``"airl"``, gail/vail ``"gail"``, wail ``"wail"``). ``num_samples``
@@ -144,8 +144,8 @@ def build_reward_transform(discriminator: StateActionDiscriminator, *, reward_ty
     ``log_prob_key``).
 
     Examples:
-        >>> from torchrl_fmirl import build_discriminator, build_reward_transform
-        >>> build_reward_transform(build_discriminator("gail", 4, 2, hidden_sizes=(32,))).reward_type  # the kind's own
+        >>> from torchrl_fmirl import make_discriminator, make_reward_transform
+        >>> make_reward_transform(make_discriminator("gail", 4, 2, hidden_sizes=(32,))).reward_type  # the kind's own
         'gail'
     """
     record = kind_record(discriminator_kind(discriminator))
@@ -169,8 +169,8 @@ def config_options(cfg: Mapping, *, reward: Mapping | None = None, gamma: float 
     """Map the recipe's config (``recipes/config/fmirl_ppo.yaml``: the ``discriminator``,
     ``reward`` and ``ppo`` sections; an OmegaConf ``DictConfig`` or nested dicts) to
     ``{"kind", "discriminator": ..., "loss": ..., "reward": ...}``, the keyword options of
-    :func:`build_discriminator`, :func:`build_discriminator_loss` and
-    :func:`build_reward_transform` for ``discriminator.kind``. The ``discriminator`` section
+    :func:`make_discriminator`, :func:`make_discriminator_loss` and
+    :func:`make_reward_transform` for ``discriminator.kind``. The ``discriminator`` section
     holds the keys of its kind's dataclass (missing keys take its defaults, see
     :func:`discriminator_section`); which of them each constructor takes, and under which
     keyword, is the kind's record's ``network_keys``/``loss_keys``. ``reward``: the reward section
@@ -247,10 +247,10 @@ def components_from_config(cfg: Mapping, observation_dim: int, action_dim: int, 
         True
     """
     opts = config_options(cfg, reward=reward, gamma=gamma)
-    disc = build_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])
+    disc = make_discriminator(opts["kind"], observation_dim, action_dim, **opts["discriminator"])
     return DiscriminatorComponents(
-        opts["kind"], disc, build_discriminator_loss(disc, **opts["loss"]),
-        build_reward_transform(disc, **opts["reward"]),
+        opts["kind"], disc, make_discriminator_loss(disc, **opts["loss"]),
+        make_reward_transform(disc, **opts["reward"]),
     )
 
 

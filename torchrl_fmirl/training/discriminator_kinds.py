@@ -183,8 +183,8 @@ def register_discriminator_kind(
     After the call, in ``fmirl_ppo``/``fmirl_sac``, ``method=<kind>`` runs it as the shipped
     baselines run (``algorithm: <kind>``, ``reward.type: <reward_type>``, no regularizer) and
     ``discriminator=<kind>`` selects only its section; the section is checked like the shipped
-    kinds' (every field's spec), and ``build_discriminator``, ``build_discriminator_loss`` and
-    ``build_reward_transform`` build it. Call it before the recipe composes its config, in every
+    kinds' (every field's spec), and ``make_discriminator``, ``make_discriminator_loss`` and
+    ``make_reward_transform`` build it. Call it before the recipe composes its config, in every
     process that runs or resumes such a run (e.g. a script that registers, then calls the
     recipe's ``cli()``). The shipped kinds are registered with this call too.
 
@@ -197,7 +197,7 @@ def register_discriminator_kind(
             normalize_observations=..., normalize_actions=..., **its keys)``.
         loss: its training loss, an :class:`AdversarialDiscriminatorLoss` subclass built as
             ``loss(discriminator, gp_coeff=..., **its keys)``.
-        reward_type: the reward of ``method=<kind>``, and of ``build_reward_transform`` when
+        reward_type: the reward of ``method=<kind>``, and of ``make_reward_transform`` when
             given none.
         generative: a flow-matching/diffusion kind (as fm, drail): teacher pre-training and the
             reward's Monte Carlo ``num_samples``; its network must be a
@@ -217,7 +217,7 @@ def register_discriminator_kind(
     Examples:
         >>> from dataclasses import dataclass
         >>> from torchrl_fmirl.modules.gail import GAILDiscriminator
-        >>> from torchrl_fmirl.training import build_discriminator
+        >>> from torchrl_fmirl.training import make_discriminator
         >>> from torchrl_fmirl.training.config_specs import SIZES
         >>> from torchrl_fmirl.training.discriminator_configs import DiscriminatorConfig, spec_field
         >>> class WideGAIL(GAILDiscriminator):
@@ -227,7 +227,7 @@ def register_discriminator_kind(
         ...     kind: str = "wide_gail"
         ...     hidden_sizes: list[int] = spec_field([1024, 1024], SIZES)
         >>> register_discriminator_kind("wide_gail", WideGAILConfig, WideGAIL)
-        >>> build_discriminator("wide_gail", 4, 2, hidden_sizes=(8,)).__class__.__name__
+        >>> make_discriminator("wide_gail", 4, 2, hidden_sizes=(8,)).__class__.__name__
         'WideGAIL'
         >>> [k.keyword for k in DISCRIMINATOR_KINDS["wide_gail"].network_keys]
         ['normalize_observations', 'normalize_actions', 'hidden_sizes']
