@@ -46,8 +46,10 @@ Rules, and why:
 - **Across tasks**: over the tasks with a normalized score and the standard methods present on
   every one of them (a method missing on a task is named and left out rather than scored on
   fewer tasks: the IQM of another task set is another number), leaving out a task still in
-  progress (:func:`tasks_in_progress`: its smallest entry has fewer seeds than
-  ``min(CLAIM_SEEDS, the most any task's smallest entry has)``). rliable needs one
+  progress (:func:`tasks_in_progress`: among the methods on every such task, its smallest entry
+  has fewer seeds than ``min(CLAIM_SEEDS, the most any task's smallest entry has)``; a method
+  missing only on a task in progress joins with that many seeds on every other task, or is
+  left out). rliable needs one
   (runs × tasks) matrix per method with as many runs on every task: each entry contributes its
   first n seeds in seed order, n the fewest seeds any entry of the aggregate has (the same n
   for every method, so that each IQM pools as many runs); the seeds left out are listed.
@@ -80,20 +82,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from learning import (  # noqa: E402  (benchmarks/ is a folder of scripts, not a package)
-    _T3_COLUMNS,
-    METHODS,
-    PAPER_TASK_LABELS,
-    ROOT,
-    budget_name,
-    command_protocol,
-    default_config,
-    default_fingerprint,
-    fmt,
-    mean_std,
-    write_section,
-)
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/ is a folder of scripts, not a package
+from grid_records import mean_std  # noqa: E402
+from grid_report import _T3_COLUMNS, PAPER_TASK_LABELS, fmt, write_section  # noqa: E402
+from grid_run import METHODS, ROOT, budget_name  # noqa: E402
+from grid_settings import command_protocol, default_config, default_fingerprint  # noqa: E402
 
 sys.path.pop(0)
 
@@ -345,6 +338,8 @@ class Aggregate:
     left_out: dict[str, list[str]]  # method -> the tasks it has (not all)
     tasks_without_norm: list[str]
     in_progress: dict[str, int]  # task -> the fewest seeds of its entries, below the aggregate's threshold
+    threshold: int  # the seeds every entry of the aggregate has at least (tasks_in_progress)
+    short: dict[str, dict[str, int]]  # method missing on a task in progress -> tasks it has fewer seeds on (left out)
     n: int
     dropped: dict[tuple[str, str], tuple[int, ...]]  # (task, method) -> seeds not used
     matrices: dict[str, np.ndarray]
@@ -364,13 +359,18 @@ def score_matrices(stats: dict[tuple[str, str], TaskStats], tasks: list[str],
     return n, dropped, matrices
 
 
-def tasks_in_progress(standard: dict[tuple[str, str], TaskStats], tasks: list[str]) -> dict[str, int]:
-    """The tasks left out as grids in progress, with the fewest seeds of their entries: those below
-    ``min(CLAIM_SEEDS, the largest such count over the tasks)``. Tasks that all have as many seeds
-    (e.g. 3 each) all stay; once one task reaches :data:`CLAIM_SEEDS`, a task with fewer waits."""
-    fewest = {t: min(len(s.entry.seeds) for (tt, _), s in standard.items() if tt == t) for t in tasks}
+def tasks_in_progress(standard: dict[tuple[str, str], TaskStats],
+                      tasks: list[str]) -> tuple[dict[str, int], int]:
+    """The tasks left out as grids in progress, with the fewest seeds of their entries, and the
+    threshold they fall below: ``min(CLAIM_SEEDS, the largest such count over the tasks)``. Only
+    the methods on every one of ``tasks`` count (the aggregate holds each of them): a method
+    missing on a task, such as a WAIL entry of one seed on one task, holds no task out for the
+    others. Tasks that all have as many seeds (e.g. 3 each) all stay; once one task reaches
+    :data:`CLAIM_SEEDS`, a task with fewer waits."""
+    counted = {m for _, m in standard if all((t, m) in standard for t in tasks)}
+    fewest = {t: min(len(standard[(t, m)].entry.seeds) for m in counted) for t in tasks} if counted else {}
     threshold = min(CLAIM_SEEDS, max(fewest.values(), default=0))
-    return {t: k for t, k in fewest.items() if k < threshold}
+    return {t: k for t, k in fewest.items() if k < threshold}, threshold
 
 
 def aggregate(stats: dict[tuple[str, str], TaskStats]) -> Aggregate | None:
@@ -380,15 +380,22 @@ def aggregate(stats: dict[tuple[str, str], TaskStats]) -> Aggregate | None:
     all_tasks = task_order({t for t, _ in standard})
     no_norm = [t for t in all_tasks if any(s.normalized is None for (tt, _), s in standard.items() if tt == t)]
     tasks = [t for t in all_tasks if t not in no_norm]
-    in_progress = tasks_in_progress(standard, tasks)
+    in_progress, threshold = tasks_in_progress(standard, tasks)
     tasks = [t for t in tasks if t not in in_progress]
     present = {m: [t for t in tasks if (t, m) in standard] for m in method_order({m for _, m in standard})}
-    methods = [m for m, ts in present.items() if tasks and len(ts) == len(tasks)]
+    on_all = [m for m, ts in present.items() if tasks and len(ts) == len(tasks)]
+    # a method on every task left but not on one in progress was not counted there: it joins with
+    # the threshold's seeds only, so that it cannot cut every method's n below it
+    short = {m: few for m in on_all if any((t, m) not in standard for t in in_progress)
+             and (few := {t: len(standard[(t, m)].entry.seeds) for t in tasks
+                          if len(standard[(t, m)].entry.seeds) < threshold})}
+    methods = [m for m in on_all if m not in short]
     if not methods:
         return None
     n, dropped, matrices = score_matrices(standard, tasks, methods)
-    result = Aggregate(tasks, methods, {m: ts for m, ts in present.items() if m not in methods}, no_norm,
-                       in_progress, n, dropped, matrices, {m: bootstrap(matrices[m], iqm) for m in methods}, {}, {})
+    result = Aggregate(tasks, methods, {m: ts for m, ts in present.items() if m not in on_all}, no_norm,
+                       in_progress, threshold, short, n, dropped, matrices,
+                       {m: bootstrap(matrices[m], iqm) for m in methods}, {}, {})
     if FMIRL in methods:
         for b in methods:
             if b != FMIRL:
@@ -550,9 +557,12 @@ def across_tasks_text(agg: Aggregate, protocol: str, img_dir: Path, img_rel: str
              f"{', '.join(METHODS[m].label for m in agg.methods)}; {agg.n} run(s) per task and method ({seeds})."]
     for m, ts in agg.left_out.items():
         lines.append(f"Left out: {METHODS[m].label} (only on {', '.join(task_label(t) for t in ts) or 'no task'}).")
+    for m, few in agg.short.items():
+        lines.append(f"Left out: {METHODS[m].label} (missing on a task in progress, and fewer than {agg.threshold} "
+                     "seeds on " + ", ".join(f"{task_label(t)} ({k})" for t, k in few.items()) + ").")
     if agg.in_progress:
         lines.append("In progress, left out until every entry has "
-                     f"{min(CLAIM_SEEDS, agg.n)} seeds: " + ", ".join(
+                     f"{agg.threshold} seeds: " + ", ".join(
                          f"{task_label(t)} ({k} seed(s) in its smallest entry)" for t, k in agg.in_progress.items())
                      + ".")
     if agg.tasks_without_norm:
@@ -711,7 +721,7 @@ def embedded_label(method: str) -> str:
 def embedded_row(rows: list[dict], method: str) -> dict | None:
     """The final row of ``method``'s entry in the comparison: its task, budget and settings
     fingerprint; ``None`` where results.json has none. The settings must be equal, not equal up to
-    :func:`learning.with_env_entries`' ``+env`` suffix: such runs were built with another env than
+    :func:`grid_settings.with_env_entries`' ``+env`` suffix: such runs were built with another env than
     the default builds today."""
     settings = embedded_fingerprint(method)
     found = [r for r in rows if r.get("kind", "final") in (None, "final") and r.get("runs")
@@ -850,6 +860,14 @@ def has_summary(readme: Path | None) -> bool:
     return readme is not None and readme.exists() and marked(readme.read_text(), SUMMARY_START, SUMMARY_END) is not None
 
 
+def embedded_required(md_path: Path) -> bool:
+    """Whether ``md_path`` must carry the embedded default's table: the repository's
+    docs/results.md does (its hand-written section holds the markers); another file (a scratch
+    results.md of ``learning.py aggregate``, the tests') is checked only where it has them, as a
+    rewrite fills only the markers it finds."""
+    return md_path.resolve() == Path(build_parser().get_default("results_md")).resolve()
+
+
 def readme_of(args: argparse.Namespace) -> Path | None:
     """``--readme``; without it the repository's README.md, whose summary is of docs/results.json's
     rows, where ``--results-json`` is that file: a report of other rows (``learning.py aggregate``
@@ -950,9 +968,17 @@ def _expected(rows: list[dict]) -> dict[tuple, tuple[list[float], str | None]]:
                 out[("separation", protocol, task)] = ([*f, *g], f"{METHODS[b[1]].label}|{v}")
         std = {k: v for k, v in norm.items() if k[1] in STANDARD}
         tasks = [t for t in task_order({t for t, _ in std}) if all(v is not None for k, v in std.items() if k[0] == t)]
-        smallest = {t: min(len(v) for k, v in std.items() if k[0] == t) for t in tasks}  # a grid in progress waits
-        tasks = [t for t in tasks if smallest[t] >= min(CLAIM_SEEDS, max(smallest.values()))]
-        methods = [m for m in STANDARD if tasks and all((t, m) in std for t in tasks)]
+        # a grid in progress waits: counted over the methods on every such task; a method missing on
+        # a task in progress joins only with that many seeds on every other one
+        counted = [m for m in STANDARD if all((t, m) in std for t in tasks)]
+        if not tasks or not counted:
+            continue
+        smallest = {t: min(len(std[(t, m)]) for m in counted) for t in tasks}
+        needed = min(CLAIM_SEEDS, max(smallest.values()))
+        waiting = [t for t in tasks if smallest[t] < needed]
+        tasks = [t for t in tasks if t not in waiting]
+        methods = [m for m in STANDARD if tasks and all((t, m) in std for t in tasks) and (
+            all((t, m) in std for t in waiting) or all(len(std[(t, m)]) >= needed for t in tasks))]
         if not methods:
             continue
         n = min(len(std[(t, m)]) for t in tasks for m in methods)
@@ -1053,8 +1079,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--readme", help="the file with the embedded default's summary (default: README.md, where "
                                     "--results-json is docs/results.json; no README for other rows)")
     p.add_argument("--check", action="store_true",
-                   help="write nothing: exit 1 unless the sections of --results-md and the README's summary "
-                        "trace to --results-json")
+                   help="write nothing: exit 1 unless the sections of --results-md (the embedded default's "
+                        "where it has its markers; docs/results.md must) and the README's summary trace to "
+                        "--results-json")
     return p
 
 
@@ -1067,11 +1094,13 @@ def main(argv: list[str] | None = None) -> int:
         section = section_of(md_text)
         rows = json.loads(json_path.read_text()) if json_path.exists() else []
         problems = ["no report section"] if section is None else trace_check(section, rows)
-        problems += embedded_check(md_text, rows)
+        embedded = embedded_required(md_path) or embedded_section_of(md_text) is not None
+        if embedded:
+            problems += embedded_check(md_text, rows)
         if readme is not None:
             problems += summary_check(readme.read_text() if readme.exists() else "", rows)
-        print("\n".join(problems) or f"{display_path(md_path)}: every number of the report and of the embedded "
-              f"default's table traces to {display_path(json_path)}"
+        print("\n".join(problems) or f"{display_path(md_path)}: every number of the report"
+              + (" and of the embedded default's table" if embedded else "") + f" traces to {display_path(json_path)}"
               + (f", and so does {display_path(readme)}'s summary" if readme is not None else ""))
         return 1 if problems else 0
     defaults = build_parser().parse_args([])

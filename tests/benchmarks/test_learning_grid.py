@@ -26,6 +26,8 @@ TINY = [  # conftest.TINY["fmirl_ppo"] in the runner's --extra form (a method: p
 
 
 learning = load_benchmark("learning")
+# the module learning.py takes its settings from (the one copy it imports): patched where a test changes them
+grid_settings = load_benchmark("grid_settings", name="grid_settings")
 
 
 def grid(*args, timeout=240):
@@ -174,6 +176,23 @@ def test_a_failing_cell_is_recorded_and_the_grid_goes_on(tmp_path, monkeypatch):
     assert "ok seed0: done before, skipped" in (out / "grid.log").read_text()
 
 
+def test_a_cell_holding_only_the_backup_checkpoint_is_resumed(tmp_path):
+    """Catches the runner telling a run by ``checkpoint.pt`` alone: a cell whose newest checkpoint
+    was set aside (unreadable) holds only ``checkpoint.prev.pt``, a run that ``--resume`` continues
+    from it; the fresh command it got instead is refused by the recipe (the folder holds a run)."""
+    run_dir = learning.cell_dir(tmp_path, "pointmaze", "fmirl", 0, 256, None)
+    run_dir.mkdir(parents=True)
+    def mode():
+        return learning.cell_command(run_dir, "pointmaze", "fmirl", 0, 256, None, [])
+
+    assert mode()[1] == "fresh"
+    (run_dir / "checkpoint.prev.pt").write_bytes(b"")
+    argv, kind = mode()
+    assert kind == "resume" and argv[-2:] == ["--resume", learning.for_recipe(run_dir)]
+    (run_dir / "metrics.json").write_text("{}")
+    assert mode() == ([], "skip")
+
+
 @pytest.mark.parametrize("args, message", [
     (["run", "--tasks", "nomaze", "--methods", "fmirl"], "unknown task"),
     (["run", "--tasks", "pointmaze", "--methods", "gial"], "unknown method"),
@@ -298,8 +317,8 @@ def test_runs_of_an_env_the_code_now_builds_differently_are_not_pooled(tmp_path,
     import shutil
 
     shutil.rmtree(gone)
-    now = learning.current_env
-    monkeypatch.setattr(learning, "current_env",
+    now = grid_settings.current_env
+    monkeypatch.setattr(grid_settings, "current_env",
                         lambda task, knobs: {**now(task, knobs), "settings": {"horizon": 500}})
     fake_cell(second, "fmirl", 4, 950.0, date="2026-12-19", env=_hopper_env(500))
     assert learning.main(agg(first, second)) == 0

@@ -9,6 +9,7 @@ default's table likewise: synthetic rows at the fingerprints of its comparison p
 reward offset, :func:`report.embedded_check` on planted faults and on the committed pair, and the
 comparison's overrides against the preset they stand for; the README's summary of it from the same
 rows, :func:`report.summary_check` on planted faults and on the committed README."""
+import dataclasses
 import json
 import math
 import re
@@ -504,20 +505,18 @@ def test_the_embedded_default_table_holds_the_rows_of_its_comparison_only(tmp_pa
     assert report.main(args) == 0 and (tmp_path / "docs" / "results.md").read_text() == md  # a rerun: no change
 
 
-@pytest.mark.parametrize("planted", ["another fingerprint", "wrong CI", "rows changed", "edited cell", "no markers"])
+@pytest.mark.parametrize("planted", ["another fingerprint", "wrong CI", "rows changed", "edited cell"])
 def test_the_embedded_default_check_flags_a_table_the_rows_do_not_give(tmp_path, monkeypatch, planted):
     """``--check`` fails on a table that selected the offset-5 row (a selection not by the
     comparison's fingerprint), on a wrong CI even where the check's own rendering shares the bug
-    (the check recomputes it with scipy), on rows that changed after the table was written, on a
-    hand-edited cell, and on a results.md that lost the markers."""
+    (the check recomputes it with scipy), on rows that changed after the table was written, and on
+    a hand-edited cell."""
     rows, md = embedded_rows(), EMBEDDED_MD
     if planted == "another fingerprint":
         derived, other = report.embedded_fingerprint, other_offset_fingerprint()
         monkeypatch.setattr(report, "embedded_fingerprint", lambda m: other if m == "fmirl" else derived(m))
     if planted == "wrong CI":
         monkeypatch.setattr(report, "t_interval", _wrong_ci)
-    if planted == "no markers":
-        md = md.replace(report.EMBEDDED_START, "").replace(report.EMBEDDED_END, "")
     args = write_embedded(tmp_path, rows, md)
     md_path, json_path = tmp_path / "docs" / "results.md", tmp_path / "docs" / "results.json"
     if planted == "another fingerprint":
@@ -528,12 +527,26 @@ def test_the_embedded_default_check_flags_a_table_the_rows_do_not_give(tmp_path,
         json_path.write_text(json.dumps(rows))
     if planted == "edited cell":
         md_path.write_text(md_path.read_text().replace("s1: 3020.0", "s1: 3021.0"))
-    if planted == "no markers":
-        assert report.embedded_section_of(md_path.read_text()) is None  # never appended
     problems = report.embedded_check(md_path.read_text(), rows)
     assert problems, f"a table with {planted} passed the check"
     if planted == "wrong CI":
         assert all("95 % CI" in p for p in problems), problems  # the rendering agrees with itself
+    assert report.main(["--check", *args]) == 1
+
+
+def test_only_the_repository_s_results_md_must_carry_the_embedded_default_table(tmp_path, monkeypatch):
+    """Catches ``--check`` failing every results.md without the embedded default's markers (a
+    scratch one, which a rewrite never gives the table: it fills only the markers it finds), and
+    passing the repository's docs/results.md once it lost them. ROOT is tmp_path here, so that its
+    docs/results.md stands for the repository's."""
+    md = EMBEDDED_MD.replace(report.EMBEDDED_START, "").replace(report.EMBEDDED_END, "")
+    rows = embedded_rows()
+    args = write_embedded(tmp_path, rows, md)
+    md_path = tmp_path / "docs" / "results.md"
+    assert report.embedded_section_of(md_path.read_text()) is None  # never appended
+    assert report.embedded_check(md_path.read_text(), rows)  # the table itself is missing
+    assert report.main(["--check", *args]) == 0
+    monkeypatch.setattr(report, "ROOT", tmp_path)
     assert report.main(["--check", *args]) == 1
 
 
@@ -665,10 +678,68 @@ def test_a_task_still_in_progress_stays_out_of_the_across_task_statistics():
 
     grid = {"pointmaze": {"fmirl": 5, "gail": 5}, "walker2d": {"fmirl": 5, "gail": 6},
             "hopper": {"fmirl": 1, "gail": 2}}
-    assert report.tasks_in_progress(stats(grid), list(grid)) == {"hopper": 1}
+    assert report.tasks_in_progress(stats(grid), list(grid)) == ({"hopper": 1}, 5)
     early = {"pointmaze": {"fmirl": 3, "gail": 3}, "hopper": {"fmirl": 3, "gail": 4}}
-    assert report.tasks_in_progress(stats(early), list(early)) == {}
+    assert report.tasks_in_progress(stats(early), list(early)) == ({}, 3)
     uneven = {"pointmaze": {"fmirl": 4, "gail": 4}, "hopper": {"fmirl": 2, "gail": 4}}
-    assert report.tasks_in_progress(stats(uneven), list(uneven)) == {"hopper": 2}
+    assert report.tasks_in_progress(stats(uneven), list(uneven)) == ({"hopper": 2}, 4)
     many = {"pointmaze": {"fmirl": 7, "gail": 7}, "hopper": {"fmirl": 5, "gail": 5}}
-    assert report.tasks_in_progress(stats(many), list(many)) == {}  # 5 seeds is enough for a claim
+    assert report.tasks_in_progress(stats(many), list(many)) == ({}, 5)  # 5 seeds is enough for a claim
+    # a method on one task only is left out of the aggregate: its one seed holds no task out
+    lone = {"pointmaze": {"fmirl": 3, "gail": 3, "wail": 1}, "hopper": {"fmirl": 3, "gail": 3}}
+    assert report.tasks_in_progress(stats(lone), list(lone)) == ({}, 3)
+
+
+def _rows_of(scores: dict[str, dict[str, list[float]]]) -> list[dict]:
+    """Current ``protocol=ours`` rows of ``scores`` (task -> method -> per-seed scores)."""
+    return [_row(task, method, [_run(task, method, s, float(v)) for s, v in enumerate(values)])
+            for task, methods in scores.items() for method, values in methods.items()]
+
+
+def _spread(n: int, low: float, high: float) -> list[float]:
+    return list(np.linspace(low, high, n))
+
+
+@pytest.mark.parametrize("case", ["a method on one task", "a method missing on the task in progress"])
+def test_only_the_methods_the_aggregate_holds_decide_a_task_in_progress(tmp_path, fast_bootstrap, case):
+    """Catches a method the across-task statistics leave out anyway (one WAIL seed on Hopper, WAIL
+    on no other task) holding Hopper out for every method; a method missing only on the task in
+    progress (DRAIL, 2 seeds where the others have 5) joining the aggregate and cutting every
+    method's n to its 2, the threshold the others were held to; and a printed threshold other
+    than the applied one. The section still traces to the rows (trace_check's own rule agrees)."""
+    if case == "a method on one task":
+        scores = {task: {m: _spread(3, lo, hi) for m in AGGREGATE_METHODS}
+                  for task, (lo, hi) in (("antgoal", (0.1, 0.6)), ("pointmaze", (0.2, 0.9)),
+                                         ("hopper", (900.0, 2900.0)))}
+        scores["hopper"]["wail"] = [600.0]
+    else:
+        scores = {task: {m: _spread(5, lo, hi) for m in ("fmirl", "gail", "fp")}
+                  for task, (lo, hi) in (("antgoal", (0.1, 0.6)), ("hopper", (900.0, 2900.0)))}
+        for task, values in (("antgoal", [0.3, 0.4]), ("hopper", [1500.0, 2500.0])):
+            scores[task]["drail"] = values
+        scores["pointmaze"] = {m: [0.5] for m in ("fmirl", "gail", "fp")}  # the task in progress: one seed each
+    rows = _rows_of(scores)
+    ours = protocol_part(write_report(tmp_path, rows), "ours")
+    tasks_line = next(line for line in ours.splitlines() if line.startswith("Tasks:"))
+    if case == "a method on one task":
+        assert tasks_line.startswith("Tasks: Ant-goal, Maze2d, Hopper; methods: FM-IRL, DRAIL, GAIL, FP; 3 run(s)")
+        assert "Left out: WAIL (only on Hopper)." in ours and "In progress" not in ours
+    else:
+        assert tasks_line.startswith("Tasks: Ant-goal, Hopper; methods: FM-IRL, GAIL, FP; 5 run(s)"), tasks_line
+        assert ("Left out: DRAIL (missing on a task in progress, and fewer than 5 seeds on Ant-goal (2), "
+                "Hopper (2)).") in ours
+        assert "In progress, left out until every entry has 5 seeds: Maze2d (1 seed(s) in its smallest entry)." in ours
+    assert report.trace_check(report.section_of((tmp_path / "docs" / "results.md").read_text()), rows) == []
+
+
+def test_the_printed_threshold_is_the_one_applied(tmp_path, fast_bootstrap):
+    """Catches the in-progress line naming another number than the threshold that held the task
+    out (it printed min(CLAIM_SEEDS, n), n the fewest seeds the aggregate kept)."""
+    entries = [report.Entry("ours", task, method, "success", tuple(range(k)), tuple(np.linspace(0.1, 0.9, k)), {})
+               for task, k in (("antgoal", 4), ("hopper", 1)) for method in ("fmirl", "gail")]
+    stats_ = {(e.task, e.method): report.task_stats(e, report.Anchor(0.0, 1, 1, 1.0, "test")) for e in entries}
+    agg = report.aggregate(stats_)
+    assert (agg.tasks, agg.in_progress, agg.threshold, agg.n) == (["antgoal"], {"hopper": 1}, 4, 4)
+    held = dataclasses.replace(agg, threshold=3)  # the text reads the field, whatever n is
+    text = "\n".join(report.across_tasks_text(held, "ours", tmp_path, "img")[:3])
+    assert "left out until every entry has 3 seeds: Hopper (1 seed(s)" in text

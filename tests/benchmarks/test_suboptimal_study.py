@@ -10,6 +10,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 study = load_benchmark("suboptimal")
 learning = load_benchmark("learning")
+grid_run = load_benchmark("grid_run", name="grid_run")  # the one copy learning.py imports
 
 
 def fake_cell(out: Path, method: str, seed: int, score: float, demos: str, frames: int = 1000) -> None:
@@ -61,7 +62,7 @@ def test_run_collects_each_ids_demonstrations_once_and_runs_its_grid(tmp_path, m
 def test_run_names_a_demonstration_folder_inside_the_checkout_by_its_relative_path(tmp_path, monkeypatch):
     # the recorded command must rerun on another machine: no absolute path of this checkout in it
     calls = fake_subprocess(monkeypatch)
-    monkeypatch.setattr(study._learning(), "ROOT", tmp_path.resolve())
+    monkeypatch.setattr(grid_run, "ROOT", tmp_path.resolve())  # where the grid makes its paths relative
     monkeypatch.chdir(tmp_path)
     assert study.main(["run", "--ids", "2", "--seeds", "0", "--out", "runs/subopt"]) == 0
     grid = next(c for c in calls if "learning.py" in c[1])
