@@ -14,6 +14,7 @@ defaults:
                              # (torchrl_fmirl/training/discriminator_configs.py); set by the method group
   - optional discriminator_profile@discriminator: ${discriminator}_${profile}  # the profile's FM teacher
   - profile: fast            # paper | reference_code (the authors' public code) | fast
+  - optional task_profile: ${task}_${profile}  # a profile's values for one task preset (task_profile/)
   - scale: laptop           # laptop (task presets) | paper (the authors' frames, envs, batches)
   - method: fmirl            # fmirl | gail | drail | airl | wail | vail (baselines: same envs, PPO and budget)
                              # | survival (control: constant reward = reward.offset, no discriminator)

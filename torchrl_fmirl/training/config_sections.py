@@ -30,8 +30,6 @@ from torchrl_fmirl.training.config_specs import (
     EPISODES,
     FRAMES,
     LR,
-    MAGNITUDE,
-    OFFSET,
     POOL,
     SEED,
     THREADS,
@@ -48,7 +46,7 @@ from torchrl_fmirl.training.config_specs import (
 
 __all__ = [
     "COLLECTOR_BACKENDS", "LOGGER_BACKENDS", "section", "walk_keys", "section_specs",
-    "LoggerConfig", "DemosConfig", "TaskConfig", "TaskFastConfig", "TaskReferenceCodeConfig", "TaskPaperScaleConfig",
+    "LoggerConfig", "DemosConfig", "TaskConfig", "TaskReferenceCodeConfig", "TaskPaperScaleConfig",
     "TaskPaperProtocolConfig", "EnvConfig", "CollectorConfig", "EvalConfig", "CheckpointConfig", "RunConfig",
     "CollectingRunConfig",
 ]
@@ -119,16 +117,6 @@ class DemosConfig:
 
 
 @dataclass
-class TaskFastConfig:
-    """``task.fast``: the fast profile's reward settings for this task."""
-
-    reward_offset: float = spec_field(MISSING, OFFSET)
-    """``reward.offset`` under the fast profile."""
-    logit_clip: float = spec_field(MISSING, MAGNITUDE)
-    """``reward.logit_clip`` under the fast profile."""
-
-
-@dataclass
 class TaskReferenceCodeConfig:
     """``task.reference_code``: the authors' public code's per-task values (profile=reference_code)."""
 
@@ -191,7 +179,6 @@ class TaskConfig:
     """Default of ``demos.num_episodes``."""
     demo_subsample: int | None = _optional(MISSING, Nullable(EPISODE_STEPS))
     """Default of ``demos.subsample``."""
-    fast: TaskFastConfig | None = section(TaskFastConfig, optional=True)
     reference_code: TaskReferenceCodeConfig | None = section(TaskReferenceCodeConfig, optional=True)
     paper_scale: TaskPaperScaleConfig | None = section(TaskPaperScaleConfig, optional=True)
     paper_protocol: TaskPaperProtocolConfig | None = section(TaskPaperProtocolConfig, optional=True)

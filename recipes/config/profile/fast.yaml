@@ -35,8 +35,8 @@ reward:
   num_samples: 10
   normalize: false
   logit_normalization: rms
-  logit_clip: ${oc.select:task.fast.logit_clip,5.0}   # a task preset's `fast:` section may set both
-  offset: ${oc.select:task.fast.reward_offset,5.0}     # (task/hopper_200_pairs.yaml: 2)
+  logit_clip: 5.0            # a task's own values: task_profile/<task>_fast.yaml
+  offset: 5.0                # (hopper_200_pairs_fast.yaml: 2 and 2)
 fm:
   coeff: 2.0
   steps: 40
