@@ -102,12 +102,15 @@ CLAIM_SEEDS = 5
 BOOTSTRAP_REPS = 2000
 BOOTSTRAP_SEED = 0
 PROFILE_POINTS = 101
+LAST_EVALUATIONS = 5  # the endpoint table: each run's last evaluations, the final one included
 
 # table headers: the renderer writes them, trace_check recognizes each table by its header
 H_ANCHORS = "| task | metric | untrained (= 0) | its runs | demonstrations (= 1) | from |"
 H_TASKS = "| task | method | n | seeds | mean | 95 % CI | normalized | normalized 95 % CI |"
 H_SEPARATION = "| task | FM-IRL 95 % CI | best baseline | its 95 % CI | verdict |"
 H_IQM = "| method | runs × tasks | IQM of normalized scores | 95 % CI |"
+H_ENDPOINT = (f"| task | method | n | final: mean | 95 % CI | last {LAST_EVALUATIONS} evaluations: mean | "
+              "95 % CI |")
 H_POI = ("| baseline | P(FM-IRL > baseline) | 95 % CI | verdict | IQM difference (FM-IRL − baseline) | 95 % CI "
          "| verdict |")
 
@@ -497,6 +500,28 @@ def task_table(stats: list[TaskStats]) -> list[str]:
     return lines
 
 
+def last_evaluations_mean(run: dict, k: int = LAST_EVALUATIONS) -> float | None:
+    """The mean of a run's last ``k`` evaluations (its curve's last points, the final one
+    included), or ``None`` when its curve has fewer: one final evaluation can catch a run in a dip
+    it recovers from (or have just fallen), which the last few show."""
+    curve = run.get("curve") or []
+    return statistics.fmean(p[1] for p in curve[-k:]) if len(curve) >= k else None
+
+
+def endpoint_table(stats: list[TaskStats]) -> list[str]:
+    """Final score against the mean of the last evaluations, per entry whose every run has them."""
+    lines = [H_ENDPOINT, "|" + "---|" * 7]
+    for s in stats:
+        last = [last_evaluations_mean(run) for run in s.entry.row["runs"]]
+        if not last or any(v is None for v in last):
+            continue
+        values = [float(v) for v in last if v is not None]
+        e, f = s.entry, formatter(s.entry.metric)
+        lines.append(f"| {task_label(e.task)} | {METHODS[e.method].label} | {len(e.seeds)} | {f(s.mean)} | "
+                     f"{ci_text(s.ci, f)} | {f(statistics.fmean(values))} | {ci_text(t_interval(values), f)} |")
+    return lines if len(lines) > 2 else []
+
+
 def protocol_section(protocol: str, entries: list[Entry], img_dir: Path, img_rel: str) -> list[str]:
     """The section of one protocol: anchors, per-task table, separation, across-task statistics,
     the plots (written to ``img_dir``) and the ablations' table."""
@@ -522,6 +547,13 @@ def protocol_section(protocol: str, entries: list[Entry], img_dir: Path, img_rel
     lines += ["", "Per task, the standard methods (mean and 95 % CI over seeds; normalized: 0 untrained, 1 "
               "demonstrations):", ""] + (task_table(standard) if standard else ["(none)"])
 
+    endpoint = endpoint_table(standard)
+    if endpoint:
+        lines += ["", f"The endpoint: the final evaluation (the score above) against the mean of each run's last "
+                  f"{LAST_EVALUATIONS} evaluations (its curve's last points, the final one included), mean and "
+                  "95 % CI over seeds; an entry with a run of fewer "
+                  "evaluations (the BC baselines' few) is not listed. The tables above and the across-task "
+                  "statistics use the final evaluation:", ""] + endpoint
     lines += ["", "FM-IRL against the best other standard method of each task (by mean):", "",
               H_SEPARATION, "|" + "---|" * 5]
     for t in tasks:
@@ -958,6 +990,11 @@ def _expected(rows: list[dict]) -> dict[tuple, tuple[list[float], str | None]]:
                 out[("task", protocol, task, r["method"])] = (
                     [len(scores), *[x["seed"] for x in runs], means[key], *cis[key],
                      *([np.mean(n_scores), *ci(n_scores)] if n_scores else [])], None)
+                last = [float(np.mean([p[1] for p in x["curve"][-LAST_EVALUATIONS:]])) for x in runs
+                        if len(x.get("curve") or []) >= LAST_EVALUATIONS]
+                if r["method"] in STANDARD and runs and len(last) == len(runs):
+                    out[("endpoint", protocol, task, r["method"])] = (
+                        [len(scores), means[key], *cis[key], float(np.mean(last)), *ci(last)], None)
         for task in {t for t, _ in means}:
             base = [(means[k], k) for k in means if k[0] == task and k[1] in STANDARD and k[1] != FMIRL]
             if (task, FMIRL) in means and base:  # the best mean; a tie: the first in STANDARD's order
@@ -1064,6 +1101,8 @@ def _row_key(header: str, cells: list[str], protocol: str | None, tasks: dict[st
         return ("separation", protocol, tasks[cells[0]]), [cells[1], cells[3]], f"{cells[2]}|{cells[4]}"
     if header == H_IQM:
         return ("iqm", protocol, methods[cells[0]]), cells[1:], None
+    if header == H_ENDPOINT:
+        return ("endpoint", protocol, tasks[cells[0]], methods[cells[1]]), cells[2:], None
     if header == H_POI:
         return ("poi", protocol, methods[cells[0]]), [cells[1], cells[2], cells[4], cells[5]], f"{cells[3]}|{cells[6]}"
     return None, [], None

@@ -50,6 +50,9 @@ AGGREGATE_METHODS = ["fmirl", "drail", "gail", "fp"]  # wail is on hopper only
 TASK_ORDER = ["antgoal", "pointmaze", "hopper"]  # the paper's column order
 
 
+CURVE_SHAPE = (0.5, 0.8, 1.1, 0.9)  # the intermediate evaluations, as fractions of the final score
+
+
 def _run(task: str, method: str, seed: int, score: float, *, paper: bool = False) -> dict:
     bc = learning.METHODS[method].budget == "steps"
     command = (f"python {learning.METHODS[method].recipe} task={task} seed={seed}"
@@ -62,7 +65,9 @@ def _run(task: str, method: str, seed: int, score: float, *, paper: bool = False
             run["curve"] = [[0, [0.0, 0.1, 0.2][seed]], [1000, score]]
         return run
     if not bc:
-        run["curve"] = [[0, 7.0], [1000, score]]  # the recorded untrained_score is what counts, not this
+        # the recorded untrained_score is what counts, not the curve's start; six evaluations, so the
+        # last five (the endpoint table) differ from the final one
+        run["curve"] = [[0, 7.0], *[[200 * i, score * f] for i, f in enumerate(CURVE_SHAPE, 1)], [1000, score]]
         run["untrained_score"] = 50.0 if paper else ANCHORS[task][0]
     else:
         run["untrained_score"] = None  # BC: no untrained student
@@ -283,8 +288,27 @@ def _best_score_as_demonstrations(anchor_of):
     return wrong
 
 
+def test_the_endpoint_table_holds_the_mean_of_each_run_s_last_evaluations(tmp_path, fast_bootstrap):
+    """Catches a last-evaluations mean over another window (the whole curve, the final point alone),
+    a CI that is not over the runs' means, and an entry listed whose runs have fewer evaluations
+    (the maze rows' two-point curves, BC)."""
+    section = write_report(tmp_path, synthetic_rows())
+    cells = table(protocol_part(section, "ours"), report.H_ENDPOINT)
+    listed = {(LABEL_TASK[c[0]], LABEL_METHOD[c[1]]) for c in cells}
+    assert listed == {(t, m) for t in ("hopper", "antgoal") for m in SCORES[t]
+                      if m in report.STANDARD and learning.METHODS[m].budget == "frames"}
+    for task_l, method_l, n, final, final_ci, last, last_ci in cells:
+        scores = SCORES[LABEL_TASK[task_l]][LABEL_METHOD[method_l]]
+        lasts = [s * np.mean([*CURVE_SHAPE, 1.0]) for s in scores]  # the last 5 of 6 points: the shape and the final
+        assert int(n) == len(scores) and close(final, np.mean(scores)) and close(last, np.mean(lasts))
+        if len(scores) > 1:
+            pairs = [*zip(interval_tokens(last_ci), t_ci(lasts)), *zip(interval_tokens(final_ci), t_ci(scores))]
+            for got, want in pairs:
+                assert close(got, want), (task_l, method_l, last_ci, final_ci)
+
+
 @pytest.mark.parametrize("planted", ["none", "std for CI", "anchor", "IQM as mean", "P reversed", "edited cell",
-                                     "stale rows"])
+                                     "stale rows", "final as the last evaluations"])
 def test_trace_check_derives_every_number_and_flags_a_wrong_one(tmp_path, fast_bootstrap, monkeypatch, planted):
     """(c) Every number of the section's tables is recomputed from the rows by
     :func:`report.trace_check` (which shares no statistic with the report); a report computing a
@@ -296,6 +320,8 @@ def test_trace_check_derives_every_number_and_flags_a_wrong_one(tmp_path, fast_b
         monkeypatch.setattr(report, "task_anchor", _best_score_as_demonstrations(report.task_anchor))
     if planted == "IQM as mean":
         monkeypatch.setattr(report, "iqm", lambda scores: float(np.mean(scores)))
+    if planted == "final as the last evaluations":
+        monkeypatch.setattr(report, "last_evaluations_mean", lambda run, k=5: run["score"])
     if planted == "P reversed":
         monkeypatch.setattr(report, "probability_of_improvement", lambda x, y: 1 - float(np.mean(
             [(a > b) + 0.5 * (a == b) for j in range(x.shape[1]) for a in x[:, j] for b in y[:, j]])))
