@@ -29,8 +29,15 @@ and a checkpoint whose buffer is missing stops the resume with an error naming t
 ``learning_curve.png``,
 ``<task>_sac.pt`` + ``<task>_sac.json`` (the actor with the best evaluation; with
 ``--export-dir`` copied there too), ``snapshots/<task>_sac_<frames>.pt`` + ``.json`` (the actor
-at every evaluation, for sub-optimal experts at chosen return levels). Training stops at ``--total-frames`` or after
-``--max-minutes`` of wall time, whichever comes first.
+at every evaluation, for sub-optimal experts at chosen return levels), ``metrics.json`` (at the end: the summary in
+the recipes' layout, ``final`` the last evaluation, with ``best`` and ``stopped_by``, and the evaluations as history
+rows ``eval/<metric>_mean``). Training stops at ``--total-frames`` or after ``--max-minutes`` of wall time, whichever
+comes first.
+
+``--output`` is a run directory as the recipes' (:mod:`torchrl_fmirl.training.run_dir`): held by one process
+(``.lock``; a second one on it stops naming the holder's pid), and one that holds a run (``checkpoint.pt``,
+``checkpoint.prev.pt`` or ``metrics.json``) is only continued, with ``--resume``: a fresh run there stops. A state
+holding NaN is never checkpointed over the last good pair (the recipes' NaN guard).
 """
 from __future__ import annotations
 
@@ -60,22 +67,54 @@ from torchrl_fmirl.training import (
     save_checkpoint_and_replay_buffer,
     set_rng_state,
 )
-from torchrl_fmirl.training.atomic_files import backup_path
 from torchrl_fmirl.training.checkpoint import REPLAY_BUFFER_KEY
+from torchrl_fmirl.training.guard import NonFiniteLossError, non_finite_entries
+from torchrl_fmirl.training.run_dir import claim_run_dir, holds_a_checkpoint, release_run_lock
+from torchrl_fmirl.training.run_end import write_metrics
 
 _KEEP = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
          ("next", "terminated"))
 
 
 
+def eval_metric(history: list[dict]) -> str:
+    """``success`` where the task's evaluations have a success rate, ``return`` otherwise."""
+    return "success" if history and "success_mean" in history[-1] else "return"
+
+
+def metrics_row(h: dict) -> dict:
+    """An ``eval.json`` row (``frames``, ``return_mean``, ``return_std``[, ``success_mean``], ``minutes``)
+    in the recipes' history layout (``frames``, ``eval/<metric>_mean``, ``time/elapsed_s``), as
+    ``metrics.json`` and the learning curve read it."""
+    return {"frames": h["frames"], **{f"eval/{k}": h[k] for k in ("return_mean", "return_std", "success_mean")
+                                      if k in h},
+            **({"time/elapsed_s": round(h["minutes"] * 60, 1)} if "minutes" in h else {})}
+
+
 def plot_eval_history(history: list[dict], path: Path, title: str = "") -> Path | None:
     """``learning_curve.png`` of a training's ``eval.json`` rows (``frames``, ``return_mean`` ±
     ``return_std``, and ``success_mean`` where the task has one: then the success rate is drawn)."""
-    metric = "success" if history and "success_mean" in history[-1] else "return"
-    rows = [{"frames": h["frames"], f"eval/{metric}_mean": h[f"{metric}_mean"],
-             **({"eval/return_std": h["return_std"]} if metric == "return" else {})}
+    metric = eval_metric(history)
+    rows = [{k: v for k, v in metrics_row(h).items() if metric == "return" or k != "eval/return_std"}
             for h in history if f"{metric}_mean" in h]
     return plot_learning_curve(rows, path, metric, title=title, label="SAC actor (deterministic)")
+
+
+def run_summary(args: argparse.Namespace, command: str, env: dict, history: list[dict], best: dict, frames: int,
+                updates: int, stopped: str) -> dict:
+    """``metrics.json``'s summary of a training, in the layout of the recipes' frame-counted runs
+    (:func:`torchrl_fmirl.training.run_end.run_summary`: ``algorithm``, ``task``, ``seed``, ``frames``,
+    ``metric``, ``final`` (the last evaluation's ``eval/*`` entries), ``minutes``, ``command``, ``env``),
+    plus the expert's own: ``updates``, ``stopped_by`` (``frames`` / ``time``) and ``best`` (the
+    exported actor's evaluation)."""
+    final = {k: v for k, v in metrics_row(history[-1]).items() if k.startswith("eval/")} if history else {}
+    return {"algorithm": args.algo, "task": args.task, "seed": args.seed, "frames": frames,
+            "metric": eval_metric(history), "final": final,
+            "minutes": history[-1].get("minutes", 0.0) if history else 0.0, "command": command, "env": env,
+            "updates": updates, "stopped_by": stopped,
+            # no evaluation yet: no best (its -inf start is not JSON)
+            "best": {k: best[k] for k in ("frames", "return", "std", "success") if k in best} if history else None}
+
 
 def better(success: float | None, ret: float, best: dict) -> bool:
     """Whether an evaluation beats the best so far: on tasks with a success flag by success
@@ -154,12 +193,27 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> dict:
+    """Train (see the module docstring); returns ``{"frames", "best_return", "best_frames", "history",
+    "stopped_by"}``. ``--output`` is held for the run as the recipes hold their run directory
+    (:func:`~torchrl_fmirl.training.run_dir.claim_run_dir`): a second process on it is refused, and so
+    is a fresh run (no ``--resume``) in one that already holds a run."""
     args = parse_args(argv)
     cmd_args = sys.argv[1:] if argv is None else list(argv)
-    command = "python recipes/tools/train_expert.py " + shlex.join(cmd_args)
-    torch.set_num_threads(args.threads)
     out_dir = Path(args.output)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        try:
+            claim_run_dir(out_dir, resuming=args.resume, resume_with="--resume (the same command)",
+                          elsewhere="another --output")
+        except RuntimeError as err:
+            raise SystemExit(f"--output: {err}") from None
+        return train(args, "python recipes/tools/train_expert.py " + shlex.join(cmd_args), out_dir)
+    finally:  # the lock goes with the process anyway; here also when main() runs in-process (tests)
+        release_run_lock(out_dir)
+
+
+def train(args: argparse.Namespace, command: str, out_dir: Path) -> dict:
+    """The run of :func:`main` in the claimed ``out_dir``."""
+    torch.set_num_threads(args.threads)
     log_file = (out_dir / "train.log").open("a")
 
     def log(msg: str) -> None:
@@ -192,7 +246,10 @@ def main(argv=None) -> dict:
     ckpt_path = out_dir / "checkpoint.pt"
     buffer_dir = out_dir / "replay_buffer"
     saved_buffer = None  # the folder of the buffer saved with the loaded checkpoint
-    if args.resume and (ckpt_path.is_file() or backup_path(ckpt_path).is_file()):
+    if args.resume and not holds_a_checkpoint(out_dir):  # killed before its first checkpoint: nothing to load
+        log(f"--resume: {out_dir} holds no checkpoint yet (checkpoint.pt or checkpoint.prev.pt); "
+            "a new run starts")
+    if args.resume and holds_a_checkpoint(out_dir):
         # the newest usable checkpoint: checkpoint.pt, or its backup if a kill or a bad disk spoilt it
         state, used = load_checkpoint_with_fallback(
             ckpt_path, required=("loss", "optim", "frames", "updates", "history", "best", "rng", "args"),
@@ -264,11 +321,20 @@ def main(argv=None) -> dict:
         log(f"exported best actor ({tag}): frames={best['frames']} return={best['return']:.1f} -> {pt}")
 
     def save_full() -> None:
+        state = {"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done,
+                 "updates": updates_done, "history": history, "best": best, "rng": rng_state(), "args": vars(args),
+                 "env": settings}
+        bad = non_finite_entries({"loss": state["loss"], "optim": state["optim"]})
+        if bad:  # the NaN guard of the recipes' checkpoints: the last good pair is never written over
+            kept = holds_a_checkpoint(out_dir)
+            raise NonFiniteLossError(
+                f"the state at {frames_done} frames holds NaN ({', '.join(bad[:5])}{', ...' if len(bad) > 5 else ''}); "
+                + (f"the last good checkpoint ({out_dir / kept}) was not written over; --resume continues from it "
+                   "(with its saved optimizer, learning rate included), or train into another --output with a "
+                   "lower --lr" if kept else "no checkpoint had been written yet (restart the run after fixing the "
+                   "cause, e.g. with a lower --lr)"))
         # the buffer first (a new folder), then the checkpoint naming it; older pairs are deleted
-        save_checkpoint_and_replay_buffer(
-            {"loss": loss.state_dict(), "optim": optim.state_dict(), "frames": frames_done, "updates": updates_done,
-             "history": history, "best": best, "rng": rng_state(), "args": vars(args), "env": settings},
-            ckpt_path, rb if args.save_buffer else None, buffer_dir)
+        save_checkpoint_and_replay_buffer(state, ckpt_path, rb if args.save_buffer else None, buffer_dir)
         log(f"checkpoint {ckpt_path} at {frames_done} frames" + (f" (+ {len(rb)} transitions, its replay buffer)"
                                                                   if args.save_buffer else ""))
 
@@ -344,6 +410,8 @@ def main(argv=None) -> dict:
                 shutil.copy2(out_dir / f"{args.task}_sac{suffix}", dst / f"{args.task}_sac{suffix}")
             log(f"copied {args.task}_sac.pt/.json to {dst}")
     elapsed = time.time() - start
+    write_metrics(out_dir, run_summary(args, command, settings, history, best, frames_done, updates_done, stopped),
+                  [metrics_row(h) for h in history])
     log(f"done: frames={frames_done} updates={updates_done} stopped_by={stopped} "
         f"minutes={elapsed / 60:.1f} best={best['return']:.1f}@{best['frames']}")
     log_file.close()

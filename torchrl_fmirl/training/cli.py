@@ -12,9 +12,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from torchrl_fmirl.training.atomic_files import backup_path
 from torchrl_fmirl.training.recipe_configs import resume_mutable_keys
-from torchrl_fmirl.training.run_dir import acquire_run_lock, holds_a_run, request_resume
+from torchrl_fmirl.training.run_dir import acquire_run_lock, claim_run_dir, holds_a_checkpoint, request_resume
 
 
 def recipe_cli(main: Callable[[], Any], recipe: str) -> None:
@@ -249,13 +248,10 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
             # locked before Hydra writes hydra/*.yaml into it: a second start into the same folder
             # is refused here, before it could rewrite the live run's recorded config
             try:
-                acquire_run_lock(fresh_dir)
+                claim_run_dir(fresh_dir, resuming=False, resume_with=f"--resume {fresh_dir}",
+                              elsewhere="another hydra.run.dir")
             except RuntimeError as err:
                 raise SystemExit(str(err)) from None
-            marker = holds_a_run(fresh_dir)
-            if marker:
-                raise SystemExit(f"{fresh_dir} already holds a run ({marker}); a fresh run would take over its "
-                                 f"history. Continue it with --resume {fresh_dir}, or choose another hydra.run.dir")
         config_dir, others = _split_config_dir(argv[1:])
         # Hydra's parser takes its flags before the overrides or after all of them, not in between
         return argv[:1] + (["--config-dir", config_dir] if config_dir is not None else []) + others
@@ -263,7 +259,7 @@ def rewrite_resume_flag(argv: Sequence[str], recipe: str | None = None) -> list[
     if i + 1 >= len(argv):
         raise SystemExit("--resume needs a run directory")
     run_dir = Path(argv[i + 1])
-    if not ((run_dir / "checkpoint.pt").exists() or backup_path(run_dir / "checkpoint.pt").exists()):
+    if not holds_a_checkpoint(run_dir):
         # a run killed before its first checkpoint has its config but nothing to load: it
         # restarts from scratch (the same config and seed, so the same history); TrainingRun.resume
         # drops its CSV rows

@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tqdm import tqdm
 
-from torchrl_fmirl.training.atomic_files import CheckpointWriteError, backup_path
+from torchrl_fmirl.training.atomic_files import CheckpointWriteError
 from torchrl_fmirl.training.checkpoint import (
     load_checkpoint_with_fallback,
     rng_state,
@@ -57,7 +57,7 @@ from torchrl_fmirl.training.loggers import (
 from torchrl_fmirl.training.recipe_configs import resume_mutable_keys
 from torchrl_fmirl.training.replay_checkpoint import load_paired_replay_buffer, save_checkpoint_and_replay_buffer
 from torchrl_fmirl.training.resume import run_settings_record, settings_changes
-from torchrl_fmirl.training.run_dir import acquire_run_lock, empty_buffer_allowed, holds_a_run, resume_requested
+from torchrl_fmirl.training.run_dir import claim_run_dir, empty_buffer_allowed, holds_a_checkpoint, resume_requested
 from torchrl_fmirl.training.run_end import finish_run
 from torchrl_fmirl.training.task import env_change_refusal, run_env_settings
 
@@ -157,13 +157,8 @@ class TrainingRun:
                                   else self.run_dir / "replay_buffer")
         self.allow_empty_buffer = (empty_buffer_allowed(run_dir) if allow_empty_buffer is None
                                    else allow_empty_buffer)
-        acquire_run_lock(self.run_dir)
-        marker = holds_a_run(self.run_dir)
-        if marker and not self.allow_resume:
-            raise RuntimeError(
-                f"run directory {self.run_dir} already holds a run ({marker}); a fresh run would take over its "
-                f"history under a new config. Continue it with --resume {self.run_dir}, or choose another "
-                "hydra.run.dir")
+        claim_run_dir(self.run_dir, resuming=self.allow_resume, resume_with=f"--resume {self.run_dir}",
+                      elsewhere="another hydra.run.dir")
         self.eval_env, self.policy = eval_env, policy
         self.metric = cfg.task.metric
         # summary.env, checked on --resume (None: a config without a task, as in unit tests)
@@ -208,7 +203,7 @@ class TrainingRun:
         A run directory named by ``--resume`` that holds no checkpoint yet (its run was killed
         before the first one) restarts from scratch: its CSV rows are dropped and ``False`` is
         returned (the recipe then runs as a fresh run with the same config and seed)."""
-        if not (self.ckpt_path.exists() or backup_path(self.ckpt_path).exists()):
+        if not holds_a_checkpoint(self.run_dir):
             if self.allow_resume:
                 dropped = truncate_csv_logs(self.run_dir, -1)
                 if dropped or resume_requested(self.run_dir):  # resume=auto starting a job that never ran: silent

@@ -9,7 +9,8 @@ from pathlib import Path
 _RESUME_REQUESTED: set[str] = set()  # run directories named by --resume in this process
 _EMPTY_BUFFER_ALLOWED: set[str] = set()  # ... and by --allow-empty-buffer
 _LOCKS: dict[str, int] = {}  # run directory -> fd holding its lock (kept for the process' life)
-RUN_MARKERS = ("checkpoint.pt", "checkpoint.prev.pt", "metrics.json")
+CHECKPOINT_MARKERS = ("checkpoint.pt", "checkpoint.prev.pt")  # the newest checkpoint and its backup
+RUN_MARKERS = (*CHECKPOINT_MARKERS, "metrics.json")
 
 
 def _key(run_dir) -> str:
@@ -71,6 +72,27 @@ def check_no_links(run_dir) -> None:
 def holds_a_run(run_dir) -> str | None:
     """The file showing ``run_dir`` already holds a run (a checkpoint or final metrics), if any."""
     return next((m for m in RUN_MARKERS if (Path(run_dir) / m).exists()), None)
+
+
+def holds_a_checkpoint(run_dir) -> str | None:
+    """The checkpoint ``--resume`` would continue ``run_dir`` from (``checkpoint.pt``, or only its
+    backup ``checkpoint.prev.pt``), if it holds one."""
+    return next((m for m in CHECKPOINT_MARKERS if (Path(run_dir) / m).exists()), None)
+
+
+def claim_run_dir(run_dir, *, resuming: bool, resume_with: str, elsewhere: str) -> Path:
+    """Take ``run_dir`` for this process: its lock (:func:`acquire_run_lock`: a second process is
+    refused), and, unless the run is continued (``resuming``), the refusal of a directory that
+    already holds a run (:func:`holds_a_run`), whose history a fresh run would take over. The
+    refusal names how to continue it (``resume_with``, e.g. ``--resume``) and where else to go
+    (``elsewhere``, e.g. ``another --output``). A ``RuntimeError`` either way."""
+    lock = acquire_run_lock(run_dir)
+    marker = holds_a_run(run_dir)
+    if marker and not resuming:
+        raise RuntimeError(
+            f"run directory {run_dir} already holds a run ({marker}); a fresh run would take over its "
+            f"history under a new config. Continue it with {resume_with}, or choose {elsewhere}")
+    return lock
 
 
 def release_run_lock(run_dir) -> None:

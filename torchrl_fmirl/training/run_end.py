@@ -4,6 +4,7 @@ exported student, the learning curve, ``metrics.json`` (its summary in the layou
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 from omegaconf import OmegaConf
@@ -35,8 +36,7 @@ def finish_run(run: Any, title: str, student=None, extra_summary: dict | None = 
     if run.count.learning_curve:
         plot_learning_curve(run.history, run.run_dir / "learning_curve.png", run.metric, title=title)
     summary = run_summary(run, final, extra_summary)
-    write_bytes_atomic(run.run_dir / "metrics.json",
-                       json.dumps({"summary": summary, "history": run.history}, indent=1).encode())
+    write_metrics(run.run_dir, summary, run.history)
     log_run_artifacts(run.logger, f"{run.cfg.logger.exp_name}-{student_name}",
                       [*exported, run.run_dir / "metrics.json"])
     close_logger(run.logger)
@@ -49,6 +49,14 @@ def finish_run(run: Any, title: str, student=None, extra_summary: dict | None = 
     log.info(line)
     log.info(f"run directory: {run.run_dir}")
     return summary
+
+
+def write_metrics(run_dir, summary: dict, history: list[dict]) -> Path:
+    """``run_dir/metrics.json``: ``{"summary": ..., "history": [...]}``, written atomically (a reader
+    sees the old file or the new one); the file whose presence marks a run directory as holding a
+    run (:func:`~torchrl_fmirl.training.run_dir.holds_a_run`)."""
+    return write_bytes_atomic(Path(run_dir) / "metrics.json",
+                              json.dumps({"summary": summary, "history": history}, indent=1).encode())
 
 
 def run_summary(run: Any, final: dict, extra: dict | None = None) -> dict:
