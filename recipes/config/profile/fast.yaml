@@ -9,9 +9,9 @@
 #  - the reward is the logit divided by its running root-mean-square, clipped to +-5
 #    (reward.logit_normalization=rms): the same for any D and T, sign kept; on Hopper/Walker2d
 #    (airl_positive) the offset equals the clip, so no step is ever paid below 0 (a negative
-#    reward pays the student to fall). Offset and clip are 5 unless the task preset's `fast:`
-#    section sets them: once the discriminator separates well, the normalized logit of every
-#    agent step sits near -1, so at 5 the reward is mostly survival bonus (task/hopper_200_pairs
+#    reward pays the student to fall). Offset and clip are 5 unless task_profile/<task>_fast.yaml
+#    sets them: once the discriminator separates well, the normalized logit of every agent step
+#    sits near -1, so at 5 the reward is mostly survival bonus (task_profile/hopper_200_pairs_fast
 #    sets 2, where that decided the comparison; on the full-demonstration tasks 2 is not yet
 #    measured to be better, docs/results.md, "the size of the survival offset");
 #  - t on the authors' antithetic 100-step grid (its generator's mean ends closer to the expert's
