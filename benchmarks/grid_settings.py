@@ -32,7 +32,8 @@ NOT_SETTINGS = ("seed", "resume", "device", "compile", "threads", "logger", "che
 # keys added after runs were recorded, with the value that does what a config without them did:
 # left out of the fingerprint at that value, so runs from before and after the key pool
 NEUTRAL_ADDITIONS = {"demos.subsample": None, "demos.subsample_seed": 0, "demos.fraction": None,
-                     "demos.fraction_seed": 0, "protocol": "ours", "network.time_embedding": "sinusoidal"}
+                     "demos.fraction_seed": 0, "protocol": "ours", "network.time_embedding": "sinusoidal",
+                     "fm.pool_refresh": 1.0}
 # keys that act only where another is set (the subset's seed without a subset): left out while it is null
 ACTS_ONLY_WITH = {"demos.subsample_seed": "demos.subsample", "demos.fraction_seed": "demos.fraction"}
 

@@ -107,7 +107,7 @@ def train(cfg: DictConfig) -> dict:
     num_generated, pool_size = fm_sizes(cfg, minibatch)
     generator = functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver) if cfg.fm.coeff > 0 else None
     if generator is not None and pool_size:  # one batched ODE solve per iteration instead of one per minibatch
-        generator = GeneratedPairPool(generator, pool_size)
+        generator = GeneratedPairPool(generator, pool_size, refresh_fraction=cfg.fm.pool_refresh)
     ppo_loss = FMRegularizedPPOLoss(
         actor, critic, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=num_generated,
         fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, clip_epsilon=cfg.ppo.clip_epsilon,
@@ -131,7 +131,8 @@ def train(cfg: DictConfig) -> dict:
         cfg, run_dir, script="recipes/fmirl_ppo.py", eval_env=eval_env, policy=actor,
         demo_score=task_demonstration_score(cfg), demo_anchor=DEMO_ANCHOR,
         state={"discriminator": disc, "ppo_loss": ppo_loss, "disc_opt": disc_opt, "ppo_opt": ppo_opt,
-               "reward_norm": reward_norm, "reward_stats": reward_transform.logit_stats},
+               "reward_norm": reward_norm, "reward_stats": reward_transform.logit_stats,
+               "pair_pool": generator if isinstance(generator, GeneratedPairPool) else None},
     )
     run.resume()  # weights, RNGs, eval env; run.make_collector restores the train envs and their pending step
 

@@ -80,7 +80,7 @@ def train(cfg: DictConfig) -> dict:
     generator = None
     if cfg.fm.coeff > 0:  # pairs from a pool regenerated once per iteration (one batched ODE solve)
         generator = GeneratedPairPool(functools.partial(disc.sample, steps=cfg.fm.steps, solver=cfg.fm.solver),
-                                      cfg.fm.pool_size or s.batch_size * 16)
+                                      cfg.fm.pool_size or s.batch_size * 16, refresh_fraction=cfg.fm.pool_refresh)
     sac_loss = FMRegularizedSACLoss(
         actor, qvalue, fm_coeff=cfg.fm.coeff, generator=generator, num_generated=s.batch_size,
         fm_reduction=cfg.fm.reduction, fm_action=cfg.fm.action, num_qvalue_nets=2, loss_function="l2",
@@ -101,7 +101,7 @@ def train(cfg: DictConfig) -> dict:
         cfg, run_dir, script="recipes/fmirl_sac.py", eval_env=eval_env, policy=actor,
         demo_score=task_demonstration_score(cfg), demo_anchor=DEMO_ANCHOR,
         state={"discriminator": disc, "sac_loss": sac_loss, "disc_opt": disc_opt, "sac_opt": sac_opt,
-               "reward_stats": parts.reward_transform.logit_stats},
+               "reward_stats": parts.reward_transform.logit_stats, "pair_pool": generator},
         replay_buffer=buffer,  # saved with each checkpoint as its pair (pickle-free memmap)
     )
     # the weights, RNGs, eval env and the buffer saved with the loaded checkpoint (a folder holding

@@ -79,6 +79,9 @@ fm:                          # the regularizer β‖π(s_G) − a_G‖² of Eq. 
                              # pair is reused about as often as a rollout transition (10x at 10
                              # epochs) and the ODE solve scales with what is drawn (its cost per
                              # iteration: benchmarks/fm_passes.py)
+  pool_refresh: 1.0          # the share of the pool regenerated per iteration, its oldest rows: 1 a new pool
+                             # each iteration; 0.25 a quarter (each pair serves 4 iterations, a quarter of
+                             # the solve; pairs from the last 4 teachers, so a setting, not a speed switch)
 
 eval:
   interval_frames: ${task.eval_interval}

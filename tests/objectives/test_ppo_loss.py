@@ -184,3 +184,67 @@ def test_a_generated_pair_pool_serves_its_rows_and_says_which():
     assert torch.equal(pool.pairs[idx]["observation"], drawn["observation"]) and calls == [32]
     before = pool.pairs
     assert pool.refresh() is pool.pairs and pool.pairs is not before and calls == [32, 32]
+
+
+def _counting_solve(calls: list):
+    """A pool's sample_fn whose pairs say which solve and row they came from."""
+    def sample(num):
+        calls.append(num)
+        tag = torch.arange(num, dtype=torch.float32) + 1000 * len(calls)
+        return TensorDict({"observation": tag[:, None].expand(num, 3).clone(), "action": torch.randn(num, 2),
+                           "denormalized": {"action": torch.randn(num, 2)}}, [num])
+    return sample
+
+
+def test_a_partial_refresh_renews_the_oldest_rows_in_a_ring():
+    """fm.pool_refresh < 1: each refresh solves ceil(fraction x size) pairs into the rows written
+    longest ago, wrapping around, so after 1 / fraction refreshes every row is new once (catches a
+    refresh that renews the same rows, the newest ones, or solves the whole pool)."""
+    from torchrl_fmirl.objectives import GeneratedPairPool
+
+    calls = []
+    pool = GeneratedPairPool(_counting_solve(calls), 10, refresh_fraction=0.3)
+    assert pool.refresh_rows == 3
+    pool.refresh()
+    assert calls == [10]  # the first pool is solved whole
+    solve = [1] * 10  # which solve wrote each row
+    for n, rows in enumerate([(0, 1, 2), (3, 4, 5), (6, 7, 8), (9, 0, 1), (2, 3, 4)], start=2):
+        pool.refresh()
+        for r in rows:
+            solve[r] = n
+        assert calls[-1] == 3
+        assert (pool.pairs["observation"][:, 0] // 1000).long().tolist() == solve, f"refresh {n}"
+    assert calls == [10] + [3] * 5
+    with pytest.raises(ValueError, match="refresh_fraction"):
+        GeneratedPairPool(_counting_solve([]), 10, refresh_fraction=0.0)
+
+
+def test_a_partial_pool_resumes_exactly_from_its_state_dict():
+    """The pool outlives an iteration when refreshes are partial: a pool rebuilt from its
+    state_dict serves the same draws and renews the same rows next (catches a resume that solves a
+    new pool or restarts the ring); a whole-refresh pool has no state."""
+    from torchrl_fmirl.objectives import GeneratedPairPool
+
+    pool = GeneratedPairPool(_counting_solve([]), 12, refresh_fraction=0.25)
+    for _ in range(3):
+        pool.refresh()
+    state = pool.state_dict()
+    assert state["cursor"] == 6 and set(state["pairs"]) == {"observation", "action", "denormalized.action"}
+    restored = GeneratedPairPool(_counting_solve([None] * 3), 12, refresh_fraction=0.25)  # 3 solves before
+    restored.load_state_dict(state)
+    for a, b in ((pool, restored), (pool, restored)):
+        torch.manual_seed(5)
+        a.refresh()
+        torch.manual_seed(6)
+        da = a(7)
+        torch.manual_seed(5)
+        b.refresh()
+        torch.manual_seed(6)
+        db = b(7)
+        assert (da == db).all()
+    assert (pool.pairs == restored.pairs).all()
+    with pytest.raises(ValueError, match="holds 12 pairs"):
+        GeneratedPairPool(_counting_solve([]), 8, refresh_fraction=0.25).load_state_dict(state)
+    whole = GeneratedPairPool(_counting_solve([]), 12)
+    whole.refresh()
+    assert whole.state_dict() == {}

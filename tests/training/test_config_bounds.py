@@ -90,6 +90,9 @@ REFUSED = [
      "the fast profile's minibatch-sized draw from a smaller pool"),
     ("fmirl_ppo", ["fm.num_generated=100000", "fm.pool_size=epoch"], "fm.pool_size",
      "an epoch pool of 3.2M pairs in one ODE solve"),
+    ("fmirl_ppo", ["fm.pool_size=0", "fm.pool_refresh=0.5"], "fm.pool_refresh",
+     "a partial pool refresh without a pool (fresh pairs per minibatch)"),
+    ("fmirl_ppo", ["fm.pool_refresh=0"], "fm.pool_refresh", "a pool that is never renewed"),
     # structure: a section given a scalar, a scalar given a mapping
     ("fmirl_ppo", ["env.knobs=5"], "env.knobs", "'Input cfg is not an OmegaConf config object' in task_knobs"),
     ("bc", ["env.knobs=5"], "env.knobs", "the same in BC's evaluation env"),

@@ -155,6 +155,7 @@ TINY = [
     "discriminator.updates_per_batch=4", "discriminator.pretrain_steps=20", "eval.interval_frames=768",
     "checkpoint.interval_batches=1", "threads=1", "logger.backend=csv",
     "reward.normalize=true",  # its running return of the open episodes is state too
+    "fm.pool_refresh=0.5",  # the generated-pair pool then outlives an iteration: state too
 ]
 ENV = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONHASHSEED": "0"}
 TIME_KEYS = ("time/",)

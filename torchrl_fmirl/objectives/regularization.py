@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, cast
@@ -233,28 +234,78 @@ class GeneratedPairPool:
     a pool solved once, in one batched pass, gives pairs from the same distribution at a
     fraction of the cost.
 
+    With ``refresh_fraction < 1`` a refresh regenerates only that share of the pool, the oldest
+    rows (a ring), so each pair serves ``1 / refresh_fraction`` refreshes and a refresh costs that
+    share of a full solve. The pairs then come from the last few teachers instead of the current
+    one only: not the same draws, so it is a setting, not a speed switch. The pool then carries
+    over from one iteration to the next; :meth:`state_dict` holds it for an exact resume.
+
     Args:
         sample_fn: ``num -> TensorDict``, e.g. ``functools.partial(disc.sample, steps=40)``.
         size: pairs in the pool.
+        refresh_fraction: the share of the pool a :meth:`refresh` regenerates, in ``(0, 1]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_fmirl.objectives import GeneratedPairPool
+        >>> solve = lambda n: TensorDict({"observation": torch.randn(n, 3), "action": torch.rand(n, 2)}, [n])
+        >>> pool = GeneratedPairPool(solve, 8, refresh_fraction=0.25)
+        >>> pool(4).shape  # the first draw solves the whole pool
+        torch.Size([4])
+        >>> first = pool.pairs["observation"].clone()
+        >>> _ = pool.refresh()  # then each refresh replaces the oldest 2 rows
+        >>> (pool.pairs["observation"] != first).any(-1).tolist()
+        [True, True, False, False, False, False, False, False]
     """
 
-    def __init__(self, sample_fn: Generator, size: int):
+    def __init__(self, sample_fn: Generator, size: int, refresh_fraction: float = 1.0):
         if int(size) < 1:
             raise ValueError(f"size must be >= 1, got {size}.")
+        refresh_fraction = float(refresh_fraction)
+        if not 0.0 < refresh_fraction <= 1.0:
+            raise ValueError(f"refresh_fraction must be in (0, 1], got {refresh_fraction}.")
         self.sample_fn = sample_fn
         self.size = int(size)
+        self.refresh_fraction = refresh_fraction
+        # rows per partial refresh: at least one, rounded up so 1 / fraction refreshes renew the pool
+        self.refresh_rows = min(self.size, max(1, math.ceil(refresh_fraction * self.size)))
         self._pool: TensorDictBase | None = None
+        self._cursor = 0  # the oldest row: where the next partial refresh writes
 
     @torch.no_grad()
     def refresh(self) -> TensorDictBase:
-        """Generate a new pool (``size`` pairs, one batched solve) and return it."""
-        self._pool = self.sample_fn(self.size)
+        """Regenerate the pool (``size`` pairs, one batched solve) or, with ``refresh_fraction < 1``
+        and a pool already there, its ``refresh_rows`` oldest rows; return it."""
+        if self._pool is None or self.refresh_rows >= self.size:
+            self._pool, self._cursor = self.sample_fn(self.size), 0
+            return self._pool
+        rows = (self._cursor + torch.arange(self.refresh_rows, device=self._pool.device)) % self.size
+        self._pool[rows] = self.sample_fn(self.refresh_rows)
+        self._cursor = (self._cursor + self.refresh_rows) % self.size
         return self._pool
 
     @property
     def pairs(self) -> TensorDictBase | None:
         """The current pool: ``None`` before the first :meth:`refresh` or draw."""
         return self._pool
+
+    def state_dict(self) -> dict:
+        """What the next iterations depend on: the pool and its ring position when refreshes are
+        partial (the pool outlives an iteration); empty otherwise (each iteration solves anew)."""
+        if self.refresh_rows >= self.size or self._pool is None:
+            return {}
+        return {"pairs": self._pool.flatten_keys(".").to_dict(), "cursor": self._cursor}
+
+    def load_state_dict(self, state: dict) -> None:
+        if not state:
+            return
+        rows = next(iter(state["pairs"].values())).shape[0]
+        if rows != self.size:
+            raise ValueError(f"GeneratedPairPool.load_state_dict: the saved pool holds {rows} pairs, "
+                             f"this pool {self.size}")
+        self._pool = TensorDict(state["pairs"], batch_size=[rows]).unflatten_keys(".")
+        self._cursor = int(state["cursor"])
 
     def indices(self, num: int) -> torch.Tensor:
         """The pool rows of one draw of ``num`` pairs (generating the pool first if there is none):

@@ -290,6 +290,10 @@ def _pool_checks(data: dict, recipe: str, batch: int) -> None:
             num = _get(data, "fm.num_generated")
             drawn = f"fm.num_generated ({num})"
         if pool == 0:  # a fresh solve of num pairs per minibatch: no pool
+            if _get(data, "fm.pool_refresh") < 1:
+                raise ValueError(f"config: fm.pool_refresh={_get(data, 'fm.pool_refresh')} renews part of a pool, but "
+                                 "fm.pool_size=0 draws fresh pairs for every minibatch (no pool); set fm.pool_size "
+                                 "(a number or epoch) or fm.pool_refresh=1")
             return
         if pool == "epoch":
             pool, implied = num * minibatches, (f"fm.pool_size=epoch makes the pool {num} x ppo.num_minibatches = "

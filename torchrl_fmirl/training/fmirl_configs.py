@@ -96,6 +96,9 @@ class FMConfig:
     pool_size: Any = spec_field(MISSING, OneOf((Choice(("epoch",)), NONNEG_POOL)))
     """> 0: minibatches draw from a pool generated once per iteration | 0: a fresh solve per minibatch |
     ``epoch``: one epoch's draws."""
+    pool_refresh: float = spec_field(MISSING, Float(0.0, 1.0, lo_open=True))
+    """The share of the pool regenerated per iteration, oldest rows first: 1 a new pool each iteration;
+    0.25 a quarter, each pair serving four iterations at a quarter of the solve."""
 
 
 @dataclass
