@@ -16,7 +16,7 @@ from conftest import compose_recipe
 from torchrl_fmirl.training import baseline_configs, config_sections, discriminator_configs, fmirl_configs
 from torchrl_fmirl.training.config_schema import SCHEMAS, check_config
 from torchrl_fmirl.training.config_specs import Spec
-from torchrl_fmirl.training.recipe_configs import RECIPE_CONFIGS, RESUME_MUTABLE, optional_keys, resume_mutable_keys
+from torchrl_fmirl.training.recipe_configs import RECIPE_CONFIGS, optional_keys, resume_mutable_keys
 from torchrl_fmirl.training.resume import settings_changes
 
 SECTION_MODULES = (config_sections, fmirl_configs, baseline_configs, discriminator_configs)
@@ -113,12 +113,13 @@ def test_resume_mutable_keys_are_the_flagged_fields():
                config_sections.walk_keys(RECIPE_CONFIGS[recipe], "") if not free and f.metadata["resume_mutable"]}
     flagged |= {"discriminator." + f.name for cls in discriminator_configs.DISCRIMINATOR_CONFIGS.values()
                 for f in dataclasses.fields(cls) if f.metadata.get("resume_mutable")}
-    assert set(resume_mutable_keys()) == flagged == set(RESUME_MUTABLE)
+    mutable = resume_mutable_keys()
+    assert set(mutable) == flagged
     for key in ("ppo.lr", "sac.lr", "optim.lr", "discriminator.lr", "collector.total_frames", "train.steps",
                 "eval.interval_steps", "threads", "device", "logger.backend"):
-        assert key in RESUME_MUTABLE, key
+        assert key in mutable, key
     for key in ("seed", "ppo.gamma", "fm.coeff", "discriminator.temperature", "task.name", "sac.batch_size"):
-        assert key not in RESUME_MUTABLE, key
+        assert key not in mutable, key
 
 
 def test_settings_changes_leaves_out_the_flagged_keys():

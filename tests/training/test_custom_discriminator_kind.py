@@ -129,6 +129,20 @@ def test_a_generative_kind_with_its_keys_given(restore_kinds):
     assert parts.discriminator.noise_scale == 1.0  # not among its keys: the network's own default
 
 
+def test_a_registered_kind_flagged_as_the_regularizers_generator_takes_fm_coeff(restore_kinds):
+    # catches the schema's and the fitted-generator check's fm-only tests ignoring the record's flag
+    register_discriminator_kind(
+        "slim_fm", SlimFMConfig, SlimFM, FlowMatchingDiscriminatorLoss, reward_type="airl", generative=True,
+        network_keys=["hidden_dim"], loss_keys=["fm_bc_coeff"], regularizer_generator=True)
+    assert "slim_fm" in components.REGULARIZER_KINDS
+    check_config(compose_recipe("discriminator=slim_fm", "fm.coeff=2", "discriminator.fm_bc_coeff=1"), "fmirl_ppo")
+    with pytest.raises(ValueError, match="nothing fits that generator"):
+        check_config(compose_recipe("discriminator=slim_fm", "fm.coeff=2", "discriminator.fm_bc_coeff=0",
+                                    "discriminator.pretrain_steps=0"), "fmirl_ppo")
+    with pytest.raises(ValueError, match="regularizer_generator=True needs generative=True"):
+        register_discriminator_kind("twin_gail", TwinGAILConfig, TwinGAIL, ScaledLoss, regularizer_generator=True)
+
+
 def test_method_runs_a_registered_kind_as_a_baseline(registered):
     cfg = compose_recipe("method=twin_gail", "task=hopper")
     check_config(cfg, "fmirl_ppo")

@@ -87,6 +87,8 @@ def test_the_shipped_kinds_records():
         assert (record.name, record.network, record.loss, record.reward_type, record.generative) == (
             kind, network, loss, reward_type, generative)
         assert record.config().kind == kind
+    # the one kind whose generator the FM regularizer imitates (fm.coeff > 0 refused for every other)
+    assert [k for k, r in DISCRIMINATOR_KINDS.items() if r.regularizer_generator] == ["fm"]
 
 
 @pytest.mark.parametrize("recipe, method, profile", [

@@ -35,6 +35,7 @@ from torchrl_fmirl.training.discriminator_kinds import (  # noqa: F401  (the tab
     GENERATIVE_KINDS,
     KINDS,
     LOSSES,
+    REGULARIZER_KINDS,
     ConfigKey,
     discriminator_kind,
     kind_record,
@@ -199,7 +200,8 @@ def check_generator_fitted(cfg: Mapping) -> None:
     or ``discriminator.pretrain_steps`` must be > 0, unless ``fm.allow_unfitted_generator`` is set.
     Raises a ``ValueError`` naming the keys."""
     d, fm = cfg["discriminator"], cfg["fm"]
-    unfitted = d.get("kind", "fm") == "fm" and fm["coeff"] > 0 and d["fm_bc_coeff"] == 0 and d["pretrain_steps"] == 0
+    unfitted = (d.get("kind", "fm") in REGULARIZER_KINDS and fm["coeff"] > 0 and d["fm_bc_coeff"] == 0
+                and d["pretrain_steps"] == 0)
     if unfitted and not fm.get("allow_unfitted_generator", False):
         raise ValueError(
             "config: fm.coeff > 0 regularizes the student towards the c = 1 generator, but nothing fits that "

@@ -25,6 +25,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl_fmirl.training.components import check_generator_fitted
 from torchrl_fmirl.training.config_specs import MAX_POOL, Spec, _one_line, fail
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS, discriminator_specs
+from torchrl_fmirl.training.discriminator_kinds import REGULARIZER_KINDS
 from torchrl_fmirl.training.recipe_configs import RECIPE_CONFIGS, free_sections, optional_keys, recipe_specs
 
 __all__ = ["check_config", "is_known_key", "recipe_schema", "SCHEMAS", "FREE_SECTIONS", "GROUPS"]
@@ -233,7 +234,7 @@ def _cross_checks(data: dict, recipe: str) -> None:
         _sac_checks(data, total)
     _pool_checks(data, recipe, batch)
     kind = _get(data, "discriminator.kind")
-    if kind != "fm" and _get(data, "fm.coeff") > 0:
+    if kind not in REGULARIZER_KINDS and _get(data, "fm.coeff") > 0:
         raise ValueError(f"config: fm.coeff > 0 needs the FM generator, but discriminator.kind is {kind!r}; "
                          f"use method={kind} (it sets fm.coeff=0) or set fm.coeff=0")
     if recipe == "fmirl_ppo" and _get(data, "update_order") == "paper" and kind == "airl":

@@ -67,11 +67,6 @@ def section(cls: type, *, optional: bool = False, free: bool = False):
     return field(default=None, metadata=meta) if optional else field(default_factory=cls, metadata=meta)
 
 
-def _optional(default, spec: Spec):
-    """A scalar field a config may leave out (a user's task preset without ``demo_episodes``)."""
-    return field(default=default, metadata={"spec": spec, "resume_mutable": False, "optional": True})
-
-
 # ---------------------------------------------------------------- shared sections
 @dataclass
 class LoggerConfig:
@@ -175,9 +170,9 @@ class TaskConfig:
     """Frames between evaluations."""
     max_episode_steps: int = spec_field(MISSING, EPISODE_STEPS)
     """The env's time limit."""
-    demo_episodes: int | None = _optional(MISSING, Nullable(DEMO_COUNT))
+    demo_episodes: int | None = spec_field(MISSING, Nullable(DEMO_COUNT), optional=True)
     """Default of ``demos.num_episodes``."""
-    demo_subsample: int | None = _optional(MISSING, Nullable(EPISODE_STEPS))
+    demo_subsample: int | None = spec_field(MISSING, Nullable(EPISODE_STEPS), optional=True)
     """Default of ``demos.subsample``."""
     reference_code: TaskReferenceCodeConfig | None = section(TaskReferenceCodeConfig, optional=True)
     paper_scale: TaskPaperScaleConfig | None = section(TaskPaperScaleConfig, optional=True)

@@ -24,14 +24,17 @@ __all__ = ["Spec", "Int", "Float", "Bool", "Str", "Label", "Choice", "Nullable",
            "GRAD_NORM", "LOG_STD", "UTD", "NOISE_SCALE", "TEMPERATURE", "CLIP_EPSILON", "BOUNDED_SIZES"]
 
 
-def spec_field(default, spec: Spec, *, resume_mutable: bool = False):
+def spec_field(default, spec: Spec, *, resume_mutable: bool = False, optional: bool = False):
     """A config dataclass field with its range check and its resume contract: ``spec`` (e.g.
     ``POS_INT`` or ``Choice(("a", "b"))``) in the field's metadata, which
     :func:`~torchrl_fmirl.training.config_schema.check_config` applies, and ``resume_mutable``:
     whether ``--resume <run dir> key=value`` may change the key (the checkpoint would otherwise
-    silently win over it, so every other key given with ``--resume`` is refused). Every field of
-    a config section has one."""
-    metadata = {"spec": spec, "resume_mutable": resume_mutable}
+    silently win over it, so every other key given with ``--resume`` is refused). ``optional``: a
+    config may leave the key out (a user's own task preset without it). Every field of a config
+    section has one."""
+    metadata: dict[str, Any] = {"spec": spec, "resume_mutable": resume_mutable}
+    if optional:
+        metadata["optional"] = True
     if isinstance(default, list):
         value = list(default)
         return field(default_factory=lambda: list(value), metadata=metadata)

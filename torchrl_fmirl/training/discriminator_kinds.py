@@ -59,7 +59,7 @@ from torchrl_fmirl.transforms.fm_reward import RewardType
 __all__ = [
     "ConfigKey", "DiscriminatorKind", "DISCRIMINATOR_KINDS", "register_discriminator_kind", "kind_record",
     "discriminator_kind", "plain_value", "int_tuple", "DISCRIMINATORS", "LOSSES", "DEFAULT_REWARD_TYPES", "KINDS",
-    "GENERATIVE_KINDS",
+    "GENERATIVE_KINDS", "REGULARIZER_KINDS",
 ]
 
 
@@ -125,6 +125,10 @@ class DiscriminatorKind:
     """The network's keywords from the config (the shared ``normalize_*`` first)."""
     loss_keys: tuple[ConfigKey, ...]
     """The loss's keywords from the config (the shared ``gp_coeff`` first)."""
+    regularizer_generator: bool = False
+    """Its ``c = 1`` generator (``sample``) is what the FM regularizer imitates: ``fm.coeff > 0``
+    is allowed, and needs that generator fitted to the demonstrations (fm; DRAIL's diffusion
+    network has no such generator)."""
 
 
 _RECORDS: dict[str, DiscriminatorKind] = {}
@@ -145,6 +149,8 @@ KINDS = DISCRIMINATOR_KINDS.keys()
 """The registered kinds' names."""
 GENERATIVE_KINDS = KindView("name", where="generative").keys()
 """The names of the generative kinds (fm, drail)."""
+REGULARIZER_KINDS = KindView("name", where="regularizer_generator").keys()
+"""The names of the kinds whose generator the FM regularizer imitates (fm)."""
 
 
 def kind_record(kind: str) -> DiscriminatorKind:
@@ -176,6 +182,7 @@ def register_discriminator_kind(
     network_keys: Sequence[ConfigKey | str] | None = None,
     loss_keys: Sequence[ConfigKey | str] | None = None,
     method: bool = True,
+    regularizer_generator: bool = False,
 ) -> None:
     """Add a discriminator kind of your own to the recipes and to
     :func:`~torchrl_fmirl.training.components.components_from_config`.
@@ -211,8 +218,9 @@ def register_discriminator_kind(
             ``pretrain_steps``).
         method: also store ``method/<kind>``; the shipped kinds' methods are the recipes' YAML
             files (``recipes/config/method/``).
-
-    A registered kind takes no FM regularizer (``fm.coeff`` must be 0).
+        regularizer_generator: the network's ``sample(num, steps=, solver=)`` is a ``c = 1``
+            generator fitted by ``fm_loss`` (a generative kind, as fm), so the FM regularizer
+            (``fm.coeff > 0``) may imitate it; otherwise ``fm.coeff`` must be 0.
 
     Examples:
         >>> from dataclasses import dataclass
@@ -234,6 +242,9 @@ def register_discriminator_kind(
     """
     what = "register_discriminator_kind"
     _check_classes(what, kind, config, discriminator, loss, reward_type, generative)
+    if regularizer_generator and not generative:
+        raise ValueError(f"{what}: regularizer_generator=True needs generative=True (the generator is fitted "
+                         "by fm_loss, and pre-trained with discriminator.pretrain_steps).")
     disc_params = _parameters(discriminator, exclude=("observation_dim", "action_dim"))
     loss_params = _parameters(loss, exclude=("discriminator",))
     if "gp_coeff" not in loss_params[0] and not loss_params[1]:
@@ -252,7 +263,8 @@ def register_discriminator_kind(
             "algorithm": kind, "reward": {"type": reward_type}, "fm": {"coeff": 0.0},
         })
     _RECORDS[kind] = DiscriminatorKind(kind, config, discriminator, loss, reward_type, generative,
-                                       _SHARED_NETWORK_KEYS + own_network, _SHARED_LOSS_KEYS + own_loss)
+                                       _SHARED_NETWORK_KEYS + own_network, _SHARED_LOSS_KEYS + own_loss,
+                                       regularizer_generator=regularizer_generator)
 
 
 def _check_classes(what: str, kind: str, config: type[DiscriminatorConfig], discriminator: type, loss: type,
@@ -359,7 +371,8 @@ _FM_LOSS = ("num_samples", "fm_bc_coeff", "fm_agent_coeff")
 for _kind, _config, _network in (("fm", FMDiscriminatorConfig, FlowMatchingDiscriminator),
                                  ("drail", DRAILDiscriminatorConfig, DRAILDiscriminator)):
     register_discriminator_kind(_kind, _config, _network, FlowMatchingDiscriminatorLoss, reward_type="airl",
-                                generative=True, network_keys=_FM_NETWORK, loss_keys=_FM_LOSS, method=False)
+                                generative=True, network_keys=_FM_NETWORK, loss_keys=_FM_LOSS, method=False,
+                                regularizer_generator=_kind == "fm")
 register_discriminator_kind("gail", GAILDiscriminatorConfig, GAILDiscriminator, reward_type="gail",
                             network_keys=(_SIZES,), method=False)
 register_discriminator_kind("wail", WAILDiscriminatorConfig, WAILDiscriminator, WAILDiscriminatorLoss,

@@ -1,6 +1,6 @@
 """Each recipe's config class (:data:`RECIPE_CONFIGS`), and what is read off their fields: the
 specs :func:`~torchrl_fmirl.training.config_schema.check_config` applies, the keys a config may
-leave out, the free sections, and :data:`RESUME_MUTABLE`, the keys ``--resume`` may change (the
+leave out, the free sections, and :func:`resume_mutable_keys`, the keys ``--resume`` may change (the
 fields flagged ``resume_mutable``, of every recipe and discriminator kind).
 
 The classes are the schema :func:`~torchrl_fmirl.training.config_schema.check_config` reads, not
@@ -11,10 +11,10 @@ group is the exception: one kind's keys differ from another's, and Hydra's typed
 refuses ``method=gail discriminator.temperature=1``.
 
 Examples:
-    >>> from torchrl_fmirl.training.recipe_configs import RESUME_MUTABLE, recipe_specs
+    >>> from torchrl_fmirl.training.recipe_configs import recipe_specs, resume_mutable_keys
     >>> recipe_specs("fmirl_ppo")["fm.solver"].describe()
     "one of 'euler', 'midpoint'"
-    >>> "ppo.lr" in RESUME_MUTABLE, "ppo.gamma" in RESUME_MUTABLE
+    >>> "ppo.lr" in resume_mutable_keys(), "ppo.gamma" in resume_mutable_keys()
     (True, False)
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from torchrl_fmirl.training.config_specs import Spec
 from torchrl_fmirl.training.discriminator_configs import DISCRIMINATOR_CONFIGS
 from torchrl_fmirl.training.fmirl_configs import FMIRLPPOConfig, FMIRLSACConfig
 
-__all__ = ["RECIPE_CONFIGS", "RESUME_MUTABLE", "recipe_specs", "optional_keys", "free_sections",
+__all__ = ["RECIPE_CONFIGS", "recipe_specs", "optional_keys", "free_sections",
            "resume_mutable_keys"]
 
 RECIPE_CONFIGS: dict[str, type] = {
@@ -53,7 +53,10 @@ def free_sections(recipe: str) -> tuple[str, ...]:
 
 
 def resume_mutable_keys() -> tuple[str, ...]:
-    """Every key, of any recipe or discriminator kind, that ``--resume`` may change."""
+    """The keys ``--resume <run dir> key=value`` applies, of any recipe or discriminator kind (a kind
+    registered later included): where and how the run goes on (its budget, intervals, learning
+    rates, threads, device, logger). Any other key given with ``--resume`` is refused, because the
+    checkpoint (weights, loss-module buffers, RNG) would silently win over it."""
     keys: dict[str, None] = {}
     for cls in RECIPE_CONFIGS.values():
         for key, f, _, free in walk_keys(cls, ""):
@@ -64,10 +67,4 @@ def resume_mutable_keys() -> tuple[str, ...]:
             if f.metadata.get("resume_mutable"):
                 keys["discriminator." + f.name] = None
     return tuple(keys)
-
-
-RESUME_MUTABLE = resume_mutable_keys()
-"""The keys ``--resume <run dir> key=value`` applies: where and how the run goes on (its budget,
-intervals, learning rates, threads, device, logger); any other key given with ``--resume`` is
-refused, because the checkpoint (weights, loss-module buffers, RNG) would silently win over it."""
 

@@ -48,15 +48,18 @@ def settings_changes(before: Mapping, after: Mapping, prefix: str = "") -> list[
     """``key: old -> new`` for every leaf that differs between two settings records, leaving out
     :data:`_RESUME_FREE` and the ``--resume``-mutable keys
     (:func:`~torchrl_fmirl.training.recipe_configs.resume_mutable_keys`)."""
+    return _changes(before, after, prefix, frozenset(resume_mutable_keys()))
+
+
+def _changes(before: Mapping, after: Mapping, prefix: str, mutable: frozenset[str]) -> list[str]:
     out = []
-    mutable = resume_mutable_keys()
     for key in sorted(set(before) | set(after)):
         path = f"{prefix}{key}"
         if path in mutable or any(path == k or path.startswith(k + ".") for k in _RESUME_FREE):
             continue
         a, b = before.get(key), after.get(key)
         if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out.extend(settings_changes(a, b, path + "."))
+            out.extend(_changes(a, b, path + ".", mutable))
         elif a != b:
             out.append(f"{path}: {a!r} -> {b!r}")
     return out
