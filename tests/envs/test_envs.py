@@ -155,8 +155,7 @@ def test_hand_reward_and_end_on_success(variant):
     assert info["is_success"] and terminated == (variant == "authors")
 
 
-@pytest.mark.parametrize("task,knobs", [("hand_rotate", {}), ("hand_rotate", {"variant": "stock"}),
-                                        ("fetch_pick", {})])
+@pytest.mark.parametrize("task,knobs", [("hand_rotate", {}), ("hand_rotate", {"variant": "stock"})])
 def test_robot_observations_are_gymnasium_roboticss_exactly(task, knobs):
     # the robot joints are read through precomputed indices (faster); a wrong index or order
     # would feed the students a permuted state
@@ -177,6 +176,113 @@ def test_robot_observations_are_gymnasium_roboticss_exactly(task, knobs):
     for a, b in pairs:
         for x, y in ((a[k], b[k]) for k in a) if isinstance(a, dict) else [(a, b)]:
             assert np.array_equal(x, y) and x.dtype == y.dtype
+
+
+def _assert_bitwise_equal(a, b, where="") -> None:
+    """``a`` and ``b`` are the same nested dicts / tuples of the same types, dtypes, shapes and
+    bytes (so ``-0.0`` against ``0.0`` or a last-bit difference fails, as ``==`` would not)."""
+    assert type(a) is type(b), f"{where}: {type(a)} vs {type(b)}"
+    if isinstance(a, dict):
+        assert list(a) == list(b), f"{where}: keys {list(a)} vs {list(b)}"
+        for k in a:
+            _assert_bitwise_equal(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_bitwise_equal(x, y, f"{where}[{i}]")
+    else:
+        x, y = np.asarray(a), np.asarray(b)
+        assert x.dtype == y.dtype and x.shape == y.shape, f"{where}: {x.dtype}{x.shape} vs {y.dtype}{y.shape}"
+        assert np.array_equal(x, y) and x.tobytes() == y.tobytes(), f"{where}: {x} vs {y}"
+
+
+def _step_side_by_side(fast, stock, rng, *, episodes, seed, action_scale=1.5, on_reset=None) -> int:
+    """Resets (seeded, then unseeded: the envs' own generators go on) and steps both envs with the
+    same random actions, float32 and float64, some outside the action box (clipped), comparing every
+    returned value bit for bit; ``on_reset(env)`` is applied to both after each reset. Returns the
+    number of steps."""
+    shape, steps = fast.action_space.shape, 0
+    for episode in range(episodes):
+        kwargs = {"seed": seed + episode} if episode % 2 == 0 else {}
+        pair = fast.reset(**kwargs), stock.reset(**kwargs)
+        if on_reset is not None:
+            on_reset(fast, episode), on_reset(stock, episode)
+        _assert_bitwise_equal(*pair, f"episode {episode} reset")
+        done = False
+        while not done:
+            action = rng.uniform(-action_scale, action_scale, shape).astype(
+                np.float32 if steps % 2 else np.float64)
+            a, b = fast.step(action), stock.step(action)
+            _assert_bitwise_equal(a, b, f"episode {episode} step {steps}")
+            done, steps = a[2] or a[3], steps + 1
+    return steps
+
+
+def _lean_and_stock(monkeypatch, module, cls_factory: str, stock_cls, make, **kwargs):
+    """The package's env and the same maker's env with the stock class swapped back in."""
+    fast = make(**kwargs)
+    monkeypatch.setattr(module, cls_factory, lambda: stock_cls)
+    stock = make(**kwargs)
+    assert type(fast.unwrapped) is not type(stock.unwrapped) and type(stock.unwrapped) is stock_cls
+    assert type(fast.unwrapped).__name__ == stock_cls.__name__  # env-state snapshots match by name
+    return fast, stock
+
+
+def _put_goal_on_object(env, episode):
+    if episode % 3 == 2:  # is_success and a 0 (sparse) reward from the start of the episode
+        base = env.unwrapped
+        base.goal = base._utils.get_site_xpos(base.model, base.data, "object0").copy()
+
+
+@pytest.mark.parametrize("knobs", [{}, {"noise_scale": 2.0, "reward_type": "dense"}])
+def test_fetch_pick_steps_are_gymnasium_roboticss_exactly(knobs, monkeypatch):
+    # the Fetch step is gymnasium-robotics' with fewer Python and numpy calls (ids found once, the
+    # goal distance computed once, a scalar mat2euler): every observation entry, reward, flag and
+    # info value must be the stock env's bit for bit, through resets and successes
+    from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
+
+    from torchrl_fmirl.envs import robotics
+
+    fast, stock = _lean_and_stock(monkeypatch, robotics, "_fetch_pick_cls", MujocoFetchPickAndPlaceEnv,
+                                  robotics.make_fetch_pick_gym, horizon=30, **knobs)
+    steps = _step_side_by_side(fast, stock, np.random.default_rng(1), episodes=6, seed=7,
+                               on_reset=_put_goal_on_object)
+    assert steps == 6 * 30
+
+
+def test_fetch_mat2euler_is_rotations_exactly():
+    from gymnasium_robotics.utils import rotations
+
+    from torchrl_fmirl.envs.robotics import _mat2euler
+
+    rng = np.random.default_rng(0)
+    mats = list(rotations.quat2mat(rng.normal(size=(5000, 4))))  # quat2mat normalises
+    q = rng.normal(size=(4,))
+    for tilt in (np.pi / 2, -np.pi / 2):  # gimbal lock (cy <= 4 eps): the other branch
+        for yaw in rng.uniform(-np.pi, np.pi, 50):
+            mats.append(rotations.euler2mat(np.array([rng.uniform(-1, 1), tilt, yaw])))
+    mats += [np.eye(3), -np.eye(3), rotations.quat2mat(q / np.linalg.norm(q))]
+    lock = 0
+    for mat in mats:
+        mat = np.ascontiguousarray(mat, dtype=np.float64)
+        lock += not np.hypot(mat[2, 2], mat[1, 2]) > rotations._EPS4
+        _assert_bitwise_equal(_mat2euler(mat.ravel()), rotations.mat2euler(mat), f"{mat}")
+    assert lock >= 50
+
+
+@pytest.mark.parametrize("knobs", [{}, {"terminate_when_unhealthy": True, "progress_reward": 20.0,
+                                        "frame_skip": 5}])
+def test_antgoal_steps_are_gymnasium_ants_exactly(knobs, monkeypatch):
+    # Ant-goal's Ant steps with fewer Python and numpy calls than gymnasium's AntEnv: the
+    # observation, reward, flags and the whole info dict must be the stock env's bit for bit
+    from gymnasium.envs.mujoco.ant_v5 import AntEnv
+
+    from torchrl_fmirl.envs import ant_goal
+
+    fast, stock = _lean_and_stock(monkeypatch, ant_goal, "_ant_cls", AntEnv, ant_goal.make_antgoal_gym,
+                                  horizon=40, **knobs)
+    steps = _step_side_by_side(fast, stock, np.random.default_rng(2), episodes=6, seed=3)
+    assert steps >= 6
 
 
 def test_hand_unknown_variant_or_empty_range_is_refused():

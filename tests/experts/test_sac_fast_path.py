@@ -212,14 +212,20 @@ def test_fast_path_keeps_modules_and_checkpoints():
     assert fast[2].state_dict()["param_groups"] == plain[2].state_dict()["param_groups"]
 
 
-def test_fallbacks():
+def test_fallbacks(caplog):
     obs_dim, act_dim, hidden, batch = 5, 3, (32, 32), 30
     _, plain = build(obs_dim, act_dim, hidden, fast=False)
     _, fast = build(obs_dim, act_dim, hidden, fast=True)
     # priority weights change what SACLoss computes: the fast path steps aside
     weighted = make_batch(obs_dim, act_dim, batch)
     weighted["priority_weight"] = torch.rand(batch, dtype=torch.float64)
-    assert not fast[0].__dict__["_fmirl_fast_update"].supports(weighted)
+    with caplog.at_level("INFO", logger="torchrl_fmirl"):
+        assert not fast[0].__dict__["_fmirl_fast_update"].supports(weighted)
+        assert not fast[0].__dict__["_fmirl_fast_update"].supports(weighted)
+    # the reason is logged, once
+    assert [r.getMessage() for r in caplog.records].count(
+        "FastSACUpdate: the batch carries ['priority_weight'], which the fused update does not implement; "
+        "such batches take torchrl's SACLoss path") == 1
     assert_same(plain, fast, run(plain, [weighted], fast=False), run(fast, [weighted], fast=None), rtol=1e-12,
                 atol=1e-12)
     with pytest.raises(ValueError, match="no FastSACUpdate"):

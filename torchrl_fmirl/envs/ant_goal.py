@@ -1,6 +1,10 @@
 """Ant-goal: an ``Ant-v5`` that must walk to a goal on a radius-5 half circle."""
 from __future__ import annotations
 
+import dataclasses
+import functools
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 
@@ -62,6 +66,10 @@ class AntGoal(gym.Wrapper):
     def _xy(self) -> np.ndarray:
         return self.env.unwrapped.data.qpos[:2].copy()
 
+    def _goal_distance(self) -> float:
+        ant: Any = self.env.unwrapped
+        return float(_norm(ant.data.qpos[:2] - self.goal))
+
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         return np.concatenate([obs, self.goal])
 
@@ -69,14 +77,14 @@ class AntGoal(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         theta = self.np_random.uniform(0.0, np.pi)
         self.goal = self.goal_radius * np.array([np.cos(theta), np.sin(theta)])
-        dist = float(np.linalg.norm(self._xy() - self.goal))
+        dist = self._goal_distance()
         self._distance = dist
         info.update(distance=dist, success=np.array([dist < self.success_radius]))
         return self._obs(obs), info
 
     def step(self, action):
         obs, ant_reward, terminated, truncated, info = self.env.step(action)
-        dist = float(np.linalg.norm(self._xy() - self.goal))
+        dist = self._goal_distance()
         success = dist < self.success_radius
         reward = -dist + self.progress_reward * (self._distance - dist)
         self._distance = dist
@@ -113,7 +121,7 @@ def make_antgoal_gym(
     if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
         raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}.")
     env = gym.make(
-        "Ant-v5",
+        dataclasses.replace(gym.spec("Ant-v5"), entry_point=_ant_cls()),
         exclude_current_positions_from_observation=False,
         include_cfrc_ext_in_observation=False,
         reset_noise_scale=0.1 * spawn_noise,
@@ -124,3 +132,79 @@ def make_antgoal_gym(
         **kwargs,
     )
     return AntGoal(env, goal_radius=goal_radius, success_radius=success_radius, progress_reward=progress_reward)
+
+
+def _norm(x: np.ndarray) -> np.floating:
+    """``np.linalg.norm(x)`` of a 1-D float array: the same ``sqrt(x.dot(x))`` (its own path for
+    that case) without its Python argument handling."""
+    return np.sqrt(x.dot(x))
+
+
+@functools.cache
+def _ant_cls():
+    """Gymnasium's ``AntEnv`` with a leaner step (built on first use)."""
+    from gymnasium.envs.mujoco.ant_v5 import AntEnv
+
+    # the stock class's name: env-state snapshots (training/env_state.py) match objects by class name
+    class AntEnv(AntEnv):
+        """Gymnasium's ``AntEnv`` whose step gives the stock observation, reward, flags and info
+        bit for bit with fewer Python and numpy calls: the torso is read by index instead of
+        through ``data.body`` twice, the health test (a state-vector copy) runs once instead of
+        twice, ``np.linalg.norm`` is its own 1-D arithmetic and the cost terms skip numpy's
+        wrappers. Resets are the stock ones."""
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self._main_body_id = self.data.body(self._main_body).id
+
+        # The stock terms with the same ufuncs minus numpy's Python wrappers: ``np.sum(x)`` is
+        # ``np.add.reduce(x, axis=None)``, ``np.clip(x, ...)`` is ``x.clip(...)``, and the
+        # state vector is the same concatenation of arrays instead of ``flat`` iterators.
+        def control_cost(self, action):
+            return self._ctrl_cost_weight * np.add.reduce(np.square(action), axis=None)
+
+        @property
+        def contact_cost(self):
+            low, high = self._contact_force_range
+            return self._contact_cost_weight * np.add.reduce(np.square(self.data.cfrc_ext.clip(low, high)), axis=None)
+
+        @property
+        def is_healthy(self):
+            state = np.concatenate((self.data.qpos, self.data.qvel))
+            min_z, max_z = self._healthy_z_range
+            return np.isfinite(state).all() and min_z <= state[2] <= max_z
+
+        def step(self, action):
+            body = self._main_body_id
+            xy_position_before = self.data.xpos[body, :2].copy()
+            self.do_simulation(action, self.frame_skip)
+            xy_position_after = self.data.xpos[body, :2].copy()
+
+            xy_velocity = (xy_position_after - xy_position_before) / self.dt
+            x_velocity, y_velocity = xy_velocity
+
+            observation = self._get_obs()
+            is_healthy = self.is_healthy
+            forward_reward = x_velocity * self._forward_reward_weight
+            healthy_reward = is_healthy * self._healthy_reward
+            ctrl_cost = self.control_cost(action)
+            contact_cost = self.contact_cost
+            reward = (forward_reward + healthy_reward) - (ctrl_cost + contact_cost)
+            terminated = (not is_healthy) and self._terminate_when_unhealthy
+            qpos = self.data.qpos
+            info = {
+                "x_position": qpos[0],
+                "y_position": qpos[1],
+                "distance_from_origin": _norm(qpos[0:2]),
+                "x_velocity": x_velocity,
+                "y_velocity": y_velocity,
+                "reward_forward": forward_reward,
+                "reward_ctrl": -ctrl_cost,
+                "reward_contact": -contact_cost,
+                "reward_survive": healthy_reward,
+            }
+            if self.render_mode == "human":
+                self.render()
+            return observation, reward, terminated, False, info
+
+    return AntEnv

@@ -1,6 +1,10 @@
 """Fetch pick-and-place and Shadow-hand block rotation with a noise-scale knob."""
 from __future__ import annotations
 
+import dataclasses
+import functools
+import math
+
 import gymnasium as gym
 import numpy as np
 
@@ -29,11 +33,9 @@ def make_fetch_pick_gym(*, horizon: int = 50, noise_scale: float = 1.0, **kwargs
     """
     _register_robotics()
     noise_scale = _check_scale(noise_scale)
-    env = gym.make(
-        "FetchPickAndPlace-v4", max_episode_steps=horizon, disable_env_checker=True, **kwargs
-    )
+    spec = dataclasses.replace(gym.spec("FetchPickAndPlace-v4"), entry_point=_fetch_pick_cls())
+    env = gym.make(spec, max_episode_steps=horizon, disable_env_checker=True, **kwargs)
     base = env.unwrapped
-    base._utils = _IndexedJointReads(base._utils)
     base.obj_range = base.obj_range * noise_scale
     base.target_range = base.target_range * noise_scale
     return env
@@ -79,8 +81,8 @@ class _IndexedJointReads:
     through index arrays built at its first call.
 
     The stock function looks every ``robot*`` joint up by name at every observation: on the
-    Shadow hand (24 joints) that is 0.7 ms of a 3 ms step, on Fetch a quarter of the step. The
-    entries, their order and dtype are the same; the other functions pass through.
+    Shadow hand (24 joints) that is 0.7 ms of a 3 ms step. The entries, their order and dtype
+    are the same; the other functions pass through.
     """
 
     def __init__(self, utils):
@@ -112,6 +114,130 @@ class _IndexedJointReads:
 
     def __getattr__(self, name):
         return getattr(self._utils, name)
+
+
+def _mat2euler(xmat: np.ndarray) -> np.ndarray:
+    """``rotations.mat2euler`` of one flat row-major 3×3 matrix, bit for bit.
+
+    The branch is taken on a Python float and the square root is ``math.sqrt`` (IEEE
+    square roots are exact, numpy's and libm's alike); the arctangents stay one ``np.arctan2``
+    call, as numpy's SIMD arctan2 need not round as libm's ``math.atan2`` does.
+    """
+    from gymnasium_robotics.utils.rotations import _EPS4
+
+    m00, m01, m02, m10, m11, m12, _, _, m22 = xmat.tolist()
+    cy = math.sqrt(m22 * m22 + m12 * m12)
+    if cy > _EPS4:
+        euler = np.arctan2((m12, -m02, m01), (m22, cy, m00))
+        return np.negative(euler, out=euler)
+    y, z = np.arctan2((-m02, -m10), (cy, m11))
+    return np.array([0.0, -y, -z])
+
+
+def _goal_distance(goal_a: np.ndarray, goal_b: np.ndarray) -> np.ndarray:
+    """gymnasium-robotics' ``goal_distance``, ``np.linalg.norm(goal_a - goal_b, axis=-1)``, as the
+    arithmetic that ``norm`` runs for one axis (``sqrt(add.reduce(x * x))``) without its Python
+    argument handling."""
+    assert goal_a.shape == goal_b.shape
+    diff = goal_a - goal_b
+    return np.sqrt(np.add.reduce(diff * diff, axis=-1))
+
+
+@functools.cache
+def _fetch_pick_cls():
+    """gymnasium-robotics' ``MujocoFetchPickAndPlaceEnv`` with a leaner step (built on first use:
+    gymnasium-robotics is imported lazily)."""
+    import mujoco
+    from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
+
+    rot_ctrl = np.array([1.0, 0.0, 1.0, 0.0])  # the stock fixed end-effector rotation (quaternion)
+
+    # the stock class's name: env-state snapshots (training/env_state.py) match objects by class name
+    class MujocoFetchPickAndPlaceEnv(MujocoFetchPickAndPlaceEnv):
+        """gymnasium-robotics' ``MujocoFetchPickAndPlaceEnv`` whose step gives the stock
+        observation, reward, flags and info bit for bit with fewer Python and numpy calls (about
+        half the stock step's time outside MuJoCo, ``benchmarks/robot_obs.py``).
+
+        Model ids (sites, the gripper joints, the actuators' joints, the mocap weld) and the
+        Jacobian buffers are found once instead of by name at every step; the Euler angles come
+        from :func:`_mat2euler`; the goal distance (:func:`_goal_distance`) is computed once per
+        step for both the reward and ``is_success``; the action is applied without ``np.split``
+        and the 9-vector that ``_set_action`` assembles. Resets are the stock ones (they end in
+        this ``_get_obs``). ``mujoco.mj_step`` is still looked up on the module at every step
+        (benchmarks time it there).
+        """
+
+        def _initialize_simulation(self):
+            super()._initialize_simulation()
+            m = self.model
+            site = functools.partial(mujoco.mj_name2id, m, mujoco.mjtObj.mjOBJ_SITE)
+            self._grip_site, self._object_site = site("robot0:grip"), site("object0")
+            joints = _IndexedJointReads._joint_index(m, self._model_names.joint_names)
+            assert not isinstance(joints, bool), "the Fetch robot joints are hinges and slides"
+            self._finger_qpos, self._finger_qvel = joints[0][-2:], joints[1][-2:]  # the stock robot_qpos[-2:]
+            self._jac = np.zeros((3, 3, m.nv))  # gripper translation, object translation, object rotation
+            self._obs_dt = self.n_substeps * m.opt.timestep
+            # ctrl_set_action: actuator i gets the action (biastype 0) or qpos[adr] + action
+            self._actuators = [(i, None if m.actuator_biastype[i] == 0 else int(m.jnt_qposadr[m.actuator_trnid[i, 0]]))
+                               for i in range(m.nu)]
+            # mocap_set_action: the one mocap is moved to the body it is welded to, then by the delta
+            welds = [(a, b) for t, a, b in zip(m.eq_type, m.eq_obj1id, m.eq_obj2id) if t == mujoco.mjtEq.mjEQ_WELD]
+            assert m.nmocap == 1 and len(welds) == 1, "one mocap welded to the gripper"
+            a, b = welds[0]
+            self._welded_body = int(b if m.body_mocapid[a] != -1 else a)
+
+        def _set_action(self, action):
+            assert action.shape == (4,)
+            pos_delta = action[:3] * 0.05  # the dtype of the action, as the stock in-place product
+            gripper = 0.0 if self.block_gripper else action[3]
+            data = self.data
+            for i, qpos_adr in self._actuators[:2]:  # the stock action carries 2 gripper controls
+                data.ctrl[i] = gripper if qpos_adr is None else data.qpos[qpos_adr] + gripper
+            body = self._welded_body
+            data.mocap_pos[0] = data.xpos[body] + pos_delta
+            data.mocap_quat[0] = data.xquat[body] + rot_ctrl
+
+        def _get_obs(self):
+            if not self.has_object:
+                return super()._get_obs()
+            m, data, jac, dt = self.model, self.data, self._jac, self._obs_dt
+            grip, obj = self._grip_site, self._object_site
+            mujoco.mj_jacSite(m, data, jac[0], None, grip)
+            mujoco.mj_jacSite(m, data, jac[1], jac[2], obj)
+            qvel = data.qvel
+            grip_velp = (jac[0] @ qvel) * dt
+            object_velp = (jac[1] @ qvel) * dt
+            object_velp -= grip_velp
+            grip_pos, object_pos = data.site_xpos[grip], data.site_xpos[obj]
+            obs = np.concatenate([
+                grip_pos, object_pos, object_pos - grip_pos, data.qpos[self._finger_qpos],
+                _mat2euler(data.site_xmat[obj]), object_velp, (jac[2] @ qvel) * dt, grip_velp,
+                qvel[self._finger_qvel] * dt,
+            ])
+            return {"observation": obs, "achieved_goal": object_pos.copy(), "desired_goal": self.goal.copy()}
+
+        def step(self, action):
+            if np.shape(action) != self.action_space.shape:
+                raise ValueError("Action dimension mismatch")
+            action = np.asarray(action).clip(self.action_space.low, self.action_space.high)  # np.clip's
+            self._set_action(action)
+            self._mujoco_step(action)
+            self._step_callback()
+            if self.render_mode == "human":
+                self.render()
+            obs = self._get_obs()
+            achieved = obs["achieved_goal"]
+            distance = _goal_distance(achieved, self.goal)  # compute_reward's and _is_success's
+            info = {"is_success": (distance < self.distance_threshold).astype(np.float32)}
+            terminated = self.compute_terminated(achieved, self.goal, info)
+            truncated = self.compute_truncated(achieved, self.goal, info)
+            if self.reward_type == "sparse":
+                reward = -(distance > self.distance_threshold).astype(np.float32)
+            else:
+                reward = -distance
+            return obs, reward, terminated, truncated, info
+
+    return MujocoFetchPickAndPlaceEnv
 
 
 def _hand_block_cls():

@@ -16,6 +16,7 @@ about half the cost on CPU).
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -427,6 +428,7 @@ class FastSACUpdate:
         # first step (and at each new batch size); the random draws stay eager (same stream)
         self._core = CompiledOrEager(_sac_core, compile, "--compile-update", "the SAC update", dynamic=False,
                                      fullgraph=True)
+        self._told_fallback = False
 
     @property
     def compiled(self) -> bool:
@@ -434,8 +436,15 @@ class FastSACUpdate:
         return self._core.compiled
 
     def supports(self, batch: TensorDictBase) -> bool:
-        """Whether ``batch`` carries nothing that the fused update does not implement."""
-        return all(batch.get(k, None) is None for k in _UNSUPPORTED_KEYS)
+        """Whether ``batch`` carries nothing that the fused update does not implement; the first
+        batch that does is logged with the entries that send it (and later ones) to torchrl's path."""
+        found = [k for k in _UNSUPPORTED_KEYS if batch.get(k, None) is not None]
+        if found and not self._told_fallback:
+            self._told_fallback = True
+            logging.getLogger("torchrl_fmirl").info(
+                f"FastSACUpdate: the batch carries {found}, which the fused update does not implement; "
+                "such batches take torchrl's SACLoss path")
+        return not found
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
