@@ -94,6 +94,31 @@ def test_logit_gradients_match_plain():
         assert _close(a, b), (a - b).abs().max()
 
 
+def test_a_field_the_fast_path_cannot_call_runs_plain_and_says_so(caplog):
+    """A user's own vector field (no ConditionalVectorField entry points) with the switches on: the
+    distances are the plain path's, and the reason is logged (catches a silent fallback or a fast
+    path that calls methods the field lacks)."""
+
+    class Wrapped(torch.nn.Module):  # the same field, exposing only what the plain path calls
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, x, t, c):
+            return self.inner(x, t, c)
+
+        def forward_labels(self, x, t, labels):  # both labels on common random numbers
+            return self.inner.forward_labels(x, t, labels)
+
+    plain = _disc()
+    custom = _disc()
+    custom.vector_field = Wrapped(custom.vector_field)
+    with caplog.at_level("INFO", logger="torchrl_fmirl"):
+        custom.configure_speed(ALL_ON)
+    assert any("Wrapped is not a ConditionalVectorField" in r.getMessage() for r in caplog.records)
+    assert torch.equal(_distances(plain), _distances(custom))
+
+
 def test_time_grid_off_by_one_is_caught(monkeypatch):
     plain = _distances(_disc())
     real = ConditionalVectorField.embed_time_grid

@@ -2,6 +2,7 @@
 generator (Sections 3.2–3.4 and E.1 of the paper)."""
 from __future__ import annotations
 
+import logging
 import math
 import warnings
 from collections.abc import Mapping
@@ -217,6 +218,10 @@ class FlowMatchingDiscriminator(StateActionDiscriminator):
                 raise ValueError(f"config: speed.fm_chunk_rows must be an integer >= 0, got {value!r}")
             values[f.name] = value
         self.fast_path = FastPath(**values)
+        if any(values.values()) and not hasattr(self.vector_field, "embed_time_grid"):
+            logging.getLogger("torchrl_fmirl").info(
+                f"speed.fm_*: {type(self.vector_field).__name__} is not a ConditionalVectorField (the fast path calls "
+                "its methods); the discriminator runs its plain forward")
         fused = bool(speed.get("fused_adam_discriminator", False))
         if fused and isinstance(optimizer, (torch.optim.Adam, torch.optim.AdamW)):
             for group in optimizer.param_groups:
